@@ -1,0 +1,1 @@
+"""Numeric core: everything that runs inside the control loop (SI units, no I/O, no global state)."""

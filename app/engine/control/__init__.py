@@ -1,0 +1,1 @@
+"""Control layer: reference behaviour, input calculation, SISO and feedback-linearising MIMO laws."""
