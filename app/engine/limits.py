@@ -36,3 +36,38 @@ PINCH_VALVE_STEPS = Range(0.0, 1300.0)
 
 LEVEL_WARN_MM = Range(25.0, 45.0)
 """Fluid-level band of the optimisation (2.59), mm: leaving it is a warning."""
+
+PRESSURE_POLE_RAD_S = Range(-500.0, -10.0)
+"""Closed-loop pole of the pressure reference behaviour G_c1 = G_c2, rad/s (Table 3.2: −120; section 4: −70).
+Faster than −500 rad/s (time constant 2 ms = 4 steps of 0.5 ms) outruns the MPYE valve's ~80 Hz spool lag
+(MODEL.md §2.2); slower than −10 rad/s (1.6 Hz bandwidth) cannot follow a heartbeat's fundamental."""
+
+LEVEL_POLE_RAD_S = Range(-50.0, -0.5)
+"""Closed-loop poles of the level reference behaviour G_c3 (state-of-the-art design), rad/s (Table 3.2:
+−5, −5.1, −5.2). −50 rad/s is a decade faster than the thesis's level loop and the gear pump's 3.3 V
+limit; slower than −0.5 rad/s the level settles in more than about 15 s, longer than a protocol segment."""
+
+SEGMENT_DURATION_S = Range(0.001, 7 * 86400.0)
+"""Duration of one protocol segment, s: at least two 0.5 ms steps, at most a week."""
+
+REFERENCE_PRESSURE_MMHG = Range(-20.0, 250.0)
+"""Explicit reservoir pressure set-points (reference-step protocols, MODEL.md §10 item 1), mmHg gauge:
+physiological pressures with a margin, well inside the supply (+510) and vacuum (−380 mmHg) of Table 2.4."""
+
+ENGINE_STEP_S = 0.5e-3
+"""Fixed step of the engine loop, s: 2 kHz, the thesis's solver step on the MicroLabBox (MODEL.md §10)."""
+
+LEVEL_LAW_GAIN = Range(0.0, 2.0)
+"""Gains k_p, k_i of the cycle-to-cycle level law (2.62)-(2.64), fraction of the mean level error per beat:
+1 clears it in one beat (deadbeat), above 2 the per-beat loop is unstable."""
+
+SISO_DESIGN_HEAD_MMHG = Range(1.0, 200.0)
+"""Head at which the SISO pinch-valve loop linearises Q_hv = u3 H, mmHg (section 3.2.2: 42.7 partial, 54.0 full)."""
+
+SIMULATION_DURATION_S = Range(0.0, 600.0)
+"""Simulated time of one `hmcl simulate` run, s (must be > 0): 10 minutes = 1.2 million 0.5 ms steps,
+about 80 MB of recorded waveforms in memory."""
+
+VALVE_SLIDE = Range(-1.0, 1.0)
+"""Normalised slide x_pv of a pneumatic proportional valve: −1 full to vacuum, 0 closed (5 V), +1 full to
+supply (MODEL.md §2.2; the MPYE takes 0-10 V, 5 V neutral)."""

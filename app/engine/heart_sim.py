@@ -1,0 +1,165 @@
+"""In-silico run: virtual patient + HeartMate 3, no rig (MODEL.md §3-§4, PATIENT.md).
+
+Every step of dt: the patient advances with the current pump flow Q_p (`patient.patient_step` or
+`simaan.simaan_step`), then the pump flow advances against the new head P_AO − P_LV
+(`pump.flow_step_m3_s`, linearly implicit). The loop runs inside numba and records the waveforms;
+`summarize` reduces the last beats to hemodynamics (SI).
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from app.engine import patient, simaan
+from app.engine.limits import ENGINE_STEP_S
+from app.engine.patient import (N_OUTPUTS, Y_BOUNDARY_M3, Y_P_AO_PA, Y_P_LA_PA, Y_P_LV_PA, Y_Q_AV_M3_S,
+                                Y_Q_MV_M3_S, Y_STORED_VOLUME_M3, Y_V_LV_M3)
+from app.engine.pump import HEARTMATE3, HeartMate3Params, flow_step_m3_s
+from app.units import rpm_to_hz
+
+R_P_LV, R_P_AO, R_P_LA, R_V_LV, R_Q_P, R_Q_AV, R_Q_MV, R_BEATS = range(8)
+N_RECORD = 8
+"""Columns of the record written per step: pressures Pa gauge, volume m³, flows m³/s, beats started."""
+
+
+class SimulationResult(NamedTuple):
+    """Waveforms of a run, SI, one sample per step at t = (i + 1) dt."""
+
+    t_s: np.ndarray
+    p_lv_Pa: np.ndarray
+    p_ao_Pa: np.ndarray
+    p_la_Pa: np.ndarray
+    v_lv_m3: np.ndarray
+    q_pump_m3_s: np.ndarray
+    q_aortic_valve_m3_s: np.ndarray
+    q_mitral_m3_s: np.ndarray
+    beat_start: np.ndarray
+    """Sample indices at which a beat starts (index 0 = the initial beat)."""
+    volume_drift_m3: float
+    """Volume balance error over the run: Δ(stored volume) − ∫(boundary inflow − outflow) dt, m³."""
+
+
+class Summary(NamedTuple):
+    """Hemodynamics over the last `beats` complete beats, SI (pressures Pa gauge, flows m³/s)."""
+
+    mean_p_la_Pa: float
+    mean_p_ao_Pa: float
+    p_lv_max_Pa: float
+    p_lv_min_Pa: float
+    p_ao_max_Pa: float
+    p_ao_min_Pa: float
+    mean_q_pump_m3_s: float
+    min_q_pump_m3_s: float
+    cardiac_output_m3_s: float
+    """Pump plus aortic-valve flow."""
+    mean_q_aortic_valve_m3_s: float
+    aortic_valve_open_beats: int
+    """Beats of the window with any forward aortic-valve flow."""
+    window_beats: int
+    beats: int
+    """Complete beats in the whole run."""
+    volume_drift_m3: float
+
+
+@njit(cache=True)
+def _pump(y, hm3, n_Hz, pump_on, q_p, dt_s):
+    """Next pump flow against the head P_AO − P_LV of the outputs y; 0 without a pump."""
+    if not pump_on:
+        return 0.0
+    return flow_step_m3_s(hm3, n_Hz, q_p, y[Y_P_AO_PA] - y[Y_P_LV_PA], dt_s)
+
+
+@njit(cache=True)
+def _record(rec, i, y, q_p):
+    rec[i, R_P_LV] = y[Y_P_LV_PA]
+    rec[i, R_P_AO] = y[Y_P_AO_PA]
+    rec[i, R_P_LA] = y[Y_P_LA_PA]
+    rec[i, R_V_LV] = y[Y_V_LV_M3]
+    rec[i, R_Q_P] = q_p
+    rec[i, R_Q_AV] = y[Y_Q_AV_M3_S]
+    rec[i, R_Q_MV] = y[Y_Q_MV_M3_S]
+    rec[i, R_BEATS] = y[patient.Y_BEATS]
+
+
+@njit(cache=True)
+def run_colacino(x, p, hm3, n_Hz, pump_on, hr_bpm, dt_s, rec, y):
+    """Run len(rec) steps of the Colacino patient + HeartMate 3 from state x (updated); returns the final Q_p."""
+    q_p = 0.0
+    for i in range(rec.shape[0]):
+        patient.patient_step(x, p, q_p, hr_bpm, dt_s, y)
+        q_p = _pump(y, hm3, n_Hz, pump_on, q_p, dt_s)
+        _record(rec, i, y, q_p)
+    return q_p
+
+
+@njit(cache=True)
+def run_simaan(x, p, hm3, n_Hz, pump_on, hr_bpm, dt_s, rec, y):
+    """As `run_colacino` for the Simaan 2009 heart."""
+    q_p = 0.0
+    for i in range(rec.shape[0]):
+        simaan.simaan_step(x, p, q_p, hr_bpm, dt_s, y)
+        q_p = _pump(y, hm3, n_Hz, pump_on, q_p, dt_s)
+        _record(rec, i, y, q_p)
+    return q_p
+
+
+_KERNELS = {
+    "colacino2008": (run_colacino, patient.stored_volume_m3),
+    "simaan2009": (run_simaan, simaan.stored_volume_m3),
+}
+
+
+def simulate(patient_set, hr_bpm: float, duration_s: float, speed_rpm: float | None = None,
+             pump_on: bool = True, dt_s: float = ENGINE_STEP_S,
+             hm3: HeartMate3Params = HEARTMATE3) -> SimulationResult:
+    """Run patient_set (a `patient_params.PatientSet`) with the HeartMate 3 for duration_s.
+
+    speed_rpm defaults to the set's default_pump_speed_rpm; pump_on=False removes the pump (Q_p = 0).
+    """
+    run, stored_volume = _KERNELS[patient_set.model]
+    p = patient_set.kernel_params()
+    x = patient_set.initial_state()
+    speed = patient_set.default_pump_speed_rpm if speed_rpm is None else speed_rpm
+    n_steps = int(round(duration_s / dt_s))
+    rec = np.empty((n_steps, N_RECORD))
+    y = np.zeros(N_OUTPUTS)
+    stored0 = stored_volume(x, p)
+    run(x, p, hm3, rpm_to_hz(speed), pump_on, float(hr_bpm), dt_s, rec, y)
+    beats = rec[:, R_BEATS]
+    starts = np.concatenate(([0], np.flatnonzero(np.diff(beats) > 0) + 1))
+    drift = (y[Y_STORED_VOLUME_M3] - stored0) - y[Y_BOUNDARY_M3]
+    return SimulationResult(
+        t_s=(np.arange(n_steps) + 1) * dt_s, p_lv_Pa=rec[:, R_P_LV], p_ao_Pa=rec[:, R_P_AO],
+        p_la_Pa=rec[:, R_P_LA], v_lv_m3=rec[:, R_V_LV], q_pump_m3_s=rec[:, R_Q_P],
+        q_aortic_valve_m3_s=rec[:, R_Q_AV], q_mitral_m3_s=rec[:, R_Q_MV], beat_start=starts,
+        volume_drift_m3=float(drift))
+
+
+def summarize(result: SimulationResult, beats: int = 10) -> Summary:
+    """Hemodynamics over the last `beats` complete beats; ValueError if the run holds fewer."""
+    complete = len(result.beat_start) - 1
+    if complete < beats:
+        raise ValueError(f"the run holds {complete} complete beats, {beats} are needed")
+    i0, i1 = result.beat_start[-beats - 1], result.beat_start[-1]
+    window = slice(i0, i1)
+    q_av = result.q_aortic_valve_m3_s
+    open_beats = sum(int(np.any(q_av[a:b] > 0.0))
+                     for a, b in zip(result.beat_start[-beats - 1:-1], result.beat_start[-beats:]))
+    q_p = result.q_pump_m3_s[window]
+    return Summary(
+        mean_p_la_Pa=float(result.p_la_Pa[window].mean()),
+        mean_p_ao_Pa=float(result.p_ao_Pa[window].mean()),
+        p_lv_max_Pa=float(result.p_lv_Pa[window].max()),
+        p_lv_min_Pa=float(result.p_lv_Pa[window].min()),
+        p_ao_max_Pa=float(result.p_ao_Pa[window].max()),
+        p_ao_min_Pa=float(result.p_ao_Pa[window].min()),
+        mean_q_pump_m3_s=float(q_p.mean()),
+        min_q_pump_m3_s=float(q_p.min()),
+        cardiac_output_m3_s=float((q_p + q_av[window]).mean()),
+        mean_q_aortic_valve_m3_s=float(q_av[window].mean()),
+        aortic_valve_open_beats=open_beats,
+        window_beats=beats,
+        beats=complete,
+        volume_drift_m3=result.volume_drift_m3,
+    )

@@ -1,0 +1,387 @@
+"""Virtual patient: Colacino-type left heart in open loop with the blood pump (thesis eq. 2.1, section 2.2.1).
+
+Equations (PATIENT.md §1, MODEL.md §4), SI inside (Pa gauge, m³, m³/s, s):
+
+    P_LV = P0 + φ_D(V_LV) + φ_S(V_LV) e(t_n)                                         (2.1)
+    φ_D(V) = A (exp(k (V − V_d0)) − 1)                                                EDPVR
+    φ_S(V) = P_peak max(0, 1 − ((V − V_pk)/(V_pk − V_s0))²) for V > V_s0, else 0      parabolic ESPVR
+    P_LA = (E_Amin + (E_Amax − E_Amin) e_A) (V_LA − V_A0)
+    Q_in = (P_pv − P_LA)/R_pv                               constant pulmonary venous source
+    L_MV dQ_MV/dt = P_LA − P_LV − R_MV Q_MV,  Q_MV ≥ 0       mitral valve
+    L_AV dQ_AV/dt = P_LV − P_AO − R_AV Q_AV,  Q_AV ≥ 0       aortic valve
+    P_AO = P_a + R_c (Q_AV + Q_p),  C_a dP_a/dt = Q_AV + Q_p − (P_a − P_RA)/R_s
+    dV_LA/dt = Q_in − Q_MV,  dV_LV/dt = Q_MV − Q_AV − Q_p
+
+The pump flow Q_p is an input (measured on the rig, or the HeartMate 3 model in `heart_sim`).
+
+Timing (PATIENT.md §2, "Heart rate"): the cardiac phase is a state, phase += dt/t_c, so the heart
+rate may change at any step. The ventricular activation time t_n and the atrial contraction are
+integrated as states too (dt_n/dt = 1/T_max), so a rate change alters their speed, never their value.
+Rule: T_max = T_max,ref (t_c/t_c,ref)^β and the atrial contraction length d_A = d_A,ref (t_c/t_c,ref)^β,
+with β = 0.5 in the shipped sets (Bazett-like square-root shortening of systole; with T_max,ref =
+0.18 s at 91 bpm, 60 bpm gives T_max = 0.22 s and 120 bpm 0.16 s, both relaxing fully before the
+next beat). The atrial
+contraction starts when the time left in the cycle equals d_A, so at a constant rate it ends at
+ventricular onset (PATIENT.md §1).
+
+Integration: linearly implicit (Rosenbrock) Euler with the analytic Jacobian, (I − dt J) k = dt f,
+x+ = x + k, with the activation evaluated at the end of the step. It is stable at the rig's
+dt = 0.5 ms for the stiff valve/afterload branches. Valves (PATIENT.md §1 pitfall): a valve is open
+when its flow is positive or its driving pressure is; a closed valve has dQ/dt = 0 and no flow in
+the volume equations; a flow that crosses zero inside a step is set to 0 after it. The cumulated
+boundary volume ∫(Q_in − Q_out) dt is integrated in the same linear system, so the stored volume
+V_LV + V_LA + C_a P_a and it balance to round-off (the drift `heart_sim` reports).
+
+Outputs (array `y`, indices Y_*; shared with `simaan.py`): the pressures the rig must follow,
+w = (p_LV, p_AO), gauge and absolute, and their time derivatives ẇ from the model's own right-hand
+side at the new state; dQ_p/dt in ẇ_AO is the backward difference of the input Q_p.
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from app.units import P_ATM_PA
+
+# State vector of the Colacino patient (float64 array of length N_STATES).
+X_V_LV = 0
+"""LV volume, m³."""
+X_V_LA = 1
+"""LA volume, m³."""
+X_Q_MV = 2
+"""Mitral flow, m³/s (≥ 0)."""
+X_Q_AV = 3
+"""Aortic-valve flow, m³/s (≥ 0)."""
+X_P_A = 4
+"""Arterial (compliance) pressure P_a, Pa gauge."""
+X_BOUNDARY = 5
+"""Cumulated boundary volume ∫(Q_in − Q_out) dt, m³ (preload source in, right atrium out)."""
+X_PHASE = 6
+"""Cardiac phase in [0, 1): fraction of the current cycle elapsed."""
+X_TN = 7
+"""Ventricular activation time t_n (time since beat onset / T_max), dimensionless."""
+X_ATRIAL = 8
+"""Atrial contraction progress in [0, 1); ≥ 1 when the atrium is relaxed."""
+X_ATRIAL_FIRED = 9
+"""1 once the atrium has contracted in the current beat, else 0."""
+X_BEATS = 10
+"""Number of beats started since the initial state."""
+X_Q_P_PREV = 11
+"""Pump flow of the previous step, m³/s (for dQ_p/dt in ẇ)."""
+N_STATES = 12
+N_ODE = 5
+"""The first N_ODE states (V_LV, V_LA, Q_MV, Q_AV, P_a) form the implicit system."""
+
+# Output vector `y` written by every patient step (this module and `simaan.py`).
+Y_P_LV_PA = 0
+"""LV pressure, Pa gauge."""
+Y_P_AO_PA = 1
+"""Aortic root pressure, Pa gauge."""
+Y_P_LV_ABS_PA = 2
+"""LV pressure, Pa absolute (gauge + P_ATM_PA): what the rig's LV reservoir must follow."""
+Y_P_AO_ABS_PA = 3
+"""Aortic pressure, Pa absolute: what the rig's AO reservoir must follow."""
+Y_DP_LV_PA_S = 4
+"""dp_LV/dt, Pa/s."""
+Y_DP_AO_PA_S = 5
+"""dp_AO/dt, Pa/s."""
+Y_P_LA_PA = 6
+"""LA pressure, Pa gauge."""
+Y_V_LV_M3 = 7
+"""LV volume, m³."""
+Y_Q_MV_M3_S = 8
+"""Mitral flow, m³/s."""
+Y_Q_AV_M3_S = 9
+"""Aortic-valve flow, m³/s."""
+Y_NEW_BEAT = 10
+"""1.0 in the step in which a beat started, else 0.0."""
+Y_BEATS = 11
+"""Beats started since the initial state."""
+Y_STORED_VOLUME_M3 = 12
+"""Stressed volume stored in the model, m³ (Colacino: V_LV + V_LA + C_a P_a)."""
+Y_BOUNDARY_M3 = 13
+"""Cumulated boundary inflow − outflow, m³ (0 for a closed loop)."""
+N_OUTPUTS = 14
+
+DOUBLE_HILL_PEAK = 0.64262
+"""Maximum of the double-Hill product below, so e = product / 0.64262 peaks at 1 (PATIENT.md §1)."""
+
+
+class PatientParams(NamedTuple):
+    """Colacino-type left heart (PATIENT.md §1-§2), SI. Loaded from a data file by `patient_params`."""
+
+    p0_Pa: float
+    """Pressure offset P0 of eq. (2.1), Pa."""
+    edpvr_a_Pa: float
+    """EDPVR scale A, Pa (φ_D, PATIENT.md §1)."""
+    edpvr_k_per_m3: float
+    """EDPVR stiffness k, 1/m³."""
+    v_d0_m3: float
+    """EDPVR reference volume V_d0, m³."""
+    p_peak_Pa: float
+    """Peak pressure of the nonlinear ESPVR, Pa (thesis 2.2.1: 92.5 mmHg partial, 40 mmHg full)."""
+    v_s0_m3: float
+    """ESPVR zero-pressure volume V_s0, m³."""
+    v_pk_m3: float
+    """ESPVR peak volume V_pk, m³."""
+    t_max_ref_s: float
+    """Time to peak activation T_max at the reference cycle t_c_ref_s, s."""
+    t_c_ref_s: float
+    """Reference cycle length t_c,ref, s (60/91 bpm, the thesis's heart rate)."""
+    timing_exponent: float
+    """β in T_max = T_max,ref (t_c/t_c,ref)^β (and the same for d_A), dimensionless."""
+    atrial_duration_ref_s: float
+    """Atrial raised-cosine length d_A at t_c,ref, s (PATIENT.md §1: 0.16 s)."""
+    e_a_min_Pa_per_m3: float
+    """Relaxed LA elastance E_Amin, Pa/m³."""
+    e_a_max_Pa_per_m3: float
+    """Peak LA elastance E_Amax, Pa/m³."""
+    v_a0_m3: float
+    """LA unstressed volume V_A0, m³."""
+    r_mv_Pa_s_per_m3: float
+    """Mitral resistance R_MV, Pa·s/m³."""
+    l_mv_Pa_s2_per_m3: float
+    """Mitral inertance L_MV, Pa·s²/m³."""
+    r_av_Pa_s_per_m3: float
+    """Aortic-valve resistance R_AV, Pa·s/m³."""
+    l_av_Pa_s2_per_m3: float
+    """Aortic-valve inertance L_AV, Pa·s²/m³."""
+    p_pv_Pa: float
+    """Pulmonary venous (preload) pressure P_pv, Pa gauge."""
+    r_pv_Pa_s_per_m3: float
+    """Pulmonary venous resistance R_pv, Pa·s/m³."""
+    r_c_Pa_s_per_m3: float
+    """Characteristic (aortic) resistance R_c, Pa·s/m³."""
+    c_a_m3_per_Pa: float
+    """Arterial compliance C_a, m³/Pa."""
+    r_s_Pa_s_per_m3: float
+    """Systemic resistance R_s, Pa·s/m³."""
+    p_ra_Pa: float
+    """Right atrial pressure P_RA (outflow boundary), Pa gauge (thesis 2.2.1: 10 mmHg)."""
+
+
+@njit(cache=True)
+def double_hill(tn):
+    """Double-Hill activation product and its derivative in t_n (PATIENT.md §1, Simaan 2009 eq. 3).
+
+    h = [(t_n/0.7)^1.9 / (1 + (t_n/0.7)^1.9)] · [1 / (1 + (t_n/1.17)^21.9)], not normalised.
+    Returns (h, dh/dt_n).
+    """
+    if tn <= 0.0:
+        return 0.0, 0.0
+    u = (tn / 0.7) ** 1.9
+    w = (tn / 1.17) ** 21.9
+    h1 = u / (1.0 + u)
+    h2 = 1.0 / (1.0 + w)
+    dh1 = 1.9 / tn * u / (1.0 + u) ** 2
+    dh2 = -21.9 / tn * w / (1.0 + w) ** 2
+    return h1 * h2, dh1 * h2 + h1 * dh2
+
+
+@njit(cache=True)
+def timing_scale(t_c_s, t_c_ref_s, exponent):
+    """(t_c / t_c,ref)^β: the factor on T_max and the atrial duration (module docstring)."""
+    return (t_c_s / t_c_ref_s) ** exponent
+
+
+@njit(cache=True)
+def advance_clock(x, i_phase, i_tn, i_beats, dt_s, t_c_s, t_max_s):
+    """Advance phase (dphase/dt = 1/t_c) and t_n (dt_n/dt = 1/T_max) by dt; True when a beat started."""
+    x[i_phase] += dt_s / t_c_s
+    x[i_tn] += dt_s / t_max_s
+    if x[i_phase] >= 1.0:
+        x[i_phase] -= 1.0
+        x[i_tn] = x[i_phase] * t_c_s / t_max_s
+        x[i_beats] += 1.0
+        return True
+    return False
+
+
+@njit(cache=True)
+def solve_increment(jac, f, dt_s, n, k):
+    """Solve (I − dt J) k = dt f for the first n unknowns (Gaussian elimination, partial pivoting).
+
+    jac has at least n rows and n columns (overwritten), f at least n entries; the solution goes into k.
+    """
+    for i in range(n):
+        for j in range(n):
+            jac[i, j] = -dt_s * jac[i, j]
+        jac[i, i] += 1.0
+        k[i] = dt_s * f[i]
+    for c in range(n):
+        piv = c
+        for r in range(c + 1, n):
+            if abs(jac[r, c]) > abs(jac[piv, c]):
+                piv = r
+        if piv != c:
+            for j in range(n):
+                tmp = jac[c, j]
+                jac[c, j] = jac[piv, j]
+                jac[piv, j] = tmp
+            tmp = k[c]
+            k[c] = k[piv]
+            k[piv] = tmp
+        for r in range(c + 1, n):
+            m = jac[r, c] / jac[c, c]
+            if m != 0.0:
+                for j in range(c, n):
+                    jac[r, j] -= m * jac[c, j]
+                k[r] -= m * k[c]
+    for r in range(n - 1, -1, -1):
+        s = k[r]
+        for j in range(r + 1, n):
+            s -= jac[r, j] * k[j]
+        k[r] = s / jac[r, r]
+
+
+@njit(cache=True)
+def _espvr(p, v):
+    """φ_S(V) and dφ_S/dV (parabolic ESPVR, PATIENT.md §1), Pa and Pa/m³."""
+    if v <= p.v_s0_m3:
+        return 0.0, 0.0
+    span = p.v_pk_m3 - p.v_s0_m3
+    r = (v - p.v_pk_m3) / span
+    if abs(r) >= 1.0:
+        return 0.0, 0.0
+    return p.p_peak_Pa * (1.0 - r * r), -2.0 * p.p_peak_Pa * r / span
+
+
+@njit(cache=True)
+def _activations(p, x, t_c_s):
+    """Ventricular e, de/dt (1/s) and atrial e_A at the clock state in x."""
+    t_max = p.t_max_ref_s * timing_scale(t_c_s, p.t_c_ref_s, p.timing_exponent)
+    h, dh = double_hill(x[X_TN])
+    e = h / DOUBLE_HILL_PEAK
+    de_dt = dh / DOUBLE_HILL_PEAK / t_max
+    a = x[X_ATRIAL]
+    e_a = 0.5 * (1.0 - np.cos(2.0 * np.pi * a)) if a < 1.0 else 0.0
+    return e, de_dt, e_a
+
+
+@njit(cache=True)
+def _model(p, x, q_p, e, e_a, f, jac):
+    """Right-hand side f (length N_ODE + 1, last entry the boundary flow) and Jacobian jac (N_ODE+1 × N_ODE).
+
+    Returns (p_lv, p_ao, p_la, elastance dP_LV/dV, φ_S).
+    """
+    v_lv = x[X_V_LV]
+    q_mv = x[X_Q_MV]
+    q_av = x[X_Q_AV]
+    p_a = x[X_P_A]
+    ed = p.edpvr_a_Pa * np.exp(p.edpvr_k_per_m3 * (v_lv - p.v_d0_m3))
+    phi_s, dphi_s = _espvr(p, v_lv)
+    p_lv = p.p0_Pa + ed - p.edpvr_a_Pa + phi_s * e
+    e_lv = p.edpvr_k_per_m3 * ed + dphi_s * e
+    e_la = p.e_a_min_Pa_per_m3 + (p.e_a_max_Pa_per_m3 - p.e_a_min_Pa_per_m3) * e_a
+    p_la = e_la * (x[X_V_LA] - p.v_a0_m3)
+    q_av_pos = q_av if q_av > 0.0 else 0.0
+    q_mv_pos = q_mv if q_mv > 0.0 else 0.0
+    p_ao = p_a + p.r_c_Pa_s_per_m3 * (q_av_pos + q_p)
+    mv_open = q_mv > 0.0 or p_la > p_lv
+    av_open = q_av > 0.0 or p_lv > p_ao
+    q_in = (p.p_pv_Pa - p_la) / p.r_pv_Pa_s_per_m3
+    q_out = (p_a - p.p_ra_Pa) / p.r_s_Pa_s_per_m3
+    for i in range(N_ODE + 1):
+        for j in range(N_ODE):
+            jac[i, j] = 0.0
+    f[X_V_LV] = q_mv_pos - q_av_pos - q_p
+    f[X_V_LA] = q_in - q_mv_pos
+    f[X_P_A] = (q_av_pos + q_p - q_out) / p.c_a_m3_per_Pa
+    f[N_ODE] = q_in - q_out
+    f[X_Q_MV] = 0.0
+    f[X_Q_AV] = 0.0
+    jac[X_V_LA, X_V_LA] = -e_la / p.r_pv_Pa_s_per_m3
+    jac[X_P_A, X_P_A] = -1.0 / (p.c_a_m3_per_Pa * p.r_s_Pa_s_per_m3)
+    jac[N_ODE, X_V_LA] = -e_la / p.r_pv_Pa_s_per_m3
+    jac[N_ODE, X_P_A] = -1.0 / p.r_s_Pa_s_per_m3
+    if mv_open:
+        l_mv = p.l_mv_Pa_s2_per_m3
+        f[X_Q_MV] = (p_la - p_lv - p.r_mv_Pa_s_per_m3 * q_mv) / l_mv
+        jac[X_V_LV, X_Q_MV] = 1.0
+        jac[X_V_LA, X_Q_MV] = -1.0
+        jac[X_Q_MV, X_V_LV] = -e_lv / l_mv
+        jac[X_Q_MV, X_V_LA] = e_la / l_mv
+        jac[X_Q_MV, X_Q_MV] = -p.r_mv_Pa_s_per_m3 / l_mv
+    if av_open:
+        l_av = p.l_av_Pa_s2_per_m3
+        f[X_Q_AV] = (p_lv - p_ao - p.r_av_Pa_s_per_m3 * q_av) / l_av
+        jac[X_V_LV, X_Q_AV] = -1.0
+        jac[X_P_A, X_Q_AV] = 1.0 / p.c_a_m3_per_Pa
+        jac[X_Q_AV, X_V_LV] = e_lv / l_av
+        jac[X_Q_AV, X_Q_AV] = -(p.r_c_Pa_s_per_m3 + p.r_av_Pa_s_per_m3) / l_av
+        jac[X_Q_AV, X_P_A] = -1.0 / l_av
+    return p_lv, p_ao, p_la, e_lv, phi_s
+
+
+@njit(cache=True)
+def stored_volume_m3(x, p):
+    """Stressed volume stored in the patient, V_LV + V_LA + C_a P_a, m³ (for the volume balance)."""
+    return x[X_V_LV] + x[X_V_LA] + p.c_a_m3_per_Pa * x[X_P_A]
+
+
+def initial_state(v_lv_m3, v_la_m3, p_a_Pa, q_p_m3_s=0.0):
+    """State array at rest at the start of a beat (valves closed), for `patient_step`."""
+    x = np.zeros(N_STATES)
+    x[X_V_LV] = v_lv_m3
+    x[X_V_LA] = v_la_m3
+    x[X_P_A] = p_a_Pa
+    x[X_ATRIAL] = 1.0
+    x[X_Q_P_PREV] = q_p_m3_s
+    return x
+
+
+@njit(cache=True)
+def patient_step(x, p, q_p_m3_s, hr_bpm, dt_s, y):
+    """Advance the patient by dt_s with pump flow q_p_m3_s (LV -> aorta) at heart rate hr_bpm.
+
+    x: state (X_*), updated in place; p: PatientParams; y: outputs (Y_*, length N_OUTPUTS), written.
+    Returns True when a new beat started in this step (the once-per-beat level controller's trigger).
+    """
+    t_c = 60.0 / hr_bpm
+    scale = timing_scale(t_c, p.t_c_ref_s, p.timing_exponent)
+    new_beat = advance_clock(x, X_PHASE, X_TN, X_BEATS, dt_s, t_c, p.t_max_ref_s * scale)
+    if new_beat:
+        x[X_ATRIAL_FIRED] = 0.0
+    d_a = p.atrial_duration_ref_s * scale
+    if x[X_ATRIAL] < 1.0:
+        x[X_ATRIAL] += dt_s / d_a
+    elif x[X_ATRIAL_FIRED] == 0.0 and (1.0 - x[X_PHASE]) * t_c <= d_a:
+        x[X_ATRIAL] = 0.0
+        x[X_ATRIAL_FIRED] = 1.0
+
+    f = np.empty(N_ODE + 1)
+    jac = np.empty((N_ODE + 1, N_ODE))
+    k = np.empty(N_ODE)
+    e, de_dt, e_a = _activations(p, x, t_c)
+    _model(p, x, q_p_m3_s, e, e_a, f, jac)
+    f_boundary = f[N_ODE]
+    j_boundary_la = jac[N_ODE, X_V_LA]
+    j_boundary_pa = jac[N_ODE, X_P_A]
+    solve_increment(jac, f, dt_s, N_ODE, k)
+    x[X_BOUNDARY] += dt_s * (f_boundary + j_boundary_la * k[X_V_LA] + j_boundary_pa * k[X_P_A])
+    for i in range(N_ODE):
+        x[i] += k[i]
+    if x[X_Q_MV] < 0.0:
+        x[X_Q_MV] = 0.0
+    if x[X_Q_AV] < 0.0:
+        x[X_Q_AV] = 0.0
+
+    dq_p_dt = (q_p_m3_s - x[X_Q_P_PREV]) / dt_s
+    x[X_Q_P_PREV] = q_p_m3_s
+    p_lv, p_ao, p_la, e_lv, phi_s = _model(p, x, q_p_m3_s, e, e_a, f, jac)
+    y[Y_P_LV_PA] = p_lv
+    y[Y_P_AO_PA] = p_ao
+    y[Y_P_LV_ABS_PA] = p_lv + P_ATM_PA
+    y[Y_P_AO_ABS_PA] = p_ao + P_ATM_PA
+    y[Y_DP_LV_PA_S] = e_lv * f[X_V_LV] + phi_s * de_dt
+    y[Y_DP_AO_PA_S] = f[X_P_A] + p.r_c_Pa_s_per_m3 * (f[X_Q_AV] + dq_p_dt)
+    y[Y_P_LA_PA] = p_la
+    y[Y_V_LV_M3] = x[X_V_LV]
+    y[Y_Q_MV_M3_S] = x[X_Q_MV]
+    y[Y_Q_AV_M3_S] = x[X_Q_AV]
+    y[Y_NEW_BEAT] = 1.0 if new_beat else 0.0
+    y[Y_BEATS] = x[X_BEATS]
+    y[Y_STORED_VOLUME_M3] = stored_volume_m3(x, p)
+    y[Y_BOUNDARY_M3] = x[X_BOUNDARY]
+    return new_beat

@@ -1,0 +1,276 @@
+"""Patient parameter sets as validated data: load, check, override, convert to the kernels' NamedTuples.
+
+The sets ship as YAML in `app/engine/data/patients/` (partial, full: the Colacino-type patient of
+PATIENT.md §1-§2 re-fitted to MODEL.md §4; simaan2009: PATIENT.md §3). Fields carry clinical units in
+their names (mmHg gauge, mL, s, bpm, rpm) and a physically plausible range; the conversion to SI
+goes through `app.units` once, in `PatientSet.kernel_params`.
+"""
+
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Literal, Union
+
+import annotated_types
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from app.engine import patient, simaan
+from app.engine.limits import PUMP_SPEED_RPM
+from app.engine.patient import PatientParams
+from app.engine.simaan import SimaanParams
+from app.units import M3_PER_ML, bpm_to_cycle_s, ml_to_m3, mmhg_to_pa
+
+PATIENT_SET_NAMES = ("partial", "full", "simaan2009")
+"""Parameter sets shipped with the package (`load_patient_set`)."""
+
+_DATA_PACKAGE = "app.engine"
+_DATA_DIR = ("data", "patients")
+
+
+def _in(low: float, high: float, doc: str):
+    """A float field with the closed allowed range [low, high] and a description (unit in the field name)."""
+    return Field(ge=low, le=high, description=doc)
+
+
+def _elastance(x_mmHg_per_mL: float) -> float:
+    """mmHg/mL (also mmHg·s/mL, mmHg·s²/mL) -> Pa/m³ (Pa·s/m³, Pa·s²/m³)."""
+    return mmhg_to_pa(x_mmHg_per_mL) / M3_PER_ML
+
+
+def _compliance(x_mL_per_mmHg: float) -> float:
+    """mL/mmHg -> m³/Pa."""
+    return ml_to_m3(x_mL_per_mmHg) / mmhg_to_pa(1.0)
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ColacinoParameters(_Strict):
+    """Colacino-type left heart, PATIENT.md §1 (equations) and §2 (starting values), clinical units."""
+
+    model: Literal["colacino2008"]
+    p0_mmHg: float = _in(-20.0, 20.0, "pressure offset P0 of eq. (2.1)")
+    edpvr_a_mmHg: float = _in(0.01, 10.0, "EDPVR scale A")
+    edpvr_k_per_mL: float = _in(1e-4, 0.1, "EDPVR stiffness k")
+    v_d0_mL: float = _in(0.0, 200.0, "EDPVR reference volume V_d0")
+    p_peak_mmHg: float = _in(0.0, 250.0, "peak pressure of the nonlinear ESPVR (thesis 2.2.1)")
+    v_s0_mL: float = _in(0.0, 300.0, "ESPVR zero-pressure volume V_s0")
+    v_pk_mL: float = _in(10.0, 500.0, "ESPVR peak volume V_pk (> V_s0)")
+    t_max_ref_s: float = _in(0.05, 0.6, "time to peak activation T_max at the reference heart rate")
+    hr_ref_bpm: float = _in(30.0, 220.0, "reference heart rate of T_max and the atrial duration")
+    timing_exponent: float = _in(0.0, 1.0, "β of T_max = T_max,ref (t_c/t_c,ref)^β")
+    atrial_duration_ref_s: float = _in(0.02, 0.4, "atrial raised-cosine length at the reference heart rate")
+    e_a_min_mmHg_per_mL: float = _in(0.01, 2.0, "relaxed LA elastance")
+    e_a_max_mmHg_per_mL: float = _in(0.01, 5.0, "peak LA elastance (>= relaxed)")
+    v_a0_mL: float = _in(0.0, 100.0, "LA unstressed volume")
+    r_mv_mmHg_s_per_mL: float = _in(1e-4, 0.5, "mitral resistance")
+    l_mv_mmHg_s2_per_mL: float = _in(1e-6, 0.01, "mitral inertance")
+    r_av_mmHg_s_per_mL: float = _in(1e-4, 0.5, "aortic-valve resistance")
+    l_av_mmHg_s2_per_mL: float = _in(1e-6, 0.01, "aortic-valve inertance")
+    p_pv_mmHg: float = _in(0.0, 50.0, "pulmonary venous (preload) pressure")
+    r_pv_mmHg_s_per_mL: float = _in(1e-3, 1.0, "pulmonary venous resistance")
+    r_c_mmHg_s_per_mL: float = _in(1e-3, 0.5, "characteristic aortic resistance")
+    c_a_mL_per_mmHg: float = _in(0.1, 10.0, "arterial compliance")
+    r_s_mmHg_s_per_mL: float = _in(0.2, 5.0, "systemic resistance")
+    p_ra_mmHg: float = _in(0.0, 30.0, "right atrial pressure (outflow boundary)")
+    initial_v_lv_mL: float = _in(20.0, 500.0, "LV volume at t = 0")
+    initial_v_la_mL: float = _in(5.0, 300.0, "LA volume at t = 0")
+    initial_p_a_mmHg: float = _in(0.0, 200.0, "arterial pressure at t = 0")
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if self.v_pk_mL <= self.v_s0_mL:
+            raise ValueError(f"v_pk_mL {self.v_pk_mL:g} must exceed v_s0_mL {self.v_s0_mL:g}")
+        if self.e_a_max_mmHg_per_mL < self.e_a_min_mmHg_per_mL:
+            raise ValueError(f"e_a_max_mmHg_per_mL {self.e_a_max_mmHg_per_mL:g} must be at least "
+                             f"e_a_min_mmHg_per_mL {self.e_a_min_mmHg_per_mL:g}")
+        return self
+
+    def kernel_params(self) -> PatientParams:
+        """SI NamedTuple for `patient.patient_step`."""
+        return PatientParams(
+            p0_Pa=mmhg_to_pa(self.p0_mmHg),
+            edpvr_a_Pa=mmhg_to_pa(self.edpvr_a_mmHg),
+            edpvr_k_per_m3=self.edpvr_k_per_mL / M3_PER_ML,
+            v_d0_m3=ml_to_m3(self.v_d0_mL),
+            p_peak_Pa=mmhg_to_pa(self.p_peak_mmHg),
+            v_s0_m3=ml_to_m3(self.v_s0_mL),
+            v_pk_m3=ml_to_m3(self.v_pk_mL),
+            t_max_ref_s=self.t_max_ref_s,
+            t_c_ref_s=bpm_to_cycle_s(self.hr_ref_bpm),
+            timing_exponent=self.timing_exponent,
+            atrial_duration_ref_s=self.atrial_duration_ref_s,
+            e_a_min_Pa_per_m3=_elastance(self.e_a_min_mmHg_per_mL),
+            e_a_max_Pa_per_m3=_elastance(self.e_a_max_mmHg_per_mL),
+            v_a0_m3=ml_to_m3(self.v_a0_mL),
+            r_mv_Pa_s_per_m3=_elastance(self.r_mv_mmHg_s_per_mL),
+            l_mv_Pa_s2_per_m3=_elastance(self.l_mv_mmHg_s2_per_mL),
+            r_av_Pa_s_per_m3=_elastance(self.r_av_mmHg_s_per_mL),
+            l_av_Pa_s2_per_m3=_elastance(self.l_av_mmHg_s2_per_mL),
+            p_pv_Pa=mmhg_to_pa(self.p_pv_mmHg),
+            r_pv_Pa_s_per_m3=_elastance(self.r_pv_mmHg_s_per_mL),
+            r_c_Pa_s_per_m3=_elastance(self.r_c_mmHg_s_per_mL),
+            c_a_m3_per_Pa=_compliance(self.c_a_mL_per_mmHg),
+            r_s_Pa_s_per_m3=_elastance(self.r_s_mmHg_s_per_mL),
+            p_ra_Pa=mmhg_to_pa(self.p_ra_mmHg),
+        )
+
+    def initial_state(self) -> np.ndarray:
+        """State array for `patient.patient_step` (start of a beat, valves closed, no pump flow)."""
+        return patient.initial_state(ml_to_m3(self.initial_v_lv_mL), ml_to_m3(self.initial_v_la_mL),
+                                     mmhg_to_pa(self.initial_p_a_mmHg))
+
+
+class SimaanParameters(_Strict):
+    """Simaan et al. 2009 Table I and initial state (PATIENT.md §3), clinical units."""
+
+    model: Literal["simaan2009"]
+    r_s_mmHg_s_per_mL: float = _in(0.2, 5.0, "systemic vascular resistance")
+    r_m_mmHg_s_per_mL: float = _in(1e-4, 0.5, "mitral valve resistance")
+    r_a_mmHg_s_per_mL: float = _in(1e-4, 0.5, "aortic valve resistance")
+    r_c_mmHg_s_per_mL: float = _in(1e-3, 0.5, "characteristic resistance")
+    c_r_mL_per_mmHg: float = _in(0.1, 20.0, "left atrial compliance")
+    c_s_mL_per_mmHg: float = _in(0.1, 10.0, "systemic compliance")
+    c_a_mL_per_mmHg: float = _in(0.01, 10.0, "aortic compliance")
+    l_s_mmHg_s2_per_mL: float = _in(1e-5, 0.01, "aortic inertance")
+    v0_mL: float = _in(0.0, 100.0, "LV reference volume")
+    e_max_mmHg_per_mL: float = _in(0.1, 10.0, "end-systolic elastance")
+    e_min_mmHg_per_mL: float = _in(0.01, 1.0, "diastolic elastance")
+    t_max_offset_s: float = _in(0.0, 0.5, "T_max = offset + slope t_c: offset")
+    t_max_slope: float = _in(0.0, 0.5, "T_max = offset + slope t_c: slope")
+    initial_v_lv_mL: float = _in(20.0, 500.0, "LV volume at t = 0")
+    initial_p_la_mmHg: float = _in(0.0, 50.0, "LA pressure at t = 0")
+    initial_p_s_mmHg: float = _in(0.0, 200.0, "systemic pressure at t = 0")
+    initial_p_ao_mmHg: float = _in(0.0, 200.0, "aortic pressure at t = 0")
+    initial_q_t_mL_s: float = _in(-500.0, 500.0, "systemic flow at t = 0")
+
+    def kernel_params(self) -> SimaanParams:
+        """SI NamedTuple for `simaan.simaan_step`."""
+        return SimaanParams(
+            r_s_Pa_s_per_m3=_elastance(self.r_s_mmHg_s_per_mL),
+            r_m_Pa_s_per_m3=_elastance(self.r_m_mmHg_s_per_mL),
+            r_a_Pa_s_per_m3=_elastance(self.r_a_mmHg_s_per_mL),
+            r_c_Pa_s_per_m3=_elastance(self.r_c_mmHg_s_per_mL),
+            c_r_m3_per_Pa=_compliance(self.c_r_mL_per_mmHg),
+            c_s_m3_per_Pa=_compliance(self.c_s_mL_per_mmHg),
+            c_a_m3_per_Pa=_compliance(self.c_a_mL_per_mmHg),
+            l_s_Pa_s2_per_m3=_elastance(self.l_s_mmHg_s2_per_mL),
+            v0_m3=ml_to_m3(self.v0_mL),
+            e_max_Pa_per_m3=_elastance(self.e_max_mmHg_per_mL),
+            e_min_Pa_per_m3=_elastance(self.e_min_mmHg_per_mL),
+            t_max_offset_s=self.t_max_offset_s,
+            t_max_slope=self.t_max_slope,
+        )
+
+    def initial_state(self) -> np.ndarray:
+        """State array for `simaan.simaan_step`."""
+        return simaan.initial_state(ml_to_m3(self.initial_v_lv_mL), mmhg_to_pa(self.initial_p_la_mmHg),
+                                    mmhg_to_pa(self.initial_p_s_mmHg), mmhg_to_pa(self.initial_p_ao_mmHg),
+                                    ml_to_m3(self.initial_q_t_mL_s))
+
+
+class PatientSet(_Strict):
+    """A named patient: model parameters plus the condition's default pump speed."""
+
+    name: str
+    description: str
+    default_pump_speed_rpm: float = _in(PUMP_SPEED_RPM.low, PUMP_SPEED_RPM.high,
+                                        "HeartMate 3 speed of this condition (thesis 2.2.1)")
+    parameters: Annotated[Union[ColacinoParameters, SimaanParameters], Field(discriminator="model")]
+
+    @property
+    def model(self) -> str:
+        """Which kernel runs this set: 'colacino2008' (`patient`) or 'simaan2009' (`simaan`)."""
+        return self.parameters.model
+
+    def kernel_params(self) -> Union[PatientParams, SimaanParams]:
+        """SI NamedTuple for the set's kernel."""
+        return self.parameters.kernel_params()
+
+    def initial_state(self) -> np.ndarray:
+        """Fresh state array for the set's kernel."""
+        return self.parameters.initial_state()
+
+
+def _field_range(model_cls, field: str):
+    """(ge, le) of a field, or None."""
+    info = model_cls.model_fields.get(field)
+    if info is None:
+        return None
+    low = next((m.ge for m in info.metadata if isinstance(m, annotated_types.Ge)), None)
+    high = next((m.le for m in info.metadata if isinstance(m, annotated_types.Le)), None)
+    return None if low is None or high is None else (low, high)
+
+
+def _describe(error: ValidationError, source: str, model_name: str | None) -> str:
+    """One line naming the file, the first bad field, its value and its allowed range."""
+    first = error.errors()[0]
+    fields = [str(part) for part in first["loc"] if isinstance(part, str)]
+    field = fields[-1] if fields else "(file)"
+    owner = {"colacino2008": ColacinoParameters, "simaan2009": SimaanParameters}.get(model_name, PatientSet)
+    allowed = _field_range(owner, field) or _field_range(PatientSet, field)
+    if first["type"] == "extra_forbidden":
+        names = sorted(set(owner.model_fields) | set(PatientSet.model_fields))
+        return f"{source}: unknown field '{field}' (allowed fields: {', '.join(names)})"
+    value = first.get("input")
+    if first["type"] == "missing":
+        span = f" (allowed range {allowed[0]:g}-{allowed[1]:g})" if allowed is not None else ""
+        return f"{source}: required field '{field}' is missing{span}"
+    if allowed is not None and first["type"] in ("greater_than_equal", "less_than_equal"):
+        return f"{source}: {field} = {value:g} is outside the allowed range {allowed[0]:g}-{allowed[1]:g}"
+    if allowed is not None:
+        return f"{source}: {field} = {value!r} is not a number in the allowed range {allowed[0]:g}-{allowed[1]:g}"
+    return f"{source}: {field}: {first['msg']}"
+
+
+def _validate(data, source: str) -> PatientSet:
+    """PatientSet from a mapping, or ValueError with a one-line message naming source and field."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{source}: expected a mapping of patient-set fields, got {type(data).__name__}")
+    params = data.get("parameters")
+    model_name = params.get("model") if isinstance(params, dict) else None
+    try:
+        return PatientSet.model_validate(data)
+    except ValidationError as error:
+        raise ValueError(_describe(error, source, model_name)) from None
+
+
+def load_patient_file(path: str | Path) -> PatientSet:
+    """Load and validate a patient-set YAML file; ValueError (one line, naming file and field) if malformed."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise ValueError(f"{path}: cannot read patient parameter file ({type(error).__name__})") from None
+    return _validate(data, str(path))
+
+
+def load_patient_set(name: str) -> PatientSet:
+    """One of the shipped sets, by name (PATIENT_SET_NAMES)."""
+    if name not in PATIENT_SET_NAMES:
+        raise ValueError(f"patient set '{name}' is unknown (allowed: {', '.join(PATIENT_SET_NAMES)})")
+    resource = resources.files(_DATA_PACKAGE).joinpath(*_DATA_DIR, f"{name}.yaml")
+    return _validate(yaml.safe_load(resource.read_text()), f"{name}.yaml")
+
+
+def patient_set_with_overrides(base: str, overrides: dict) -> PatientSet:
+    """The shipped set `base` with some fields replaced (flat keys: PatientSet or model parameter fields).
+
+    Unknown or out-of-range fields raise ValueError whose message names the field and the allowed range.
+    """
+    base_set = load_patient_set(base)
+    data = base_set.model_dump()
+    param_fields = set(type(base_set.parameters).model_fields) - {"model"}
+    top_fields = set(PatientSet.model_fields) - {"parameters", "name"}
+    for key, value in overrides.items():
+        if key in param_fields:
+            data["parameters"][key] = value
+        elif key in top_fields:
+            data[key] = value
+        else:
+            allowed = ", ".join(sorted(param_fields | top_fields))
+            raise ValueError(f"{base}: unknown patient parameter '{key}' (allowed: {allowed})")
+    return _validate(data, f"{base} with overrides")
+
