@@ -1,0 +1,103 @@
+"""What makes the simulated rig not the controller's model: sensor errors, delay, valve lag, parameter mismatch.
+
+Default realism (`DEFAULT_REALISM`), every item configurable, chosen from the rig's components
+(MODEL.md §10, notes/models.md §6):
+
+- pressure sensors (TruWave, accuracy class ±1 mmHg): a constant offset per sensor drawn uniformly in
+  ±1 mmHg for the run, plus white noise of 0.15 mmHg std;
+- level sensors (Balluff BCW capacitive): white noise 0.03 mm std, then quantised to 0.032 mm
+  (a 12-bit converter over the 130 mm reservoir height);
+- flow sensors (Sonotec Sonoflow CO.55, pump line and backflow line): white noise 0.05 L/min std;
+- MPYE valves: first-order spool response of 3 ms (the datasheet's 80 Hz is 2 ms at full stroke;
+  small strokes of a real spool are slower);
+- one 0.5 ms step of measurement delay between the sensors and the controller;
+- parameter mismatch: the plant's V0, A, T, both installed valve conductances and the pinch-valve
+  map's contraction coefficient each differ from the controller's nominal RigParams by a factor
+  1 + δ, δ uniform in ±3 %.
+
+A seed fixes the offsets, the mismatch factors and the noise: the same seed gives the same run.
+Noise is drawn in blocks by numpy's Generator outside the kernels (no global random state in the
+engine) and passed in as standard-normal rows.
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from app.engine import frames as F
+from app.engine.rig import I_H_AO, I_H_LV, I_P_AO, I_P_LV, I_Q_BACK, I_Q_P
+from app.units import M3S_PER_LMIN, PA_PER_MMHG, mm_to_m
+
+N_NOISE = 6
+"""Standard-normal draws per step: p_LV, p_AO, h_LV, h_AO, Q_p, Q_back sensors, in that order."""
+
+
+class Realism(NamedTuple):
+    """Sensor errors, delay, valve lag and mismatch of the simulated rig (module docstring for defaults)."""
+
+    pressure_noise_Pa: float = 0.15 * PA_PER_MMHG
+    """Pressure-sensor white noise, std, Pa."""
+    pressure_offset_Pa: float = 1.0 * PA_PER_MMHG
+    """Pressure-sensor offset bound: each sensor's offset is uniform in ±this for a run, Pa (TruWave ±1 mmHg)."""
+    level_noise_m: float = mm_to_m(0.03)
+    """Level-sensor white noise, std, m."""
+    level_quantum_m: float = mm_to_m(130.0 / 4096.0)
+    """Level-sensor quantisation step, m (12 bits over 130 mm; 0 = none)."""
+    flow_noise_m3_s: float = 0.05 * M3S_PER_LMIN
+    """Flow-sensor white noise, std, m³/s."""
+    valve_time_constant_s: float = 3e-3
+    """First-order response of the plant's MPYE spools, s."""
+    delay_steps: int = 1
+    """Measurement delay, whole engine steps."""
+    mismatch: float = 0.03
+    """Bound of the relative parameter mismatch δ (uniform in ±mismatch), −."""
+
+
+DEFAULT_REALISM = Realism()
+IDEAL = Realism(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0)
+"""No sensor error, no delay, no valve lag, no mismatch: the plant is the controller's model."""
+
+
+def plant_rig(nominal, realism: Realism, rng: np.random.Generator):
+    """The 'real' rig: nominal RigParams with the mismatched fields and the plant's valve lag."""
+    def factor():
+        return 1.0 + realism.mismatch * rng.uniform(-1.0, 1.0)
+
+    return nominal._replace(
+        v0_m3=nominal.v0_m3 * factor(),
+        area_m2=nominal.area_m2 * factor(),
+        t_air_K=nominal.t_air_K * factor(),
+        valve_c_supply_m3_s_Pa=nominal.valve_c_supply_m3_s_Pa * factor(),
+        valve_c_exhaust_m3_s_Pa=nominal.valve_c_exhaust_m3_s_Pa * factor(),
+        pinch_contraction=nominal.pinch_contraction * factor(),
+        valve_spool_tau_s=realism.valve_time_constant_s,
+    )
+
+
+def pressure_offsets_Pa(realism: Realism, rng: np.random.Generator) -> np.ndarray:
+    """The run's constant (LV, AO) pressure-sensor offsets, Pa."""
+    return rng.uniform(-1.0, 1.0, 2) * realism.pressure_offset_Pa
+
+
+@njit(cache=True)
+def _quantise(value, quantum):
+    """value rounded to the nearest multiple of quantum (unchanged for quantum 0)."""
+    if quantum <= 0.0:
+        return value
+    return quantum * np.floor(value / quantum + 0.5)
+
+
+@njit(cache=True)
+def measure(rig_state, realism, offsets_Pa, noise, frame):
+    """Write what the sensors read from the plant's state into a sensor frame (S_* indices, in place).
+
+    noise: N_NOISE standard normals for this step. Only the measured signals are written; the caller
+    fills time stamp, pump speed and the stepper's position.
+    """
+    frame[F.S_P_LV] = rig_state[I_P_LV] + offsets_Pa[0] + realism.pressure_noise_Pa * noise[0]
+    frame[F.S_P_AO] = rig_state[I_P_AO] + offsets_Pa[1] + realism.pressure_noise_Pa * noise[1]
+    frame[F.S_H_LV] = _quantise(rig_state[I_H_LV] + realism.level_noise_m * noise[2], realism.level_quantum_m)
+    frame[F.S_H_AO] = _quantise(rig_state[I_H_AO] + realism.level_noise_m * noise[3], realism.level_quantum_m)
+    frame[F.S_Q_PUMP] = rig_state[I_Q_P] + realism.flow_noise_m3_s * noise[4]
+    frame[F.S_Q_BACK] = rig_state[I_Q_BACK] + realism.flow_noise_m3_s * noise[5]

@@ -1,0 +1,16 @@
+# Full support (aortic valve stays closed, ESPVR peak 40 mmHg, 5450 rpm) at 91 bpm, steady state (thesis section 3.2.2, Tables 3.3-3.4; MODEL.md §4, §10 item 2).
+# The first 10 s let the patient, the levels and the level law settle; metrics over the last 10 s.
+name: full-91
+description: Full support (aortic valve stays closed, ESPVR peak 40 mmHg, 5450 rpm) at 91 bpm, metrics over the last 10 s
+rig: atraumatic
+controller:
+  kind: mimo
+realism:
+  profile: default
+  seed: 0
+segments:
+  - name: full-91
+    duration_s: 20
+    condition: full
+    hr_bpm: 91
+    analysis: {start_s: 10, end_s: 20}

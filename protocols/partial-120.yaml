@@ -1,0 +1,16 @@
+# Partial support (aortic valve opens every beat, ESPVR peak 92.5 mmHg, 4450 rpm) at 120 bpm, steady state (thesis section 3.2.2, Table 3.5; MODEL.md §4, §10 item 2).
+# The first 10 s let the patient, the levels and the level law settle; metrics over the last 10 s.
+name: partial-120
+description: Partial support (aortic valve opens every beat, ESPVR peak 92.5 mmHg, 4450 rpm) at 120 bpm, metrics over the last 10 s
+rig: atraumatic
+controller:
+  kind: mimo
+realism:
+  profile: default
+  seed: 0
+segments:
+  - name: partial-120
+    duration_s: 20
+    condition: partial
+    hr_bpm: 120
+    analysis: {start_s: 10, end_s: 20}
