@@ -241,6 +241,10 @@ class SafetySupervisor:
         self._previous[:] = np.nan
         return cleared
 
+    def trip_external(self, t_s: float, cause: str, detail: str) -> None:
+        """Latch a trip found outside the sensor checks (the engine's overrun policy, an engine error)."""
+        self._latch(t_s, cause, None, detail, None)
+
     def _latch(self, t_s: float, cause: str, signal: str | None, detail: str, sensors) -> None:
         if self.trip is None:
             snapshot = tuple(float(v) for v in sensors) if sensors is not None else ()

@@ -1,0 +1,175 @@
+"""The engine loop with a scripted driver and program: state machine, E-stop, faults, overruns, telemetry."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from app.engine import frames as F
+from app.engine.loop import (ACTUATOR_COLUMN0, E_TRIPPED, Command, Engine, SENSOR_COLUMN0, telemetry_signals)
+from app.engine.run_state import RunState
+from app.engine.safety import SafetySupervisor
+from app.engine.telemetry import TelemetryBuffer
+from app.engine.timing import OverrunPolicy
+from app.units import gauge_mmhg_to_abs_pa, lmin_to_m3s, mm_to_m
+
+DT_S = 0.5e-3
+
+
+class ScriptedDriver:
+    """Plausible sensor frames; `nan_at` puts a NaN into p_lv at that step; records every command."""
+
+    def __init__(self, nan_at=None, silent_from=None):
+        self.k = 0
+        self.nan_at, self.silent_from = nan_at, silent_from
+        self.commands = []
+        self.safe_calls = 0
+
+    def read(self):
+        k = self.k
+        self.k += 1
+        if self.silent_from is not None and k >= self.silent_from:
+            return None, 0
+        frame = np.zeros(F.N_SENSORS)
+        wiggle = 0.1 * math.sin(k)
+        frame[F.S_P_LV] = gauge_mmhg_to_abs_pa(10.0 + wiggle)
+        frame[F.S_P_AO] = gauge_mmhg_to_abs_pa(80.0 + wiggle)
+        frame[F.S_H_LV] = mm_to_m(35.0 + wiggle)
+        frame[F.S_H_AO] = mm_to_m(35.0 - wiggle)
+        frame[F.S_Q_PUMP] = lmin_to_m3s(2.3 + wiggle)
+        if k == self.nan_at:
+            frame[F.S_P_LV] = math.nan
+        return frame, F.ALL_VALID
+
+    def write(self, command):
+        self.commands.append(command.copy())
+
+    def safe_state(self):
+        self.safe_calls += 1
+
+
+class CountingProgram:
+    """Opens the LV valve a little each step; completes after `length` steps; slow at `slow_at`."""
+
+    signals = (("program_step", "1"),)
+
+    def __init__(self, length=100, slow_at=(), slow_s=0.0):
+        self.n = 0
+        self.length, self.slow_at, self.slow_s = length, slow_at, slow_s
+        self.hr_bpm = 91.0
+
+    def step(self, t_s, sensors, command, row):
+        if self.n in self.slow_at:
+            time.sleep(self.slow_s)
+        command[:] = 0.0
+        command[F.A_X_PV_LV] = 0.3
+        command[F.A_SAFETY_OPEN] = 1.0
+        row[0] = self.n
+        self.n += 1
+        return self.n < self.length
+
+    def change(self, name, value):
+        if name != "hr_bpm" or not 30 <= value <= 220:
+            raise ValueError(f"{name} {value} outside 30-220 bpm")
+        old, self.hr_bpm = self.hr_bpm, value
+        return old, value
+
+
+def make_engine(driver, program, policy=OverrunPolicy()):
+    events = []
+    buffer = TelemetryBuffer(telemetry_signals(program.signals), capacity=4096)
+    engine = Engine(driver, program, SafetySupervisor(), buffer, DT_S, policy,
+                    emit=lambda kind, **fields: events.append((kind, fields)))
+    return engine, buffer, events
+
+
+def test_program_completion_stops_the_run_and_telemetry_has_every_step():
+    driver, program = ScriptedDriver(), CountingProgram(length=100)
+    engine, buffer, events = make_engine(driver, program)
+    report = engine.run(paced=False)
+    assert report.state is RunState.STOPPED and report.steps == 100
+    assert [f["new"] for kind, f in events if kind == "state"] == ["running", "stopping", "stopped"]
+    rows = buffer.latest(100)
+    np.testing.assert_array_equal(rows[:, -1], np.arange(100))
+    assert driver.safe_calls == 1
+    assert rows[0, ACTUATOR_COLUMN0 + F.A_X_PV_LV] == 0.3
+
+
+def test_nan_sensor_faults_in_that_step_and_the_same_write_is_the_safe_state():
+    driver, program = ScriptedDriver(nan_at=40), CountingProgram(length=1000)
+    engine, buffer, events = make_engine(driver, program)
+    report = engine.run(paced=False)
+    assert report.state is RunState.FAULTED and report.steps == 41
+    assert report.trip.signal == "p_lv_Pa"
+    assert driver.commands[39][F.A_X_PV_LV] == 0.3 and driver.commands[39][F.A_SAFE] == 0.0
+    assert driver.commands[40][F.A_X_PV_LV] == 0.0 and driver.commands[40][F.A_SAFETY_OPEN] == 0.0
+    assert driver.commands[40][F.A_SAFE] == 1.0
+    assert buffer.latest(1)[0, E_TRIPPED] == 1.0
+    assert any(kind == "fault" and "NaN" in f["message"] for kind, f in events)
+
+
+def test_estop_trips_in_the_next_step():
+    driver, program = ScriptedDriver(), CountingProgram(length=1000)
+    engine, _, events = make_engine(driver, program)
+    original_step = program.step
+
+    def step_then_estop(t_s, sensors, command, row):
+        if program.n == 10:
+            engine.estop("viewer bob")
+        return original_step(t_s, sensors, command, row)
+
+    program.step = step_then_estop
+    report = engine.run(paced=False)
+    assert report.state is RunState.FAULTED and report.steps == 12
+    assert driver.commands[10][F.A_SAFE] == 0.0 and driver.commands[11][F.A_SAFE] == 1.0
+    assert report.trip.cause == "E-stop" and "viewer bob" in report.trip.detail
+
+
+def test_watchdog_trips_when_frames_stop():
+    driver, program = ScriptedDriver(silent_from=20), CountingProgram(length=1000)
+    engine, _, _ = make_engine(driver, program)
+    report = engine.run(paced=False)
+    assert report.state is RunState.FAULTED and report.steps == 23 and report.trip.cause == "watchdog"
+
+
+def test_commands_are_applied_at_step_boundaries_and_logged():
+    driver, program = ScriptedDriver(), CountingProgram(length=50)
+    engine, _, events = make_engine(driver, program)
+    engine.submit(Command("change", "api:alice", "hr_bpm", 120.0))
+    engine.submit(Command("change", "api:alice", "hr_bpm", 500.0))
+    engine.run(paced=False)
+    assert ("parameter", {"t_s": 0.0, "source": "api:alice", "name": "hr_bpm", "old": 91.0, "new": 120.0}) in events
+    assert any(kind == "rejected" and "500" in f["message"] for kind, f in events)
+    assert program.hr_bpm == 120.0
+
+
+def test_abort_ends_the_run_at_once():
+    driver, program = ScriptedDriver(), CountingProgram(length=1000)
+    engine, _, _ = make_engine(driver, program)
+    engine.submit(Command("abort", "api:alice"))
+    report = engine.run(paced=False)
+    assert report.state is RunState.ABORTED and report.steps == 1 and driver.safe_calls == 1
+
+
+def test_paced_run_keeps_its_period_and_counts_an_injected_slow_step():
+    driver, program = ScriptedDriver(), CountingProgram(length=400, slow_at=(200,), slow_s=0.0026)
+    engine, _, _ = make_engine(driver, program)
+    start = time.perf_counter()
+    report = engine.run(paced=True)
+    elapsed = time.perf_counter() - start
+    assert report.state is RunState.STOPPED
+    assert report.timing["missed_deadlines"] >= 1
+    # 2.6 ms of sleeping past a 0.5 ms deadline loses at least 4 whole periods, and the loop re-aligns
+    assert report.timing["missed_cycles"] >= 4
+    assert elapsed >= 398 * DT_S  # deadlines start after the first step
+
+
+def test_overrun_policy_faults_the_run():
+    driver = ScriptedDriver()
+    program = CountingProgram(length=2000, slow_at=tuple(range(100, 110)), slow_s=0.0012)
+    engine, _, events = make_engine(driver, program, OverrunPolicy(max_missed_cycles=5, window_steps=2000))
+    report = engine.run(paced=True)
+    assert report.state is RunState.FAULTED and report.timing["overrun_fault"]
+    assert any(kind == "state" and "overrun" in f["message"] for kind, f in events)
+    assert driver.commands[-1][F.A_SAFE] == 1.0
