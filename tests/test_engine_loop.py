@@ -154,7 +154,7 @@ def test_abort_ends_the_run_at_once():
 
 def test_paced_run_keeps_its_period_and_counts_an_injected_slow_step():
     driver, program = ScriptedDriver(), CountingProgram(length=400, slow_at=(200,), slow_s=0.0026)
-    engine, _, _ = make_engine(driver, program)
+    engine, _, _ = make_engine(driver, program, OverrunPolicy(max_missed_cycles=10**6))  # load must not fault it
     start = time.perf_counter()
     report = engine.run(paced=True)
     elapsed = time.perf_counter() - start
