@@ -1,0 +1,1 @@
+"""Run records (SQLite) and crash-safe time-series recordings of the engine's telemetry."""

@@ -1,0 +1,334 @@
+"""Run records and their events in SQLite (WAL mode), the embedded default store.
+
+A run row holds everything needed to reproduce the run: the protocol (name, revision, full text and
+its SHA-256), every setting as JSON, rig design, driver, software version (`app.__version__`),
+operator, created/started/ended times (UTC, ISO 8601) and the fault cause. Events are the run's log:
+run time t_s, wall time, kind, source, old -> new (JSON values), message, data (JSON).
+
+The schema is versioned with `PRAGMA user_version`; opening a file migrates it step by step and
+refuses one written by a newer version. Opening also recovers from crashes: a run left idle,
+running or stopping by a process that no longer exists is marked aborted, with an event saying so.
+A run's owner is the process that created it or set it running, identified by pid and start time
+so that a reused pid is not mistaken for it; a run whose owner still lives is left alone, so the web
+server and the engine process can both open the same file.
+
+Thread use: one connection per thread (made on first use), one writer thread plus any number of
+readers; WAL lets readers run while the writer commits. synchronous=NORMAL: a committed transaction
+survives a crash of the process; a power cut may lose the last ones, never the file's consistency.
+The engine thread itself must not call this (disk I/O): it hands events to a writer thread.
+"""
+
+import hashlib
+import json
+import os
+import secrets
+import sqlite3
+import threading
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+from app import __version__
+from app.engine.run_state import TERMINAL_STATES, RunState, transition
+
+SCHEMA_VERSION = 1
+"""Version this code writes; `PRAGMA user_version` of an up-to-date file."""
+
+_MIGRATIONS = (
+    """
+    CREATE TABLE runs (
+        id                TEXT PRIMARY KEY,
+        state             TEXT NOT NULL,
+        protocol_name     TEXT NOT NULL,
+        protocol_revision TEXT NOT NULL,
+        protocol_sha256   TEXT NOT NULL,
+        protocol_text     TEXT NOT NULL,
+        settings_json     TEXT NOT NULL,
+        rig_design        TEXT NOT NULL,
+        driver            TEXT NOT NULL,
+        software_version  TEXT NOT NULL,
+        operator          TEXT NOT NULL,
+        created_utc       TEXT NOT NULL,
+        started_utc       TEXT,
+        ended_utc         TEXT,
+        fault_cause       TEXT,
+        owner_pid         INTEGER NOT NULL,
+        owner_token       TEXT NOT NULL
+    );
+    CREATE INDEX runs_by_state ON runs(state);
+    CREATE TABLE events (
+        id        INTEGER PRIMARY KEY AUTOINCREMENT,
+        run_id    TEXT NOT NULL REFERENCES runs(id),
+        t_s       REAL,
+        wall_utc  TEXT NOT NULL,
+        kind      TEXT NOT NULL,
+        source    TEXT NOT NULL,
+        old_json  TEXT,
+        new_json  TEXT,
+        message   TEXT NOT NULL,
+        data_json TEXT
+    );
+    CREATE INDEX events_by_run ON events(run_id, id);
+    """,
+)
+"""_MIGRATIONS[i] takes a file from user_version i to i + 1."""
+
+EVENT_KINDS = frozenset({"state", "parameter", "alarm", "fault", "operator", "timing", "recording"})
+"""Kinds of event a run's log accepts."""
+
+_RUN_COLUMNS = ("id", "state", "protocol_name", "protocol_revision", "protocol_sha256", "protocol_text",
+                "settings_json", "rig_design", "driver", "software_version", "operator", "created_utc",
+                "started_utc", "ended_utc", "fault_cause")
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """One run as stored; times are UTC ISO 8601 strings (None until they happen)."""
+
+    id: str
+    state: RunState
+    protocol_name: str
+    protocol_revision: str
+    protocol_sha256: str
+    protocol_text: str
+    settings: dict
+    rig_design: str
+    driver: str
+    software_version: str
+    operator: str
+    created_utc: str
+    started_utc: str | None
+    ended_utc: str | None
+    fault_cause: str | None
+
+
+@dataclass(frozen=True)
+class Event:
+    """One entry of a run's log; old, new and data are the JSON values given when it was logged."""
+
+    id: int
+    run_id: str
+    t_s: float | None
+    wall_utc: str
+    kind: str
+    source: str
+    old: object
+    new: object
+    message: str
+    data: object
+
+
+def utc_now() -> str:
+    """Current UTC time, ISO 8601 with milliseconds and offset (2026-12-13T14:15:04.123+00:00)."""
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+
+
+def _boot_id() -> str:
+    """This boot's id (Linux), so that a process token never matches across a reboot."""
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        return "no-boot-id"
+
+
+def process_token(pid: int) -> str | None:
+    """Identity of a live process (boot, pid, start time), or None if no such process runs."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return None
+    except OSError:  # no /proc: fall back to the pid alone
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return None
+        except PermissionError:
+            pass
+        return f"pid:{pid}"
+    fields = stat.rsplit(")", 1)[1].split()  # fields 3.. of proc(5); the name may hold spaces
+    if fields[0] in ("Z", "X"):
+        return None
+    return f"{_boot_id()}:{pid}:{fields[19]}"
+
+
+def _this_process() -> tuple[int, str]:
+    """(pid, process token) of the calling process: the owner of the runs it creates or runs."""
+    return os.getpid(), process_token(os.getpid())
+
+
+class RunStore:
+    """The run database at `path` (created if missing), migrated and recovered on open."""
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._local = threading.local()
+        self._connections: list[sqlite3.Connection] = []
+        self._lock = threading.Lock()
+        conn = self._conn()
+        conn.execute("PRAGMA journal_mode=WAL")
+        self._migrate(conn)
+        self.recovered = self._recover(conn)
+        """Ids of the runs this open marked aborted because their process had died."""
+
+    def _conn(self) -> sqlite3.Connection:
+        """This thread's connection."""
+        conn = getattr(self._local, "conn", None)
+        if conn is None:
+            conn = sqlite3.connect(self.path, timeout=10.0, isolation_level=None, check_same_thread=False)
+            conn.execute("PRAGMA foreign_keys=ON")
+            conn.execute("PRAGMA synchronous=NORMAL")
+            self._local.conn = conn
+            with self._lock:
+                self._connections.append(conn)
+        return conn
+
+    def _migrate(self, conn: sqlite3.Connection) -> None:
+        """Apply the migrations this file lacks, each in its own transaction."""
+        version = conn.execute("PRAGMA user_version").fetchone()[0]
+        if version > SCHEMA_VERSION:
+            raise RuntimeError(f"run database {self.path} has schema version {version}; this hmcl "
+                               f"{__version__} reads up to {SCHEMA_VERSION}")
+        for target in range(version + 1, SCHEMA_VERSION + 1):
+            conn.execute("BEGIN IMMEDIATE")
+            try:
+                if conn.execute("PRAGMA user_version").fetchone()[0] == target - 1:
+                    for statement in _MIGRATIONS[target - 1].split(";"):
+                        if statement.strip():
+                            conn.execute(statement)
+                    conn.execute(f"PRAGMA user_version={target}")
+                conn.execute("COMMIT")
+            except BaseException:
+                conn.execute("ROLLBACK")
+                raise
+
+    def _recover(self, conn: sqlite3.Connection) -> tuple[str, ...]:
+        """Mark aborted every non-terminal run whose owner process no longer exists."""
+        open_states = [s.value for s in RunState if s not in TERMINAL_STATES]
+        marks = ",".join("?" * len(open_states))
+        recovered = []
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            rows = conn.execute(f"SELECT id, state, owner_pid, owner_token FROM runs WHERE state IN ({marks})",
+                                open_states)
+            for run_id, state, pid, token in rows.fetchall():
+                if process_token(pid) == token:
+                    continue
+                cause = f"the process running it (pid {pid}) ended while the run was {state}"
+                conn.execute("UPDATE runs SET state=?, ended_utc=?, fault_cause=? WHERE id=?",
+                             (RunState.ABORTED.value, utc_now(), cause, run_id))
+                self._insert_event(conn, run_id, "state", "store", None, state, RunState.ABORTED.value,
+                                   f"marked aborted on reopening the store: {cause}", None)
+                recovered.append(run_id)
+            conn.execute("COMMIT")
+        except BaseException:
+            conn.execute("ROLLBACK")
+            raise
+        return tuple(recovered)
+
+    @staticmethod
+    def _insert_event(conn, run_id, kind, source, t_s, old, new, message, data) -> int:
+        if kind not in EVENT_KINDS:
+            raise ValueError(f"event kind {kind!r} is not one of {', '.join(sorted(EVENT_KINDS))}")
+        cursor = conn.execute(
+            "INSERT INTO events (run_id, t_s, wall_utc, kind, source, old_json, new_json, message, data_json)"
+            " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (run_id, t_s, utc_now(), kind, source, None if old is None else json.dumps(old),
+             None if new is None else json.dumps(new), message, None if data is None else json.dumps(data)))
+        return cursor.lastrowid
+
+    def create_run(self, *, protocol_name: str, protocol_revision: str, protocol_text: str, settings: dict,
+                   rig_design: str, driver: str, operator: str) -> str:
+        """Record a new run in state idle, owned by this process; return its id (UTC time + random suffix).
+
+        settings must be JSON-serialisable (a pydantic model's `model_dump(mode="json")`).
+        """
+        now = datetime.now(timezone.utc)
+        run_id = f"{now:%Y%m%dT%H%M%SZ}-{secrets.token_hex(3)}"
+        values = (run_id, RunState.IDLE.value, protocol_name, protocol_revision,
+                  hashlib.sha256(protocol_text.encode()).hexdigest(), protocol_text,
+                  json.dumps(settings, sort_keys=True), rig_design, driver, __version__, operator,
+                  now.isoformat(timespec="milliseconds"), None, None, None, *_this_process())
+        self._conn().execute(f"INSERT INTO runs ({', '.join(_RUN_COLUMNS)}, owner_pid, owner_token) VALUES "
+                             f"({', '.join('?' * len(values))})", values)
+        return run_id
+
+    def set_state(self, run_id: str, state: RunState | str, *, source: str, t_s: float | None = None,
+                  message: str = "", fault_cause: str | None = None) -> None:
+        """Move a run to `state` (IllegalTransition if the state machine forbids it) and log a state event.
+
+        Entering running stamps started_utc and makes this process the owner; a terminal state stamps
+        ended_utc; fault_cause, if given, is stored with the run.
+        """
+        target = RunState(state)
+        conn = self._conn()
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            row = conn.execute("SELECT state FROM runs WHERE id=?", (run_id,)).fetchone()
+            if row is None:
+                raise KeyError(f"no run {run_id!r}")
+            current = RunState(row[0])
+            transition(current, target)
+            now = utc_now()
+            conn.execute(
+                "UPDATE runs SET state=?, started_utc=COALESCE(?, started_utc), ended_utc=COALESCE(?, ended_utc),"
+                " fault_cause=COALESCE(?, fault_cause), owner_pid=COALESCE(?, owner_pid),"
+                " owner_token=COALESCE(?, owner_token) WHERE id=?",
+                (target.value, now if target is RunState.RUNNING else None,
+                 now if target in TERMINAL_STATES else None, fault_cause,
+                 *(_this_process() if target is RunState.RUNNING else (None, None)), run_id))
+            self._insert_event(conn, run_id, "state", source, t_s, current.value, target.value, message,
+                               None if fault_cause is None else {"fault_cause": fault_cause})
+            conn.execute("COMMIT")
+        except BaseException:
+            conn.execute("ROLLBACK")
+            raise
+
+    def log_event(self, run_id: str, kind: str, *, source: str, t_s: float | None = None, old=None, new=None,
+                  message: str = "", data=None) -> int:
+        """Append an event (kind in EVENT_KINDS; old, new, data JSON-serialisable); return its id."""
+        return self._insert_event(self._conn(), run_id, kind, source, t_s, old, new, message, data)
+
+    def run(self, run_id: str) -> RunRecord:
+        """The run with this id (KeyError if none)."""
+        row = self._conn().execute(f"SELECT {', '.join(_RUN_COLUMNS)} FROM runs WHERE id=?", (run_id,)).fetchone()
+        if row is None:
+            raise KeyError(f"no run {run_id!r}")
+        return _run_record(row)
+
+    def runs(self, *, state: RunState | str | None = None, limit: int = 100) -> list[RunRecord]:
+        """The newest runs first, optionally only those in one state."""
+        where, args = ("WHERE state=?", (RunState(state).value,)) if state is not None else ("", ())
+        rows = self._conn().execute(f"SELECT {', '.join(_RUN_COLUMNS)} FROM runs {where} "
+                                    "ORDER BY created_utc DESC, id DESC LIMIT ?", (*args, limit))
+        return [_run_record(row) for row in rows.fetchall()]
+
+    def events(self, run_id: str, *, kind: str | None = None) -> list[Event]:
+        """A run's events in the order they were logged, optionally of one kind."""
+        where, args = ("AND kind=?", (kind,)) if kind is not None else ("", ())
+        rows = self._conn().execute(
+            "SELECT id, run_id, t_s, wall_utc, kind, source, old_json, new_json, message, data_json FROM events "
+            f"WHERE run_id=? {where} ORDER BY id", (run_id, *args))
+        return [Event(*row[:6], *(None if v is None else json.loads(v) for v in row[6:8]), row[8],
+                      None if row[9] is None else json.loads(row[9])) for row in rows.fetchall()]
+
+    def close(self) -> None:
+        """Close every thread's connection."""
+        with self._lock:
+            for conn in self._connections:
+                conn.close()
+            self._connections.clear()
+        self._local = threading.local()
+
+    def __enter__(self) -> "RunStore":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _run_record(row) -> RunRecord:
+    values = dict(zip(_RUN_COLUMNS, row))
+    values["state"] = RunState(values["state"])
+    values["settings"] = json.loads(values.pop("settings_json"))
+    return RunRecord(**values)
