@@ -99,7 +99,9 @@ class Engine:
 
     def __init__(self, driver: Driver, program: StepProgram, supervisor: SafetySupervisor, telemetry,
                  dt_s: float, policy: OverrunPolicy = OverrunPolicy(),
-                 emit: Callable[..., None] | None = None) -> None:
+                 emit: Callable[..., None] | None = None, estop_flag=None) -> None:
+        """estop_flag: optional object whose truth value is read every step (a flag in shared memory set
+        by another process); while true the supervisor holds an E-stop."""
         self.driver, self.program, self.supervisor, self.telemetry = driver, program, supervisor, telemetry
         self.dt_s = dt_s
         self.timing = LoopTiming(dt_s, policy)
@@ -107,6 +109,7 @@ class Engine:
         self._emit = emit or (lambda kind, **fields: None)
         self.state = RunState.IDLE
         self._estop_source: str | None = None
+        self._estop_flag = estop_flag
         self._row = np.zeros(PROGRAM_COLUMN0 + len(program.signals))
         self._command = np.zeros(F.N_ACTUATORS)
 
@@ -152,6 +155,8 @@ class Engine:
         if self._estop_source is not None:
             supervisor.estop(self._estop_source)
             self._estop_source = None
+        if self._estop_flag is not None and self._estop_flag and not supervisor.tripped:
+            supervisor.estop("E-stop request")
         self._apply_commands(t_s)
         sensors, validity = self.driver.read()
         trip = supervisor.check(t_s, sensors, validity)

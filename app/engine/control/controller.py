@@ -1,0 +1,226 @@
+"""The controllers by name, their gains, their state, and the one per-step kernel that runs them.
+
+`controller_step` is what a 0.5 ms engine step calls: a sensor frame (`app.engine.frames`) and the
+reference frame (the patient's w, ẇ, cycle length, beat flag) in, an actuator frame out. The same
+kernel runs in the simulated closed loop (`app.engine.closed_loop`) and would run against hardware.
+
+    siso     PI per pressure on its own valve + PI level loop (siso.py; section 3.2.1)
+    mimo     feedback linearisation (mimo.py): (2.52) with dynamic extension (state-of-the-art design),
+             (2.58) + the cycle-mean level law (level_ilc.py, (2.62)-(2.64)) (atraumatic design)
+    mimo-ff  mimo with reference feedforward v_k = ẇ_k + a_k0 (w_k − y_k), ẇ limited to the valves' reach
+
+Gains are settings (`ControlGains`, built by `control_gains` from the reference poles and the level-law
+gains), never literals in the kernels.
+"""
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from app.engine import frames as F
+from app.engine.control import level_ilc, mimo, siso
+from app.engine.control.inputs import (
+    gear_pump_command, gear_pump_flow_range_m3_s, pinch_flow_max_m3_s, pinch_valve_command, pinch_valve_flow_m3_s,
+    valve_command, valve_mass_flow_limit_kg_s,
+)
+from app.engine.control.reference import (
+    ReferencePoles, level_coefficients, level_filter, pressure_coefficient, pressure_filter, response_figures,
+)
+from app.engine.limits import ENGINE_STEP_S, HEART_RATE_BPM
+from app.engine.rig import DESIGN_ATRAUMATIC, DESIGN_SOTA
+
+CONTROLLERS = {"siso": 0, "mimo": 1, "mimo-ff": 2}
+"""Controller names and the integer codes the kernel dispatches on."""
+SISO, MIMO, MIMO_FF = 0, 1, 2
+
+DESIGNS = {"sota": DESIGN_SOTA, "atraumatic": DESIGN_ATRAUMATIC}
+"""Rig design names (state-of-the-art with gear pump, atraumatic with pinch valve) and their codes."""
+
+# Reference frame: what the virtual patient (or an explicit reference) demands this step.
+R_W_LV, R_W_AO, R_W_H, R_DW_LV, R_DW_AO, R_CYCLE_S, R_NEW_BEAT = range(7)
+"""w_LV, w_AO (Pa absolute), w_3 = AO level target (m), ẇ_LV, ẇ_AO (Pa/s), cycle length t_c (s), 1.0 in
+the step a beat starts."""
+N_REFERENCES = 7
+
+# Controller state (float64 array).
+(C_XI1, C_XI2, C_INT_LV, C_INT_AO, C_INT_LEVEL, C_ILC_INT, C_X_HV, C_HIST_POS, C_HIST_FILL, C_STARTED,
+ C_SAT_LV, C_SAT_AO, C_SAT_BACK, C_N_SAT_LV, C_N_SAT_AO, C_N_SAT_BACK, C_N_STEPS, C_BACK_TARGET, C_MDOT_LV,
+ C_MDOT_AO, C_BETA, C_STEPS_HELD, C_SPEED_AT_UPDATE, C_STEPS_SINCE_CHANGE) = range(24)
+"""ξ1 (m/s), ξ2 (m/s²); SISO integrals (kg/s, kg/s, m³/s); level-law integral (m³/s); held x_hv
+(steps); history ring position and fill; 1 after the first step; saturation flags of the last step
+(LV valve, AO valve, backflow actuator); saturated-step counts; steps run; backflow target (m³/s);
+the air mass flows commanded after saturation (kg/s); the level law's valve factor β (−), steps since
+the pinch valve last moved, the pump speed at its last update (1/s), steps since that speed changed.
+The SISO level integral starts at the first measured pump flow (bumpless start: backflow = pump flow)."""
+N_CONTROLLER_STATE = 24
+SAT_FLAGS = (C_SAT_LV, C_SAT_AO, C_SAT_BACK)
+
+
+class ControlGains(NamedTuple):
+    """Gains of all three controllers, SI (from the protocol's controller settings via `control_gains`)."""
+
+    a10_1_s: float
+    """LV pressure coefficient a_1,0 = −pole, 1/s (2.50a, Table 3.2: 120)."""
+    a20_1_s: float
+    """AO pressure coefficient a_2,0, 1/s (2.50b, Table 3.2: 120)."""
+    a30_1_s3: float
+    """Level coefficient a_3,0, 1/s³ (2.50c, Table 3.2: 132.6)."""
+    a31_1_s2: float
+    """Level coefficient a_3,1, 1/s² (Table 3.2: 78.02)."""
+    a32_1_s: float
+    """Level coefficient a_3,2, 1/s (Table 3.2: 15.3)."""
+    siso_kp_kg_s_Pa: float
+    """SISO pressure PI proportional gain, kg/(s·Pa) (siso.pressure_pi_gains)."""
+    siso_ki_kg_s2_Pa: float
+    """SISO pressure PI integral gain, kg/(s²·Pa)."""
+    siso_level_kp_m2_s: float
+    """SISO level PI proportional gain, m³/s per m (siso.level_pi_gains)."""
+    siso_level_ki_m2_s2: float
+    """SISO level PI integral gain, m³/s² per m."""
+    siso_design_head_Pa: float
+    """Head at which the SISO pinch-valve loop linearises Q_hv = u3 H, Pa (atraumatic design)."""
+    siso_pinch_flow_max_m3_s: float
+    """Flow of the fully open pinch-valve line at the design head, m³/s: the SISO level PI's upper limit."""
+    ilc_kp: float
+    """Level law (2.64) proportional gain, fraction of the mean level error cleared per beat, −."""
+    ilc_ki: float
+    """Level law (2.63) integral gain per beat, −."""
+
+
+def control_gains(poles: ReferencePoles, rig, ilc_kp: float, ilc_ki: float, siso_design_head_Pa: float,
+                  dt_s: float = ENGINE_STEP_S) -> ControlGains:
+    """Gains for the poles (Table 3.2) and level-law gains; the SISO loops tuned to the same bandwidths."""
+    a32, a31, a30 = level_coefficients(poles)
+    a10 = pressure_coefficient(poles)
+    pressure_bw = 2.0 * math.pi * response_figures(pressure_filter(poles, dt_s)).bandwidth_Hz
+    level_bw = 2.0 * math.pi * response_figures(level_filter(poles, dt_s)).bandwidth_Hz
+    kp, ki = siso.pressure_pi_gains(rig, pressure_bw, dt_s)
+    kp_h, ki_h = siso.level_pi_gains(rig, level_bw)
+    q_open = pinch_flow_max_m3_s(rig, siso_design_head_Pa)
+    return ControlGains(a10, a10, a30, a31, a32, kp, ki, kp_h, ki_h, siso_design_head_Pa, q_open, ilc_kp, ilc_ki)
+
+
+def new_controller_state(dt_s: float = ENGINE_STEP_S):
+    """(state, history) arrays for a fresh controller; history holds the longest cycle of HEART_RATE_BPM."""
+    state = np.zeros(N_CONTROLLER_STATE)
+    n_history = int(math.ceil(60.0 / HEART_RATE_BPM.low / dt_s)) + 1
+    return state, np.zeros((level_ilc.N_HISTORY_ROWS, n_history))
+
+
+@njit(cache=True)
+def _atraumatic_level(kind, gains, rig, dt_s, h_ao, q_p, q_back, head, speed_Hz, refs, state, history):
+    """Pinch-valve slide: SISO level PI every step, or the cycle-mean law once per beat (held in between)."""
+    if kind == SISO:
+        q, state[C_INT_LEVEL], _ = siso.pi_step(gains.siso_level_kp_m2_s, gains.siso_level_ki_m2_s2,
+                                                state[C_INT_LEVEL], h_ao - refs[R_W_H], dt_s, 0.0,
+                                                gains.siso_pinch_flow_max_m3_s)
+        state[C_BACK_TARGET] = q
+        x_hv, saturated = pinch_valve_command(rig, q / gains.siso_design_head_Pa, gains.siso_design_head_Pa)
+        state[C_X_HV] = x_hv
+        return saturated
+    position, filled = int(state[C_HIST_POS]), int(state[C_HIST_FILL])
+    state[C_HIST_POS], state[C_HIST_FILL] = level_ilc.history_push(history, position, filled, h_ao, q_p, head,
+                                                                   q_back, speed_Hz)
+    state[C_STEPS_HELD] += 1.0
+    state[C_STEPS_SINCE_CHANGE] += 1.0
+    started = state[C_STARTED] != 0.0
+    speed_changed = abs(speed_Hz - state[C_SPEED_AT_UPDATE]) > level_ilc.SPEED_TRIGGER_HZ
+    if speed_changed:
+        state[C_STEPS_SINCE_CHANGE] = 0.0
+    n_cycle = int(round(refs[R_CYCLE_S] / dt_s))
+    mixed = state[C_STEPS_SINCE_CHANGE] < n_cycle
+    if started and not speed_changed and (refs[R_NEW_BEAT] == 0.0 or mixed):
+        return state[C_SAT_BACK]
+    mean_h, mean_q, mean_head, mean_back, mean_speed = level_ilc.cycle_means(
+        history, int(state[C_HIST_POS]), int(state[C_HIST_FILL]), n_cycle)
+    if not started:
+        state[C_BETA] = 1.0
+    elif state[C_STEPS_HELD] >= n_cycle:
+        state[C_BETA] = level_ilc.valve_factor(mean_back, pinch_valve_flow_m3_s(rig, state[C_X_HV], mean_head))
+    mean_q = level_ilc.speed_corrected_mean_flow_m3_s(rig.hm3, mean_q, mean_head, mean_speed, speed_Hz)
+    previous = state[C_ILC_INT]
+    u3, state[C_ILC_INT], state[C_BACK_TARGET] = level_ilc.level_update(
+        gains.ilc_kp, gains.ilc_ki, previous, rig.area_m2, refs[R_W_H], refs[R_CYCLE_S], mean_h, mean_q, mean_head)
+    x_hv, saturated = pinch_valve_command(rig, u3 / state[C_BETA], mean_head)
+    wanted_more = 1.0 if x_hv <= rig.pinch_open_steps else -1.0
+    if saturated != 0.0 and (state[C_ILC_INT] - previous) * wanted_more > 0.0:
+        state[C_ILC_INT] = previous
+    if x_hv != state[C_X_HV]:
+        state[C_STEPS_HELD] = 0.0
+    state[C_X_HV] = x_hv
+    state[C_SPEED_AT_UPDATE] = speed_Hz
+    return saturated
+
+
+@njit(cache=True)
+def controller_step(kind, design, gains, rig, dt_s, sensors, refs, state, history, actuators):
+    """One step of the selected controller: sensor frame + reference frame -> actuator frame (in place).
+
+    kind: SISO, MIMO or MIMO_FF; design: DESIGN_SOTA or DESIGN_ATRAUMATIC; gains: ControlGains; rig: the
+    controller's nominal RigParams; sensors: frame with S_* indices; refs: R_* frame; state, history:
+    from `new_controller_state`; actuators: frame with A_* indices (pneumatic slides and the backflow
+    command are written; safety valves and pump speed are left to the caller).
+    """
+    p_lv, p_ao = sensors[F.S_P_LV], sensors[F.S_P_AO]
+    h_lv, h_ao = sensors[F.S_H_LV], sensors[F.S_H_AO]
+    q_p = sensors[F.S_Q_PUMP]
+    head = mimo.head_Pa(rig, p_lv, p_ao, h_lv, h_ao)
+
+    if kind == SISO and state[C_STARTED] == 0.0:
+        state[C_INT_LEVEL] = q_p
+    if design == DESIGN_SOTA:
+        if kind == SISO:
+            q_min, q_max = gear_pump_flow_range_m3_s(rig, head)
+            q_demand, state[C_INT_LEVEL], _ = siso.pi_step(
+                gains.siso_level_kp_m2_s, gains.siso_level_ki_m2_s2, state[C_INT_LEVEL], h_ao - refs[R_W_H],
+                dt_s, q_min, q_max)
+        else:
+            q_demand = mimo.level_flow_demand_m3_s(rig, q_p, state[C_XI1])
+        u_gp, q_back, sat_back = gear_pump_command(rig, q_demand, head)
+        state[C_BACK_TARGET] = q_demand
+        actuators[F.A_U_GP] = u_gp
+        if kind != SISO:
+            if sat_back != 0.0:
+                state[C_XI1] = (q_p - q_back) / rig.area_m2
+            state[C_XI1], state[C_XI2] = mimo.dynamic_extension_step(
+                gains.a30_1_s3, gains.a31_1_s2, gains.a32_1_s, state[C_XI1], state[C_XI2], refs[R_W_H], h_ao,
+                dt_s)
+    else:
+        q_back = sensors[F.S_Q_BACK]
+        sat_back = _atraumatic_level(kind, gains, rig, dt_s, h_ao, q_p, q_back, head, sensors[F.S_SPEED], refs,
+                                     state, history)
+        actuators[F.A_X_HV] = state[C_X_HV]
+
+    inflow_ao = q_p - q_back
+    e_lv = refs[R_W_LV] - p_lv
+    e_ao = refs[R_W_AO] - p_ao
+    if kind == SISO:
+        mdot_lv = gains.siso_kp_kg_s_Pa * e_lv + state[C_INT_LV]
+        mdot_ao = gains.siso_kp_kg_s_Pa * e_ao + state[C_INT_AO]
+    else:
+        v_lv = gains.a10_1_s * e_lv
+        v_ao = gains.a20_1_s * e_ao
+        if kind == MIMO_FF:
+            dw_lv, dw_ao = refs[R_DW_LV], refs[R_DW_AO]
+            v_lv += mimo.limited_feedforward(dw_lv, v_lv, mimo.rate_for_mass_flow(
+                rig, valve_mass_flow_limit_kg_s(rig, p_lv, dw_lv), p_lv, h_lv, -inflow_ao))
+            v_ao += mimo.limited_feedforward(dw_ao, v_ao, mimo.rate_for_mass_flow(
+                rig, valve_mass_flow_limit_kg_s(rig, p_ao, dw_ao), p_ao, h_ao, inflow_ao))
+        mdot_lv = mimo.mass_flow_for_rate(rig, v_lv, p_lv, h_lv, -inflow_ao)
+        mdot_ao = mimo.mass_flow_for_rate(rig, v_ao, p_ao, h_ao, inflow_ao)
+    actuators[F.A_X_PV_LV], state[C_MDOT_LV], sat_lv = valve_command(rig, mdot_lv, p_lv)
+    actuators[F.A_X_PV_AO], state[C_MDOT_AO], sat_ao = valve_command(rig, mdot_ao, p_ao)
+    if kind == SISO:
+        state[C_INT_LV] = siso.pi_integrate(gains.siso_ki_kg_s2_Pa, state[C_INT_LV], e_lv, dt_s, mdot_lv,
+                                            state[C_MDOT_LV])
+        state[C_INT_AO] = siso.pi_integrate(gains.siso_ki_kg_s2_Pa, state[C_INT_AO], e_ao, dt_s, mdot_ao,
+                                            state[C_MDOT_AO])
+
+    state[C_SAT_LV], state[C_SAT_AO], state[C_SAT_BACK] = sat_lv, sat_ao, sat_back
+    state[C_N_SAT_LV] += sat_lv
+    state[C_N_SAT_AO] += sat_ao
+    state[C_N_SAT_BACK] += sat_back
+    state[C_N_STEPS] += 1.0
+    state[C_STARTED] = 1.0

@@ -1,0 +1,127 @@
+"""Cycle-to-cycle level law on the pinch valve, atraumatic design (thesis eqs. 2.62-2.64; MODEL.md §6).
+
+Once per beat, from the running means over the last cardiac cycle (length t_c = 60/HR samples of the
+history ring buffer) of the AO level ȳ3, the pump flow Q̄_p and the head H̄:
+
+    u3_{c+1} = u3_est_c + Δū_{c+1}                       (2.62)
+    u3_est_c = Q̄_p / H̄                                  mean backflow = mean pump flow
+    Δū_{c+1} = (k_p ē_c + I_{c+1}) / H̄,  I_{c+1} = I_c + k_i ē_c,   ē_c = (ȳ3 − h_dmd) A / t_c
+
+i.e. the two-degree-of-freedom PI of (2.64) on the mean level error, and the slide for u3 comes from
+the inverse static map at H̄ (`inputs.pinch_valve_command`) corrected by a learned valve factor
+β = Q̄_back / (u3(x_hv) H̄): the measured mean pinch-valve flow of the last beat over what the static
+map promised at the held slide. A pulsating head passes less mean flow through the quadratic orifice
+than the steady map at the mean head (backflow.py), by an amount that differs between conditions;
+learning it each beat ("to compensate for model errors", section 2.3.3) keeps that bias out of the
+integral, so a change of condition does not wait for the integral to re-learn it. β is learned only
+from a cycle over which the slide did not move.
+
+The valve "moves only when the operating condition changes" (section 3.2.2): a change of the blood-pump
+speed (the engine's own set-point) re-runs the law at once, mid-beat, with the last cycle's mean pump
+flow moved to the new speed along the HeartMate 3's static curve at the mean head
+(`speed_corrected_mean_flow_m3_s`); the beats after it hold that valve until the running mean spans a
+whole cycle of the new condition (a mean mixing old and new flow and head would set it wrong). Without
+this a pump-speed step waits up to a beat, then acts a beat on such a mixed mean, while the level runs
+away at the flow difference. The error is expressed as the
+mean flow ē_c that would clear it within one cycle, so k_p and k_i are dimensionless fractions per
+beat and the per-beat loop does not depend on the operating point (t_c, H̄). (2.63) writes the sign
+the other way round, K(h_dmd − ȳ3) with K < 0: a level above target needs more backflow. The integral
+I is kept as a flow (m³/s), so it carries over a change of H̄. The valve is then held for the beat.
+"""
+
+import numpy as np
+from numba import njit
+
+from app.engine.pump import periphery_loss_Pa, static_head_Pa
+
+HIST_LEVEL, HIST_PUMP_FLOW, HIST_HEAD, HIST_BACKFLOW, HIST_SPEED = 0, 1, 2, 3, 4
+"""Rows of the history ring buffer: AO level (m), pump flow (m³/s), head (Pa), measured backflow (m³/s),
+blood-pump speed (1/s)."""
+N_HISTORY_ROWS = 5
+
+SPEED_TRIGGER_HZ = 10.0 / 60.0
+"""A blood-pump speed change larger than this since the last update (10 rpm) re-runs the law at once, 1/s."""
+
+VALVE_FACTOR_BOUNDS = (0.5, 2.0)
+"""Bounds of the learned valve factor β (module docstring), −: beyond them the flow sensor is suspect."""
+
+
+@njit(cache=True)
+def history_push(history, position, filled, h_ao_m, q_p_m3_s, head_Pa, q_back_m3_s, speed_Hz):
+    """Write one sample at `position`; returns the new (position, filled count)."""
+    history[HIST_LEVEL, position] = h_ao_m
+    history[HIST_PUMP_FLOW, position] = q_p_m3_s
+    history[HIST_HEAD, position] = head_Pa
+    history[HIST_BACKFLOW, position] = q_back_m3_s
+    history[HIST_SPEED, position] = speed_Hz
+    size = history.shape[1]
+    return (position + 1) % size, min(filled + 1, size)
+
+
+@njit(cache=True)
+def cycle_means(history, position, filled, n_samples):
+    """Means of the last n samples (at most the filled count): (ȳ3 m, Q̄_p m³/s, H̄ Pa, Q̄_back m³/s, n̄ 1/s)."""
+    n = min(n_samples, filled)
+    size = history.shape[1]
+    sums = np.zeros(N_HISTORY_ROWS)
+    for i in range(1, n + 1):
+        j = (position - i) % size
+        for row in range(N_HISTORY_ROWS):
+            sums[row] += history[row, j]
+    return (sums[HIST_LEVEL] / n, sums[HIST_PUMP_FLOW] / n, sums[HIST_HEAD] / n, sums[HIST_BACKFLOW] / n,
+            sums[HIST_SPEED] / n)
+
+
+@njit(cache=True)
+def pump_static_flow_m3_s(hm3, n_Hz, head_Pa):
+    """Steady HeartMate 3 flow at speed n against head H, m³/s: a n² − R1 n Q − R2 Q² + rec(Q) − R_per Q|Q| = H
+    (2.2)-(2.5), MODEL.md §3), by bisection on the falling branch above the curve's maximum (the flow there
+    when H exceeds what the pump can build)."""
+    low = max(0.0, -hm3.r1_Pa_s_per_m3 * n_Hz / (2.0 * (hm3.r2_Pa_s2_per_m6 + hm3.r_per_Pa_s2_per_m6)))
+    high = 1e-3
+    if static_head_Pa(hm3, n_Hz, low) - periphery_loss_Pa(hm3, low) <= head_Pa:
+        return low
+    for _ in range(60):
+        mid = 0.5 * (low + high)
+        if static_head_Pa(hm3, n_Hz, mid) - periphery_loss_Pa(hm3, mid) > head_Pa:
+            low = mid
+        else:
+            high = mid
+    return 0.5 * (low + high)
+
+
+@njit(cache=True)
+def speed_corrected_mean_flow_m3_s(hm3, mean_flow_m3_s, mean_head_Pa, mean_speed_Hz, speed_Hz):
+    """Mean pump flow of the last cycle moved to the current speed: Q̄_p + Q_s(n, H̄) − Q_s(n̄, H̄), m³/s.
+
+    Q_s is the pump's static flow (`pump_static_flow_m3_s`); when the speed was the same over the whole
+    cycle the correction is zero. This is the law's feedforward of a known set-point change.
+    """
+    if abs(speed_Hz - mean_speed_Hz) < 1e-9:
+        return mean_flow_m3_s
+    return (mean_flow_m3_s + pump_static_flow_m3_s(hm3, speed_Hz, mean_head_Pa)
+            - pump_static_flow_m3_s(hm3, mean_speed_Hz, mean_head_Pa))
+
+
+@njit(cache=True)
+def valve_factor(measured_mean_m3_s, model_mean_m3_s):
+    """β = measured mean backflow / the static map's flow at the held slide and the mean head, bounded."""
+    low, high = VALVE_FACTOR_BOUNDS
+    if model_mean_m3_s <= 0.0 or measured_mean_m3_s <= 0.0:
+        return 1.0
+    return min(max(measured_mean_m3_s / model_mean_m3_s, low), high)
+
+
+@njit(cache=True)
+def level_update(k_p, k_i, integral_m3_s, area_m2, level_target_m, cycle_s, mean_level_m, mean_flow_m3_s,
+                 mean_head_Pa):
+    """One beat of (2.62)-(2.64): returns (u3 in m³/(s·Pa), the new integral I in m³/s, backflow target m³/s).
+
+    A non-positive mean head cannot drive backflow AO -> LV; u3 is then 0 (valve to its closed end).
+    """
+    error_m3_s = (mean_level_m - level_target_m) * area_m2 / cycle_s
+    integral = integral_m3_s + k_i * error_m3_s
+    target = mean_flow_m3_s + k_p * error_m3_s + integral
+    if mean_head_Pa <= 0.0:
+        return 0.0, integral, target
+    return max(target, 0.0) / mean_head_Pa, integral, target

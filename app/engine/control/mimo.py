@@ -1,0 +1,77 @@
+"""Decoupling control by feedback linearisation (thesis section 2.3, eqs. 2.34, 2.38, 2.50-2.58; MODEL.md §6).
+
+Outputs y = (p_LV, p_AO, h_AO) have relative degree 1: ẏ = l(x) + J(x) u with x = (h_LV, h_AO, p_LV,
+p_AO, Q_p). Written with the net reservoir inflow Q_p − Q_back (Q_back the gear-pump flow Q_gp or the
+pinch-valve flow Q_hv), the first two rows of l + J u are, for either design,
+
+    ṗ_LV = (R T ṁ_LV + p_LV (Q_back − Q_p)) / (V0 − A h_LV)
+    ṗ_AO = (R T ṁ_AO + p_AO (Q_p − Q_back)) / (V0 − A h_AO)
+
+so solving them for ṁ with ṗ = v is (2.52) rows 1-2 (state-of-the-art: Q_back = Q_gp from the fit at the
+commanded voltage, the J_13, J_23 terms) and (2.58) (atraumatic: Q_back = the measured Q_hv). The third
+row, ḣ_AO = (Q_p − Q_back)/A, with the dynamic extension ḣ_AO = ξ1, ξ̇1 = ξ2, ξ̇2 = v3 (2.38), asks the
+gear pump for Q_gp = Q_p − A ξ1; the inverse gear-pump fit turns that into U_gp (`inputs`), which is
+(2.52) row 3, u3 = J33⁻¹ (ξ1 − l3).
+
+Synthetic inputs (2.51), (2.57): v_k = a_k0 (w_k − y_k), and with reference feedforward (`mimo-ff`)
+v_k = ẇ_k + a_k0 (w_k − y_k), ẇ limited so that v stays inside what the valves can deliver.
+"""
+
+from numba import njit
+
+
+@njit(cache=True)
+def air_volume_m3(rig, h_m):
+    """Air volume V0 − A h of a reservoir at fluid level h, m³ (2.6)."""
+    return rig.v0_m3 - rig.area_m2 * h_m
+
+
+@njit(cache=True)
+def head_Pa(rig, p_lv_Pa, p_ao_Pa, h_lv_m, h_ao_m):
+    """Reservoir head H(x) = p_AO − p_LV + ρ g (h_AO − h_LV), Pa (MODEL.md §5)."""
+    return p_ao_Pa - p_lv_Pa + rig.rho_kg_m3 * rig.g_m_s2 * (h_ao_m - h_lv_m)
+
+
+@njit(cache=True)
+def mass_flow_for_rate(rig, rate_Pa_s, p_Pa, h_m, inflow_m3_s):
+    """Air mass flow that gives the pressure rate ṗ in a reservoir whose fluid volume grows by inflow, kg/s.
+
+    Solves ṗ = (R T ṁ + p · inflow) / (V0 − A h) for ṁ (2.6)-(2.8): fluid flowing in compresses the air.
+    inflow = Q_back − Q_p for LV, Q_p − Q_back for AO. This is (2.52) rows 1-2 and (2.58).
+    """
+    return (rate_Pa_s * air_volume_m3(rig, h_m) - p_Pa * inflow_m3_s) / (rig.r_air_J_kg_K * rig.t_air_K)
+
+
+@njit(cache=True)
+def rate_for_mass_flow(rig, mdot_kg_s, p_Pa, h_m, inflow_m3_s):
+    """Pressure rate ṗ in Pa/s that an air mass flow gives (inverse of `mass_flow_for_rate`)."""
+    return (rig.r_air_J_kg_K * rig.t_air_K * mdot_kg_s + p_Pa * inflow_m3_s) / air_volume_m3(rig, h_m)
+
+
+@njit(cache=True)
+def limited_feedforward(dw_Pa_s, v_feedback_Pa_s, v_limit_Pa_s):
+    """Reference feedforward ẇ limited so that ẇ + v_feedback stays within v_limit (mimo-ff).
+
+    v_limit is the reachable rate in the direction of ẇ (upper bound for ẇ ≥ 0, lower for ẇ < 0). Only
+    the feedforward is cut, never reversed: if the feedback alone is already beyond the limit, ẇ is 0.
+    """
+    if dw_Pa_s >= 0.0:
+        return min(dw_Pa_s, max(0.0, v_limit_Pa_s - v_feedback_Pa_s))
+    return max(dw_Pa_s, min(0.0, v_limit_Pa_s - v_feedback_Pa_s))
+
+
+@njit(cache=True)
+def level_flow_demand_m3_s(rig, q_p_m3_s, xi1_m_s):
+    """Gear-pump flow that makes ḣ_AO = ξ1: Q_gp = Q_p − A ξ1, m³/s ((2.52) row 3 before the inverse fit)."""
+    return q_p_m3_s - rig.area_m2 * xi1_m_s
+
+
+@njit(cache=True)
+def dynamic_extension_step(a30, a31, a32, xi1, xi2, h_target_m, h_m, dt_s):
+    """One explicit Euler step of ξ̇1 = ξ2, ξ̇2 = v3 = a30 (w3 − y3) − a31 ξ1 − a32 ξ2 (2.38), (2.51).
+
+    Returns the new (ξ1 in m/s, ξ2 in m/s²). Poles of −5 s⁻¹ are 400 steps of 0.5 ms: Euler is exact to
+    well under 1 % per step.
+    """
+    v3 = a30 * (h_target_m - h_m) - a31 * xi1 - a32 * xi2
+    return xi1 + dt_s * xi2, xi2 + dt_s * v3

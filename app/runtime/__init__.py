@@ -1,0 +1,1 @@
+"""Run-time around the engine: the engine process, the run manager (records, recordings, events), run metrics."""

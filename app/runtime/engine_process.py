@@ -1,0 +1,143 @@
+"""The engine in a process of its own: the 0.5 ms loop keeps its deadlines next to a busy web server.
+
+Why a process: in one process the loop shares the GIL with the API. Measured with
+`benchmarks/loop_timing.py`: a paced loop beside a thread doing JSON work missed most deadlines at
+CPython's default 5 ms switch interval, and still about 1 % at 0.1 ms; in its own process the same
+load leaves it alone. So the parent (web server, recorder, database writer) and the engine process
+share only:
+
+- the telemetry ring buffer, in shared memory (the engine writes, the parent reads, nobody blocks);
+- a command queue parent -> engine, drained by a relay thread into the engine's own queue;
+- an E-stop flag in shared memory, read by the loop at the start of every step (never queued);
+- an event queue engine -> parent (state changes, parameter changes, faults, the final report).
+
+The relay thread also watches the parent: if the parent process disappears, the run is aborted and
+the rig driven to its safe state.
+"""
+
+import gc
+import os
+import threading
+from dataclasses import dataclass, field
+
+from app.engine import frames as F
+from app.engine.limits import ENGINE_STEP_S
+from app.engine.loop import Command, Engine
+from app.engine.program import ProtocolProgram
+from app.engine.protocol import parse_protocol
+from app.engine.safety import SafetyLimits, SafetySupervisor
+from app.engine.telemetry import TelemetryBuffer
+from app.engine.timing import OverrunPolicy
+
+REALTIME_PRIORITY = 50
+"""SCHED_FIFO priority the engine process asks for (1-99); where the OS refuses, it runs at normal priority."""
+
+PARENT_CHECK_S = 0.05
+"""How often the relay thread checks that the parent still lives, s."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything the engine process needs to run (picklable)."""
+
+    run_id: str
+    protocol_text: str
+    protocol_source: str
+    design: str
+    controller: str
+    seed: int
+    driver: str
+    paced: bool
+    telemetry_name: str
+    safety: SafetyLimits = field(default_factory=SafetyLimits)
+    policy: OverrunPolicy = field(default_factory=OverrunPolicy)
+    faults: tuple = ()
+    """Sensor faults the sim driver injects (sim.parse_fault texts such as 'p_lv_Pa:nan@2.0'), for tests and drills."""
+
+
+class _EstopFlag:
+    """Adapts a shared multiprocessing.Value to the engine's per-step E-stop check."""
+
+    def __init__(self, shared) -> None:
+        self._shared = shared
+
+    def __bool__(self) -> bool:
+        return bool(self._shared.value)
+
+
+def _realtime_priority() -> str:
+    """Ask for real-time (SCHED_FIFO) scheduling so other processes cannot delay a step; report what we got.
+
+    The loop sleeps most of each period, so it leaves the rest of the machine its time.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+        return f"SCHED_FIFO {REALTIME_PRIORITY}"
+    except (AttributeError, PermissionError, OSError):
+        return "normal (real-time scheduling refused)"
+
+
+def _relay(engine: Engine, commands, parent_pid: int, done: threading.Event) -> None:
+    """Move parent commands into the engine's queue; abort the run if the parent dies."""
+    while not done.is_set():
+        try:
+            command = commands.get(timeout=PARENT_CHECK_S)
+        except Exception:  # queue.Empty, or the pipe closed because the parent died
+            command = None
+        if os.getppid() != parent_pid:
+            engine.submit(Command("abort", "engine: parent process gone"))
+            return
+        if command is not None:
+            engine.submit(command)
+
+
+def _open_driver(spec: RunSpec, program: ProtocolProgram):
+    """The run's driver; the simulated rig starts where the program's set-up assumes it is."""
+    from app.drivers.base import open_driver
+    from app.drivers.sim import parse_fault
+
+    if spec.driver != "sim":
+        return open_driver(spec.driver)
+    driver = open_driver("sim", design=spec.design, seed=spec.seed, realism=program.loop.realism,
+                         faults=tuple(parse_fault(text) for text in spec.faults))
+    driver.plant[:] = program.initial_plant_state()
+    return driver
+
+
+def engine_main(spec: RunSpec, commands, events, estop_flag, parent_pid: int) -> None:
+    """Entry point of the engine process: build the run, run it, report how it ended."""
+    def emit(kind: str, **fields) -> None:
+        events.put_nowait((kind, fields))
+
+    try:
+        protocol = parse_protocol(spec.protocol_text, spec.protocol_source)
+        program = ProtocolProgram(protocol, spec.design, spec.controller, spec.seed, ENGINE_STEP_S)
+        driver = _open_driver(spec, program)
+        driver.open()
+        telemetry = TelemetryBuffer.attach(spec.telemetry_name)
+    except Exception as error:
+        emit("setup_failed", message=f"{type(error).__name__}: {error}")
+        return
+    supervisor = SafetySupervisor(spec.safety, required_signals=(F.S_P_LV, F.S_P_AO, F.S_H_LV, F.S_H_AO,
+                                                                  F.S_Q_PUMP))
+    engine = Engine(driver, program, supervisor, telemetry, ENGINE_STEP_S, spec.policy, emit,
+                    estop_flag=_EstopFlag(estop_flag))
+    done = threading.Event()
+    relay = threading.Thread(target=_relay, args=(engine, commands, parent_pid, done), name="hmcl-relay",
+                             daemon=True)
+    relay.start()
+    gc.collect()
+    gc.freeze()  # everything built so far is permanent: later collections skip it
+    scheduling = _realtime_priority() if spec.paced else "normal (unpaced)"
+    try:
+        report = engine.run(paced=spec.paced)
+        emit("report", state=report.state.value, steps=report.steps, t_s=report.t_s, timing=report.timing,
+             trip=None if report.trip is None else {"t_s": report.trip.t_s, "cause": report.trip.cause,
+                                                    "signal": report.trip.signal, "detail": report.trip.detail},
+             link=driver.stats(), scheduling=scheduling)
+    except Exception as error:
+        emit("engine_error", message=f"{type(error).__name__}: {error}")
+    finally:
+        done.set()
+        driver.close()
+        telemetry.close()

@@ -1,0 +1,280 @@
+"""Runs on the parent side: start a run in an engine process, record it, log it, stop it, survive its crash.
+
+`RunManager` owns the run store (SQLite) and, per run, the shared-memory telemetry ring buffer, the
+recorder thread (Arrow IPC files under `<data dir>/runs/<run id>/`), a live metrics reader, and a
+monitor thread that writes the engine's events to the store and notices when the engine process
+dies. One run at a time: a second start while a run is active raises `RunActive`. A latched fault
+(trip) outlives its run: no run starts until an operator acknowledges it.
+"""
+
+import multiprocessing as mp
+import os
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from app.engine.limits import ENGINE_STEP_S
+from app.engine.loop import Command, telemetry_signals
+from app.engine.program import PROGRAM_SIGNALS
+from app.engine.protocol import parse_protocol
+from app.engine.rig_params import NOMINAL_RIG
+from app.engine.run_state import RunState
+from app.engine.safety import SafetyLimits
+from app.engine.telemetry import TelemetryBuffer
+from app.engine.timing import OverrunPolicy
+from app.runtime.engine_process import RunSpec, engine_main
+from app.runtime.run_metrics import RunMetrics
+from app.store.db import RunStore
+from app.store.recording import Recorder, open_recording
+
+TELEMETRY_SECONDS = 10.0
+"""Length of the telemetry ring buffer, s of engine steps (the recorder and live views read behind it)."""
+MONITOR_POLL_S = 0.05
+"""How often the monitor thread looks at the engine process while no event arrives, s."""
+RECORDING_FLOAT32 = ("exec_s", "late_s")
+"""Signals recorded in single precision (timing figures need no more)."""
+
+
+class RunActive(RuntimeError):
+    """A run is already active; only one runs at a time."""
+
+
+class FaultLatched(RuntimeError):
+    """A fault is latched and must be acknowledged before the next run."""
+
+
+@dataclass
+class ActiveRun:
+    """Everything the parent holds for the run in progress."""
+
+    run_id: str
+    design: str
+    process: mp.Process
+    commands: object
+    events: object
+    telemetry: TelemetryBuffer
+    recorder: Recorder
+    metrics: RunMetrics
+    state: RunState = RunState.IDLE
+    t_s: float = 0.0
+    """Run time of the newest telemetry row seen, s."""
+    report: dict | None = None
+    finished: threading.Event = field(default_factory=threading.Event)
+
+
+class RunManager:
+    """Start, watch and end runs (module docstring)."""
+
+    def __init__(self, data_dir: str | os.PathLike, driver: str = "sim", safety: SafetyLimits = SafetyLimits(),
+                 policy: OverrunPolicy = OverrunPolicy()) -> None:
+        self.data_dir = Path(data_dir)
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        self.store = RunStore(self.data_dir / "hmcl.sqlite")
+        self.driver, self.safety, self.policy = driver, safety, policy
+        self._context = mp.get_context("spawn")
+        self._estop = self._context.Value("b", 0, lock=False)
+        self._lock = threading.Lock()
+        self.active: ActiveRun | None = None
+        self.latched_fault: dict | None = None
+        """The trip of the last faulted run until an operator acknowledges it."""
+
+    def recording_dir(self, run_id: str) -> Path:
+        """Where a run's recording lives."""
+        return self.data_dir / "runs" / run_id
+
+    def start(self, protocol_text: str, *, protocol_name: str | None = None, revision: str = "file",
+              source: str = "<protocol>", design: str | None = None, controller: str | None = None,
+              seed: int | None = None, driver: str | None = None, operator: str = "local", notes: str = "",
+              paced: bool = True, faults: tuple = ()) -> str:
+        """Validate the protocol, create the run record and start the engine process; return the run id."""
+        protocol = parse_protocol(protocol_text, source)
+        design = design or protocol.rig
+        controller = controller or protocol.controller.kind
+        seed = protocol.realism.seed if seed is None else seed
+        driver = driver or self.driver
+        with self._lock:
+            if self.active is not None and not self.active.finished.is_set():
+                raise RunActive(f"run {self.active.run_id} is {self.active.state.value}")
+            if self.latched_fault is not None:
+                raise FaultLatched(f"fault latched: {self.latched_fault['cause']} — acknowledge it first")
+            settings = {"design": design, "controller": controller, "seed": seed, "paced": paced,
+                        "driver": driver, "notes": notes, "faults": list(faults), "dt_s": ENGINE_STEP_S,
+                        "safety_limits": self.safety.__dict__, "overrun_policy": self.policy.__dict__,
+                        "controller_settings": protocol.controller.model_dump(mode="json"),
+                        "realism": protocol.realism.model_dump(mode="json")}
+            run_id = self.store.create_run(protocol_name=protocol_name or protocol.name, protocol_revision=revision,
+                                           protocol_text=protocol_text, settings=settings, rig_design=design,
+                                           driver=driver, operator=operator)
+            capacity = int(TELEMETRY_SECONDS / ENGINE_STEP_S)
+            telemetry = TelemetryBuffer(telemetry_signals(PROGRAM_SIGNALS), capacity, shared=True)
+            recorder = Recorder(telemetry, self.recording_dir(run_id), sample_period_s=ENGINE_STEP_S,
+                                float32_signals=RECORDING_FLOAT32,
+                                metadata={"run_id": run_id, "design": design, "controller": controller})
+            self._estop.value = 0
+            spec = RunSpec(run_id, protocol_text, source, design, controller, seed, driver, paced, telemetry.name,
+                           self.safety, self.policy, tuple(faults))
+            commands, events = self._context.Queue(), self._context.Queue()
+            process = self._context.Process(target=engine_main, name=f"hmcl-engine-{run_id}",
+                                            args=(spec, commands, events, self._estop, os.getpid()), daemon=True)
+            segment_names = [segment.name for segment in protocol.segments]
+            active = ActiveRun(run_id, design, process, commands, events, telemetry, recorder,
+                               RunMetrics(design, ENGINE_STEP_S, segment_names, NOMINAL_RIG.level_target_m))
+            recorder.start()
+            process.start()
+            self.active = active
+            threading.Thread(target=self._monitor, args=(active,), name="hmcl-monitor", daemon=True).start()
+            threading.Thread(target=self._follow_metrics, args=(active,), name="hmcl-metrics", daemon=True).start()
+        return run_id
+
+    # -- requests -------------------------------------------------------------------------------------------
+
+    def estop(self, source: str) -> None:
+        """E-stop: set the shared flag the engine reads every step, and log who asked."""
+        self._estop.value = 1
+        run = self.active
+        if run is not None and not run.finished.is_set():
+            self.store.log_event(run.run_id, "operator", source=source, message="E-stop requested")
+
+    def _send(self, kind: str, source: str, name: str | None = None, value=None) -> None:
+        run = self.active
+        if run is None or run.finished.is_set():
+            raise LookupError("no run is active")
+        run.commands.put(Command(kind, source, name, value))
+
+    def stop(self, source: str) -> None:
+        """Ask the active run to stop at the next step boundary."""
+        self._send("stop", source)
+
+    def abort(self, source: str) -> None:
+        """Abort the active run at once (safe state)."""
+        self._send("abort", source)
+
+    def change(self, name: str, value, source: str) -> None:
+        """Live change (validated and ramped by the program; a rejection is logged as an event)."""
+        self._send("change", source, name, value)
+
+    def acknowledge(self, source: str) -> dict | None:
+        """Clear the latched fault and the E-stop flag; returns the fault that was cleared."""
+        cleared, self.latched_fault = self.latched_fault, None
+        self._estop.value = 0
+        run = self.active
+        if run is not None and not run.finished.is_set():
+            run.commands.put(Command("ack", source))
+        if cleared is not None and run is not None:
+            self.store.log_event(run.run_id, "operator", source=source, message=f"fault acknowledged: {cleared['cause']}")
+        return cleared
+
+    def wait(self, run_id: str, timeout: float | None = None) -> bool:
+        """Block until the run has ended and its recording is closed; True if it has."""
+        run = self.active
+        if run is None or run.run_id != run_id:
+            return True
+        return run.finished.wait(timeout)
+
+    def status(self) -> dict:
+        """State of the active (or last) run, its latest beat metrics, and the latched fault."""
+        run = self.active
+        if run is None:
+            return {"run_id": None, "state": RunState.IDLE.value, "latched_fault": self.latched_fault}
+        return {"run_id": run.run_id, "state": run.state.value, "t_s": run.t_s,
+                "latest_beat": run.metrics.latest_beat, "latched_fault": self.latched_fault,
+                "report": run.report}
+
+    # -- threads --------------------------------------------------------------------------------------------
+
+    def _on_event(self, run: ActiveRun, kind: str, fields: dict) -> None:
+        store, run_id = self.store, run.run_id
+        if kind == "state":
+            run.state = RunState(fields["new"])
+            store.set_state(run_id, run.state, source=fields["source"], t_s=fields["t_s"],
+                            message=fields.get("message", ""),
+                            fault_cause=fields.get("message") if run.state is RunState.FAULTED else None)
+        elif kind == "parameter":
+            store.log_event(run_id, "parameter", source=fields["source"], t_s=fields["t_s"], old=fields["old"],
+                            new=fields["new"], message=fields["name"])
+        elif kind == "fault":
+            self.latched_fault = {"run_id": run_id, "t_s": fields["t_s"], "cause": fields["message"],
+                                  "signal": fields.get("signal")}
+            store.log_event(run_id, "fault", source=fields["source"], t_s=fields["t_s"], message=fields["message"],
+                            data={"signal": fields.get("signal")})
+        elif kind in ("rejected", "operator"):
+            store.log_event(run_id, "operator", source=fields["source"], t_s=fields["t_s"], message=fields["message"])
+        elif kind == "report":
+            run.report = fields
+            store.log_event(run_id, "timing", source="engine", t_s=fields["t_s"], data=fields["timing"],
+                            message=f"{fields['steps']} steps")
+        elif kind in ("setup_failed", "engine_error"):
+            self.latched_fault = {"run_id": run_id, "t_s": 0.0, "cause": fields["message"], "signal": None}
+            store.log_event(run_id, "fault", source="engine", message=fields["message"])
+            if not run.state.terminal:
+                run.state = RunState.FAULTED
+                store.set_state(run_id, RunState.FAULTED, source="engine", message=fields["message"],
+                                fault_cause=fields["message"])
+
+    def _monitor(self, run: ActiveRun) -> None:
+        """Write the engine's events to the store until the process ends; then close the run's books."""
+        while True:
+            try:
+                kind, fields = run.events.get(timeout=MONITOR_POLL_S)
+            except queue.Empty:
+                if not run.process.is_alive():
+                    break
+                continue
+            self._on_event(run, kind, fields)
+        while True:  # events still in the pipe after the process ended
+            try:
+                kind, fields = run.events.get(timeout=MONITOR_POLL_S)
+            except queue.Empty:
+                break
+            self._on_event(run, kind, fields)
+        run.process.join()
+        if not run.state.terminal:
+            message = f"engine process ended with exit code {run.process.exitcode} during the run"
+            run.state = RunState.ABORTED
+            self.store.set_state(run.run_id, RunState.ABORTED, source="monitor", message=message)
+        time.sleep(2 * MONITOR_POLL_S)  # let the metrics reader take the last rows
+        run.recorder.stop()
+        run.metrics.close()
+        for window in run.metrics.windows:
+            self.store.log_event(run.run_id, "recording", source="metrics", message=f"metrics {window['name']}",
+                                 data=window)
+        self.store.log_event(run.run_id, "recording", source="recorder",
+                             message=f"{run.recorder.rows_written} rows written, {run.recorder.rows_missed} missed",
+                             data={"rows_written": run.recorder.rows_written, "rows_missed": run.recorder.rows_missed,
+                                   "error": None if run.recorder.error is None else str(run.recorder.error)})
+        run.telemetry.close()
+        run.finished.set()
+
+    def _follow_metrics(self, run: ActiveRun) -> None:
+        """Feed the live per-beat and per-window metrics from the ring buffer while the run lasts."""
+        seq = run.telemetry.count
+        while not run.finished.is_set():
+            rows, seq, _missed = run.telemetry.read_since(seq)
+            run.metrics.feed(rows)
+            if len(rows):
+                run.t_s = float(rows[-1, 0])
+            if not run.process.is_alive() and len(rows) == 0:
+                return
+            time.sleep(0.05)
+
+    def segment_metrics(self, run_id: str) -> list[dict]:
+        """Per-segment metrics of a finished run, from its recording (streamed, O(1) memory)."""
+        record = self.store.run(run_id)
+        recording = open_recording(self.recording_dir(run_id))
+        protocol = parse_protocol(record.protocol_text, record.protocol_name)
+        tracker = RunMetrics(record.rig_design, ENGINE_STEP_S, [s.name for s in protocol.segments],
+                             NOMINAL_RIG.level_target_m)
+        for chunk in recording.iter_chunks():
+            tracker.feed(chunk)
+        tracker.close()
+        return tracker.windows
+
+    def close(self) -> None:
+        """Abort a run still active, wait for it, close the store."""
+        run = self.active
+        if run is not None and not run.finished.is_set():
+            run.commands.put(Command("abort", "shutdown"))
+            run.finished.wait(10.0)
+        self.store.close()

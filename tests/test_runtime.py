@@ -1,0 +1,133 @@
+"""The engine in its own process behind the run manager: lifecycle, faults, E-stop, crash, recording kept."""
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from app.engine.run_state import RunState
+from app.engine.safety import SafetyLimits
+from app.runtime.manager import FaultLatched, RunActive, RunManager
+from app.store.recording import open_recording
+
+PROTOCOL = """
+name: runtime-test
+description: partial support, 91 bpm, short
+rig: {rig}
+controller: {{kind: mimo}}
+realism: {{profile: default, seed: 3}}
+segments:
+  - name: steady
+    duration_s: {seconds}
+    condition: partial
+    hr_bpm: 91
+    analysis: {{start_s: 1, end_s: {seconds}}}
+"""
+
+
+def protocol(seconds=3, rig="atraumatic"):
+    return PROTOCOL.format(seconds=seconds, rig=rig)
+
+
+@pytest.fixture()
+def manager(tmp_path):
+    manager = RunManager(tmp_path)
+    yield manager
+    manager.close()
+
+
+def recorded(manager, run_id, *signals):
+    recording = open_recording(manager.recording_dir(run_id))
+    return np.concatenate(list(recording.iter_chunks(list(signals))))
+
+
+def wait_for_state(manager, states, timeout_s=60.0):
+    deadline = time.monotonic() + timeout_s
+    while manager.status()["state"] not in states:
+        assert time.monotonic() < deadline, f"run never reached {states}: {manager.status()}"
+        time.sleep(0.02)
+
+
+def test_unpaced_run_completes_with_its_record_events_recording_and_metrics(manager):
+    run_id = manager.start(protocol(3), source="test.yaml", paced=False, operator="alice")
+    assert manager.wait(run_id, 120)
+    record = manager.store.run(run_id)
+    assert record.state is RunState.STOPPED and record.operator == "alice"
+    assert record.settings["controller"] == "mimo" and record.rig_design == "atraumatic"
+    states = [e.new for e in manager.store.events(run_id, kind="state")]
+    assert states == ["running", "stopping", "stopped"]
+    t = recorded(manager, run_id, "t_s")[:, 0]
+    assert len(t) == 6000 and np.allclose(np.diff(t), 0.5e-3)
+    windows = manager.segment_metrics(run_id)
+    assert [w["name"] for w in windows] == ["steady"]
+    assert windows[0]["metrics"]["p_lv"]["e_star_rmse_mmHg"] < 10.0
+    live = [e.data for e in manager.store.events(run_id, kind="recording") if e.message.startswith("metrics")]
+    assert live[0]["metrics"]["p_lv"]["e_rmse_mmHg"] == pytest.approx(windows[0]["metrics"]["p_lv"]["e_rmse_mmHg"])
+    assert manager.status()["latest_beat"]["metrics"]["q_pump"]["mean_L_min"] > 1.0
+
+
+def test_second_start_while_active_is_refused(manager):
+    run_id = manager.start(protocol(20), paced=True)
+    with pytest.raises(RunActive):
+        manager.start(protocol(3), paced=False)
+    manager.abort("test")
+    assert manager.wait(run_id, 60)
+    assert manager.store.run(run_id).state is RunState.ABORTED
+
+
+def test_nan_pressure_trips_in_one_step_keeps_the_data_and_latches(manager):
+    run_id = manager.start(protocol(4), paced=False, faults=("p_lv_Pa:nan@2.0",))
+    assert manager.wait(run_id, 120)
+    record = manager.store.run(run_id)
+    assert record.state is RunState.FAULTED and "NaN" in record.fault_cause
+    rows = recorded(manager, run_id, "t_s", "tripped", "command_safe_state", "command_x_pv_lv",
+                    "command_safety_valves_open")
+    first_trip = np.flatnonzero(rows[:, 1] == 1.0)[0]
+    assert rows[first_trip, 0] == pytest.approx(2.0 + 0.5e-3, abs=1.1e-3)  # the fault, one step of sensor delay
+    assert rows[first_trip, 2] == 1.0 and rows[first_trip, 3] == 0.0 and rows[first_trip, 4] == 0.0
+    assert rows[:first_trip, 2].max() == 0.0 and first_trip > 3900  # data up to the fault is on disk
+    with pytest.raises(FaultLatched):
+        manager.start(protocol(3), paced=False)
+    assert "NaN" in manager.acknowledge("operator bob")["cause"]
+    next_id = manager.start(protocol(2), paced=False)
+    assert manager.wait(next_id, 120) and manager.store.run(next_id).state is RunState.STOPPED
+
+
+def test_level_beyond_its_trip_limit_faults(tmp_path):
+    manager = RunManager(tmp_path, safety=SafetyLimits(level_trip_mm=(30.0, 36.5)))
+    try:
+        run_id = manager.start(protocol(4, rig="sota"), paced=False, faults=("h_ao_m:offset@2.0:0.0019",))
+        assert manager.wait(run_id, 120)
+        record = manager.store.run(run_id)
+        assert record.state is RunState.FAULTED and "trip limit" in record.fault_cause and "h_ao_m" in record.fault_cause
+    finally:
+        manager.close()
+
+
+def test_estop_during_a_paced_run_reaches_the_safe_state_in_the_next_step(manager):
+    run_id = manager.start(protocol(30), paced=True)
+    wait_for_state(manager, {"running"})
+    time.sleep(0.5)
+    manager.estop("viewer carol")
+    assert manager.wait(run_id, 60)
+    record = manager.store.run(run_id)
+    assert record.state is RunState.FAULTED and "E-stop" in record.fault_cause
+    rows = recorded(manager, run_id, "tripped", "command_safe_state", "command_x_pv_ao")
+    first_trip = np.flatnonzero(rows[:, 0] == 1.0)[0]
+    assert rows[first_trip, 1] == 1.0 and rows[first_trip, 2] == 0.0
+    assert any("carol" in e.source for e in manager.store.events(run_id, kind="operator"))
+
+
+def test_engine_killed_mid_run_is_aborted_and_its_data_kept_to_within_a_second(manager):
+    run_id = manager.start(protocol(60), paced=True)
+    wait_for_state(manager, {"running"})
+    time.sleep(2.5)
+    t_killed = manager.status()["t_s"]
+    os.kill(manager.active.process.pid, signal.SIGKILL)
+    assert manager.wait(run_id, 60)
+    record = manager.store.run(run_id)
+    assert record.state is RunState.ABORTED and "exit code -9" in manager.store.events(run_id, kind="state")[-1].message
+    t = recorded(manager, run_id, "t_s")[:, 0]
+    assert t[-1] >= t_killed - 1.0
