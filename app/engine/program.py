@@ -20,6 +20,7 @@ from numba import njit
 
 from app.engine import closed_loop as CL
 from app.engine import frames as F
+from app.engine import patient
 from app.engine.control import controller as C
 from app.engine.control.reference import ReferencePoles, filter_step
 from app.engine.limits import ENGINE_STEP_S, HEART_RATE_BPM, PUMP_SPEED_RPM
@@ -31,11 +32,11 @@ PROGRAM_SIGNALS = (
     ("w_lv_Pa", "Pa"), ("w_ao_Pa", "Pa"), ("w_h_ao_m", "m"), ("y_ref_lv_Pa", "Pa"), ("y_ref_ao_Pa", "Pa"),
     ("hr_bpm", "bpm"), ("new_beat", "1"), ("segment_index", "1"), ("in_analysis", "1"),
     ("mdot_lv_kg_s", "kg/s"), ("mdot_ao_kg_s", "kg/s"), ("sat_lv", "1"), ("sat_ao", "1"), ("sat_back", "1"),
-    ("back_target_m3_s", "m3/s"),
+    ("back_target_m3_s", "m3/s"), ("v_lv_m3", "m3"),
 )
 """Telemetry columns of the program (after the engine's sensor and actuator columns)."""
 (P_W_LV, P_W_AO, P_W_H, P_YREF_LV, P_YREF_AO, P_HR, P_NEW_BEAT, P_SEGMENT, P_IN_ANALYSIS, P_MDOT_LV, P_MDOT_AO,
- P_SAT_LV, P_SAT_AO, P_SAT_BACK, P_BACK_TARGET) = range(len(PROGRAM_SIGNALS))
+ P_SAT_LV, P_SAT_AO, P_SAT_BACK, P_BACK_TARGET, P_V_LV) = range(len(PROGRAM_SIGNALS))
 
 LIVE_RATES = {"hr_bpm": 20.0, "pump_speed_rpm": 1000.0}
 """Largest rate of a live change, per s (bpm/s, rpm/s): a 60 -> 120 bpm change takes 3 s."""
@@ -65,6 +66,7 @@ def program_step(kind, design, gains, rig_nominal, patient_on, patient_params, h
     row[P_SAT_AO] = ctl[C.C_SAT_AO]
     row[P_SAT_BACK] = ctl[C.C_SAT_BACK]
     row[P_BACK_TARGET] = ctl[C.C_BACK_TARGET]
+    row[P_V_LV] = arrays.patient_out[patient.Y_V_LV_M3] if patient_on else np.nan
 
 
 class _Ramp:
