@@ -26,6 +26,9 @@ HZ_PER_RPM = 1.0 / 60.0
 P_ATM_PA = 101325.0
 """Atmospheric pressure, Pa absolute (MODEL.md §1)."""
 
+CELSIUS_ZERO_K = 273.15
+"""0 °C in K."""
+
 
 def mmhg_to_pa(p_mmHg):
     """Pressure difference mmHg -> Pa."""
@@ -85,6 +88,16 @@ def rpm_to_hz(n_rpm):
 def hz_to_rpm(n_Hz):
     """Rotational speed revolutions per second -> rpm."""
     return n_Hz / HZ_PER_RPM
+
+
+def celsius_to_kelvin(t_C):
+    """Temperature °C -> K."""
+    return t_C + CELSIUS_ZERO_K
+
+
+def kelvin_to_celsius(t_K):
+    """Temperature K -> °C."""
+    return t_K - CELSIUS_ZERO_K
 
 
 def bpm_to_cycle_s(hr_bpm):

@@ -22,6 +22,9 @@ class Driver(ABC):
 
     name: str
     """Short name of the driver and its target, e.g. 'sim' or 'udp://127.0.0.1:5005'."""
+    clocked: bool = False
+    """True when the target's sensor frames are the clock the paced engine follows (a real-time I/O target
+    sampling at its own 2 kHz); False when the engine's own clock paces the rig (the simulated rig)."""
 
     @abstractmethod
     def open(self) -> None:
@@ -32,6 +35,11 @@ class Driver(ABC):
         """(sensor frame, validity bits) of this period, or (None, 0) when no frame arrived.
 
         Returns within a few µs. The array is the driver's own buffer: valid until the next read()."""
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until a sensor frame can be read, at most timeout_s; True if one can. For an engine that paces
+        itself on a target's frames instead of its own clock; a simulated rig always has its frame ready."""
+        return True
 
     @abstractmethod
     def write(self, actuators: np.ndarray) -> None:

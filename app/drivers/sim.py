@@ -31,9 +31,9 @@ from app.engine import rig
 from app.engine.closed_loop import rig_for_design
 from app.engine.control.controller import DESIGNS
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.safety import CELSIUS_ZERO_K
+from app.units import celsius_to_kelvin
 
-BLOOD_TEMPERATURE_K = 37.0 + CELSIUS_ZERO_K
+BLOOD_TEMPERATURE_K = celsius_to_kelvin(37.0)
 """What the simulated Pt100 reads: the heater holds the fluid at 37 °C (issue 4, blood mode; no thermal model)."""
 
 NOISE_BLOCK_STEPS = 256

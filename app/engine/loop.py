@@ -14,6 +14,10 @@ callback (a queue's put_nowait), and the telemetry ring buffer.
 Overruns: a step that starts one or more periods late has missed cycles; the loop counts them
 (timing.LoopTiming), re-aligns to the next deadline instead of catching up, and faults the run when
 the overrun policy says so. Run time advances by dt per executed step.
+
+A clocked driver (a real-time target that samples at its own 2 kHz) is the clock instead: each step
+waits for the target's next frame, at most one period, so two free-running clocks never drift
+apart; lateness is then how far a period stretched beyond dt.
 """
 
 import math
@@ -197,10 +201,17 @@ class Engine:
         steps = 0
         t0 = time.perf_counter()
         k = 0
+        clocked = paced and getattr(self.driver, "clocked", False)
+        previous_start = None
         try:
             while not self.state.terminal and (max_steps is None or steps < max_steps):
-                deadline = t0 + k * self.dt_s
-                late_s = time.perf_counter() - deadline if paced else 0.0
+                if clocked:
+                    self.driver.wait(self.dt_s)
+                    now = time.perf_counter()
+                    late_s = 0.0 if previous_start is None else max(0.0, now - previous_start - self.dt_s)
+                    previous_start = now
+                else:
+                    late_s = time.perf_counter() - (t0 + k * self.dt_s) if paced else 0.0
                 t_s = steps * self.dt_s
                 self._step(t_s, late_s)
                 self.timing.record(self._row[E_EXEC], late_s, t_s)
@@ -210,13 +221,13 @@ class Engine:
                                     f"{self.timing.missed_cycles} missed cycles of {self.dt_s * 1e3:g} ms")
                 if self.state is RunState.STOPPING:
                     self._set_state(RunState.STOPPED, t_s, "engine", "stopped")
-                if paced and steps == 1:
-                    t0, k = time.perf_counter(), 0  # the first step loads every kernel: deadlines start after it
-                elif paced:
+                if not paced:
+                    continue
+                if steps == 1:  # the first step loads every kernel: deadlines and periods are timed after it
+                    t0, k, previous_start = time.perf_counter(), 0, None
+                elif not clocked:
                     k += 1 + (int(late_s / self.dt_s) if late_s >= self.dt_s else 0)
                     _wait_until(t0 + k * self.dt_s)
-                else:
-                    k += 1
             if not self.state.terminal:
                 self._set_state(RunState.STOPPING, steps * self.dt_s, "engine", "step limit reached")
                 self._set_state(RunState.STOPPED, steps * self.dt_s, "engine", "stopped")

@@ -22,10 +22,8 @@ from numba import njit
 from app.engine import frames as F
 from app.engine.limits import GEAR_PUMP_VOLTAGE_V, LEVEL_WARN_MM, PINCH_VALVE_STEPS, PUMP_SPEED_RPM
 from app.units import (
-    abs_pa_to_gauge_mmhg, gauge_mmhg_to_abs_pa, lmin_to_m3s, m3s_to_lmin, m_to_mm, mm_to_m, mmhg_to_pa, rpm_to_hz,
+    abs_pa_to_gauge_mmhg, celsius_to_kelvin, gauge_mmhg_to_abs_pa, kelvin_to_celsius, lmin_to_m3s, m3s_to_lmin, m_to_mm, mm_to_m, mmhg_to_pa, rpm_to_hz,
 )
-
-CELSIUS_ZERO_K = 273.15
 
 # Result codes of the sensor check kernel.
 OK, WARN, INVALID, NOT_FINITE, SENSOR_RANGE, FROZEN, RATE, TRIP_LIMIT = range(8)
@@ -107,7 +105,7 @@ def _limit_table(limits: SafetyLimits) -> np.ndarray:
     table[F.S_X_HV, :2] = (PINCH_VALVE_STEPS.low, PINCH_VALVE_STEPS.high)
     table[F.S_SPEED, :2] = (rpm_to_hz(PUMP_SPEED_RPM.low), rpm_to_hz(PUMP_SPEED_RPM.high))
     if limits.blood_mode:
-        table[F.S_TEMP, :6] = [v + CELSIUS_ZERO_K for v in
+        table[F.S_TEMP, :6] = [celsius_to_kelvin(v) for v in
                                (*limits.temperature_sensor_C, *limits.temperature_warn_C, *limits.temperature_trip_C)]
     return table
 
@@ -182,7 +180,7 @@ def _display_value(index: int, value: float) -> str:
     if index in (F.S_Q_PUMP, F.S_Q_BACK):
         return f"{name} = {m3s_to_lmin(value):.2f} L/min"
     if index == F.S_TEMP:
-        return f"{name} = {value - CELSIUS_ZERO_K:.1f} °C"
+        return f"{name} = {kelvin_to_celsius(value):.1f} °C"
     return f"{name} = {value:g}"
 
 

@@ -65,7 +65,7 @@ class _EstopFlag:
         return bool(self._shared.value)
 
 
-def _realtime_priority() -> str:
+def request_realtime_priority() -> str:
     """Ask for real-time (SCHED_FIFO) scheduling so other processes cannot delay a step; report what we got.
 
     The loop sleeps most of each period, so it leaves the rest of the machine its time.
@@ -128,7 +128,7 @@ def engine_main(spec: RunSpec, commands, events, estop_flag, parent_pid: int) ->
     relay.start()
     gc.collect()
     gc.freeze()  # everything built so far is permanent: later collections skip it
-    scheduling = _realtime_priority() if spec.paced else "normal (unpaced)"
+    scheduling = request_realtime_priority() if spec.paced else "normal (unpaced)"
     try:
         report = engine.run(paced=spec.paced)
         emit("report", state=report.state.value, steps=report.steps, t_s=report.t_s, timing=report.timing,

@@ -21,9 +21,12 @@ _COLUMNS = ("w_lv_Pa", "sensor_p_lv_Pa", "y_ref_lv_Pa", "w_ao_Pa", "sensor_p_ao_
 
 @njit(cache=True)
 def _accumulate_rows(acc, rows, cols, start, stop, x_hv_used):
-    """Accumulate rows[start:stop] (columns in _COLUMNS order via cols) into acc."""
+    """Accumulate rows[start:stop] (columns in _COLUMNS order via cols) into acc; a period in which no sensor
+    frame arrived (NaN measurements) has no error to measure and is skipped."""
     for i in range(start, stop):
         r = rows[i]
+        if not (np.isfinite(r[cols[1]]) and np.isfinite(r[cols[4]]) and np.isfinite(r[cols[6]])):
+            continue
         x_hv = r[cols[7]] if x_hv_used else 0.0
         metrics.accumulate(acc, r[cols[0]], r[cols[1]], r[cols[2]], r[cols[3]], r[cols[4]], r[cols[5]], r[cols[6]],
                            x_hv, r[cols[8]], r[cols[9]], r[cols[10]] != 0.0, r[cols[11]] != 0.0, r[cols[12]] != 0.0)

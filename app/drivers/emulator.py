@@ -1,0 +1,174 @@
+"""`hmcl emulator`: the simulated rig behind the UDP protocol, as the real-time target would run it.
+
+The rig is a `SimDriver` (same plant, realism and faults as the in-process driver). The loop is paced
+at 2 kHz on absolute deadlines t0 + k dt (sleep, then spin for the last SPIN_S). At deadline k it
+
+    1. drains the socket: the newest valid actuator frame becomes the command (the engine's answer to
+       frame k−1 arrives within period k−1, so the plant runs it for the step k−1 -> k, as the closed
+       loop does); its source address becomes the peer, unless a fixed peer was given;
+    2. watchdog: no valid actuator frame for WATCHDOG_PERIODS periods -> the safe state of the last
+       command (sim.make_safe); an actuator frame with SAFE_STATE does the same; the next valid frame
+       without it leaves the safe state;
+    3. advances the plant one dt with the command (k > 0) and samples it (SimDriver.read);
+       deadlines the loop woke too late for still advance the plant (the rig's physics does not wait),
+       but they make no sensor frame (counted as missed cycles);
+    4. sends sensor frame k to the peer through the impairments: dropped with probability `loss`,
+       else released latency + jitter·U(−1, 1) after it was sampled (not earlier than that; a jitter
+       above half a period reorders frames). Impairments act on the sensor frames, target -> engine, only.
+
+Before the first actuator frame (and without a fixed peer) nothing is sent and the rig is safe.
+"""
+
+import heapq
+import math
+import socket
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+from app.drivers.sim import SimDriver, make_safe
+from app.drivers.udp import RECEIVE_BUFFER_BYTES, actuator_to_engine, drain, engine_to_sensor
+from app.drivers.udp_frames import FLAG_SAFE_STATE, FLAG_WATCHDOG, ActuatorFrame, LinkStats, encode_sensor
+from app.engine import frames as F
+from app.engine.limits import ENGINE_STEP_S
+
+SPIN_S = 200e-6
+"""The last part before a deadline or a release is spun on the clock instead of slept, s."""
+WATCHDOG_PERIODS = 3
+"""Periods without a valid actuator frame after which the target enters its safe state (1.5 ms)."""
+
+
+class Impairments(NamedTuple):
+    """Network impairments applied to the sensor frames."""
+
+    latency_s: float = 0.0
+    """Added one-way delay, s."""
+    jitter_s: float = 0.0
+    """Half-width of the uniform spread around the latency, s."""
+    loss: float = 0.0
+    """Fraction of sensor frames dropped, 0-1."""
+
+
+class Emulator:
+    """The rig target on a UDP socket (module docstring). `run()` until the duration, stop() or SIGTERM."""
+
+    def __init__(self, host: str, port: int, sim: SimDriver, impairments: Impairments = Impairments(),
+                 seed: int = 0, peer: tuple[str, int] | None = None, dt_s: float = ENGINE_STEP_S) -> None:
+        self.sim, self.impairments, self.dt_s = sim, impairments, dt_s
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+        self.sock.bind((host, port))
+        self.sock.setblocking(False)
+        self.address = self.sock.getsockname()
+        self.peer = peer
+        self._fixed_peer = peer is not None
+        self._rng = np.random.default_rng([seed, 1])
+        """Impairment draws, a stream apart from the sim's (which is seeded like the closed loop)."""
+        self.link = LinkStats()
+        """Counters of the actuator-frame stream."""
+        self._command = np.zeros(F.N_ACTUATORS)
+        make_safe(self._command)
+        self._queue: list = []
+        self._seq = 0
+        self._stop = False
+        self.counts = dict(steps=0, sent=0, dropped=0, send_errors=0, watchdog_trips=0, safe_steps=0,
+                           missed_cycles=0, max_late_s=0.0)
+
+    def stop(self) -> None:
+        """Ask the loop to end after the current step (signal-handler safe)."""
+        self._stop = True
+
+    def _receive(self, k: int, last_rx: int) -> int:
+        """Step 1: take the newest valid actuator frame; returns the step of the last one received."""
+        newest, source, _ = drain(self.sock, self.link, ActuatorFrame)
+        if newest is None:
+            return last_rx
+        actuator_to_engine(newest, self._command)
+        if not self._fixed_peer:
+            self.peer = source
+        return k
+
+    def _send_due(self, now_s: float) -> None:
+        """Send every queued sensor frame whose release time has come."""
+        while self._queue and self._queue[0][0] <= now_s:
+            _, _, data = heapq.heappop(self._queue)
+            try:
+                self.sock.sendto(data, self.peer)
+                self.counts["sent"] += 1
+            except OSError:  # the engine's port is closed (ICMP), or the buffer is full
+                self.counts["send_errors"] += 1
+
+    def _emit(self, data: bytes, sampled_s: float) -> None:
+        """Step 4: drop, or queue for release at the sampling time plus the delay."""
+        imp = self.impairments
+        if imp.loss > 0.0 and self._rng.random() < imp.loss:
+            self.counts["dropped"] += 1
+            return
+        delay = imp.latency_s + (imp.jitter_s * self._rng.uniform(-1.0, 1.0) if imp.jitter_s > 0.0 else 0.0)
+        heapq.heappush(self._queue, (sampled_s + max(delay, 0.0), self._seq, data))
+        self._send_due(time.monotonic())
+
+    def _wait(self, deadline: float) -> None:
+        """Until the deadline: sleep, spin the last SPIN_S, and release queued frames on time meanwhile."""
+        while True:
+            now = time.monotonic()
+            if now >= deadline:
+                return
+            self._send_due(now)
+            wake = min(deadline, self._queue[0][0]) if self._queue else deadline
+            if wake - now > SPIN_S:
+                time.sleep(wake - now - SPIN_S)
+
+    def run(self, duration_s: float | None = None) -> dict:
+        """Run the paced loop; returns the counters and the actuator-stream LinkStats."""
+        n_steps = math.inf if duration_s is None else round(duration_s / self.dt_s)
+        counts, sim = self.counts, self.sim
+        last_rx = -WATCHDOG_PERIODS
+        watchdog = True
+        t0 = time.monotonic()
+        k = 0
+        while k < n_steps and not self._stop:
+            deadline = t0 + k * self.dt_s
+            self._wait(deadline)
+            now = time.monotonic()
+            late = now - deadline
+            counts["max_late_s"] = max(counts["max_late_s"], late)
+            for _ in range(min(int(late / self.dt_s), n_steps - k - 1)):
+                self._missed_step(k)
+                k += 1
+            last_rx = self._receive(k, last_rx)
+            expired = k - last_rx >= WATCHDOG_PERIODS
+            if expired and not watchdog:
+                counts["watchdog_trips"] += 1
+            watchdog = expired
+            if watchdog:
+                make_safe(self._command)
+            if k > 0:
+                sim.write(self._command)
+            safe = bool(sim.applied[F.A_SAFE] >= 0.5)
+            counts["safe_steps"] += int(safe)
+            sampled_ns = time.monotonic_ns()
+            sensors, validity = sim.read()
+            if self.peer is not None:
+                flags = (FLAG_SAFE_STATE if safe else 0) | (FLAG_WATCHDOG if watchdog else 0)
+                frame = engine_to_sensor(sensors, validity, self._seq, sampled_ns // 1000, flags,
+                                         sim.applied[F.A_SAFETY_OPEN] >= 0.5)
+                self._emit(encode_sensor(frame), sampled_ns * 1e-9)
+                self._seq += 1
+            counts["steps"] += 1
+            k += 1
+        return {**counts, "t_s": sim.k * self.dt_s, "actuator": self.link.as_dict()}
+
+    def _missed_step(self, k: int) -> None:
+        """A deadline the loop woke too late for: the rig's physics goes on with the held command; no sensor
+        frame is made (sequence numbers count frames sent, docs/udp-protocol.md §2)."""
+        if k > 0:
+            self.sim.write(self._command)
+        self.sim.read()
+        self.counts["missed_cycles"] += 1
+        self.counts["steps"] += 1
+
+    def close(self) -> None:
+        """Close the socket (frames still queued are dropped)."""
+        self.sock.close()
