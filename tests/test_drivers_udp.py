@@ -119,11 +119,11 @@ def test_frames_flow_both_ways_and_the_target_watchdog_engages(emulator):
     assert summary["actuator"]["corrupt"] == 0 and summary["watchdog_trips"] >= 1
 
 
-@pytest.mark.parametrize("emulator", [("--loss", "0.05", "--seed", "3", "--fault", "p_lv_Pa:nan@0.3",
-                                       "--fault", "q_pump_m3_s:dropout@0.3")], indirect=True)
+@pytest.mark.parametrize("emulator", [("--loss", "0.05", "--copies", "1", "--seed", "3", "--fault",
+                                       "p_lv_Pa:nan@0.3", "--fault", "q_pump_m3_s:dropout@0.3")], indirect=True)
 def test_five_percent_loss_is_counted_and_the_link_keeps_going(emulator):
-    """5 % of the sensor frames dropped: LinkStats counts about that many lost, frames still arrive at the end.
-    The injected faults reach the engine: a NaN p_LV still marked valid, the pump flow marked invalid."""
+    """5 % of single-copy sensor frames dropped: LinkStats counts about that many lost, frames still arrive at
+    the end. The injected faults reach the engine: a NaN p_LV still marked valid, the pump flow marked invalid."""
     proc, port = emulator
     driver = UdpDriver("127.0.0.1", port)
     driver.open()
@@ -136,6 +136,22 @@ def test_five_percent_loss_is_counted_and_the_link_keeps_going(emulator):
     assert not validity & (1 << F.S_Q_PUMP) and validity & (1 << F.S_P_AO)
     driver.close()
     assert _summary(proc)["dropped"] >= sensor["lost"] - 2
+
+
+@pytest.mark.parametrize("emulator", [("--loss", "0.05", "--seed", "4")], indirect=True)
+def test_redundant_copies_turn_five_percent_datagram_loss_into_a_quarter_percent_frame_loss(emulator):
+    """Two copies per sensor frame (the default): a frame is lost only when both copies are, p² = 0.25 %."""
+    proc, port = emulator
+    driver = UdpDriver("127.0.0.1", port)
+    driver.open()
+    _exchange(driver, 1.0, _command())
+    sensor = driver.stats()["sensor"]
+    driver.close()
+    summary = _summary(proc)
+    sent_frames = sensor["received"] + sensor["lost"]
+    assert summary["dropped"] >= 0.05 * sent_frames  # about 10 % of frames lose one copy or both
+    assert sensor["lost"] / sent_frames <= 0.012
+    assert sensor["duplicate"] >= 0.8 * sensor["received"]
 
 
 @pytest.mark.parametrize("emulator", [("--latency-ms", "3", "--jitter-ms", "1")], indirect=True)

@@ -10,7 +10,7 @@ import signal
 
 from app.cli.errors import CliError, require_in_range
 from app.drivers.base import check_ipv4, parse_address
-from app.drivers.emulator import Emulator, Impairments
+from app.drivers.emulator import SENSOR_COPIES, Emulator, Impairments
 from app.drivers.sim import SimDriver, parse_fault
 from app.engine.control.controller import DESIGNS
 from app.engine.limits import ENGINE_STEP_S, Range
@@ -23,6 +23,8 @@ DELAY_MS = Range(0.0, 1000.0)
 """Added latency and jitter, ms: up to a second, far beyond anything the 1.5 ms watchdogs tolerate."""
 LOSS = Range(0.0, 1.0)
 """Fraction of sensor frames dropped."""
+COPIES = Range(1, 4)
+"""Datagrams per sensor frame the emulator may send."""
 DURATION_S = Range(ENGINE_STEP_S, 7 * 86400.0)
 """Run time, s: at least one step, at most a week."""
 
@@ -63,6 +65,7 @@ def run(args) -> int:
     latency_ms = _in_range("latency", _number("latency", args.latency_ms), DELAY_MS, "ms")
     jitter_ms = _in_range("jitter", _number("jitter", args.jitter_ms), DELAY_MS, "ms")
     loss = _in_range("loss", _number("loss", args.loss), LOSS)
+    copies = _in_range("copies", _number("copies", args.copies, int), COPIES)
     seed = _number("seed", args.seed, int)
     if seed < 0:
         raise CliError(f"seed {seed} is outside the allowed range 0 or more")
@@ -70,7 +73,8 @@ def run(args) -> int:
         "duration", _number("duration", args.duration), DURATION_S, "s")
     sim = SimDriver(design, seed, realism, faults)
     try:
-        emulator = Emulator(host, port, sim, Impairments(latency_ms * 1e-3, jitter_ms * 1e-3, loss), seed, peer)
+        emulator = Emulator(host, port, sim, Impairments(latency_ms * 1e-3, jitter_ms * 1e-3, loss), seed, peer,
+                            copies=copies)
     except OSError as error:
         raise CliError(f"cannot listen on udp://{host}:{port}: {error.strerror}") from None
     for signum in (signal.SIGTERM, signal.SIGINT):
@@ -102,7 +106,9 @@ def register(subparsers) -> None:
     parser.add_argument("--realism", default="default", help="realism profile: default | ideal (default default)")
     parser.add_argument("--latency-ms", default="0", help="added latency of the sensor frames, 0-1000 ms")
     parser.add_argument("--jitter-ms", default="0", help="jitter: ± uniform around the latency, 0-1000 ms")
-    parser.add_argument("--loss", default="0", help="fraction of sensor frames dropped, 0-1")
+    parser.add_argument("--loss", default="0", help="fraction of sensor datagrams dropped, each copy on its own, 0-1")
+    parser.add_argument("--copies", default=str(SENSOR_COPIES),
+                        help=f"datagrams sent per sensor frame, 1-4 (default {SENSOR_COPIES}: redundant transmission)")
     parser.add_argument("--fault", action="append", default=[], metavar="SIGNAL:KIND@T_S[..UNTIL_S][:VALUE]",
                         help="sensor fault, repeatable: KIND nan | stuck | offset | dropout, times in s from "
                              "the start, VALUE in the signal's SI unit (offset: required), e.g. p_lv_Pa:nan@2")

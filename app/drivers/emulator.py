@@ -12,7 +12,8 @@ at 2 kHz on absolute deadlines t0 + k dt (sleep, then spin for the last SPIN_S).
     3. advances the plant one dt with the command (k > 0) and samples it (SimDriver.read);
        deadlines the loop woke too late for still advance the plant (the rig's physics does not wait),
        but they make no sensor frame (counted as missed cycles);
-    4. sends sensor frame k to the peer through the impairments: dropped with probability `loss`,
+    4. sends sensor frame k to the peer, `copies` times (docs/udp-protocol.md §1: redundant
+       transmission), each copy through the impairments on its own: dropped with probability `loss`,
        else released latency + jitter·U(−1, 1) after it was sampled (not earlier than that; a jitter
        above half a period reorders frames). Impairments act on the sensor frames, target -> engine, only.
 
@@ -35,6 +36,9 @@ from app.engine.limits import ENGINE_STEP_S
 
 SPIN_S = 200e-6
 """The last part before a deadline or a release is spun on the clock instead of slept, s."""
+SENSOR_COPIES = 2
+"""Datagrams sent per sensor frame (docs/udp-protocol.md §1): with independent losses p, a period loses its
+frame with p², so a 3-period watchdog trips with p⁶ per period (5 % loss: once in ~9 h instead of every ~4 s)."""
 WATCHDOG_PERIODS = 3
 """Periods without a valid actuator frame after which the target enters its safe state (1.5 ms)."""
 
@@ -54,8 +58,9 @@ class Emulator:
     """The rig target on a UDP socket (module docstring). `run()` until the duration, stop() or SIGTERM."""
 
     def __init__(self, host: str, port: int, sim: SimDriver, impairments: Impairments = Impairments(),
-                 seed: int = 0, peer: tuple[str, int] | None = None, dt_s: float = ENGINE_STEP_S) -> None:
-        self.sim, self.impairments, self.dt_s = sim, impairments, dt_s
+                 seed: int = 0, peer: tuple[str, int] | None = None, dt_s: float = ENGINE_STEP_S,
+                 copies: int = SENSOR_COPIES) -> None:
+        self.sim, self.impairments, self.dt_s, self.copies = sim, impairments, dt_s, copies
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         self.sock.bind((host, port))
@@ -92,7 +97,7 @@ class Emulator:
     def _send_due(self, now_s: float) -> None:
         """Send every queued sensor frame whose release time has come."""
         while self._queue and self._queue[0][0] <= now_s:
-            _, _, data = heapq.heappop(self._queue)
+            data = heapq.heappop(self._queue)[-1]
             try:
                 self.sock.sendto(data, self.peer)
                 self.counts["sent"] += 1
@@ -100,13 +105,14 @@ class Emulator:
                 self.counts["send_errors"] += 1
 
     def _emit(self, data: bytes, sampled_s: float) -> None:
-        """Step 4: drop, or queue for release at the sampling time plus the delay."""
+        """Step 4: per copy, drop, or queue for release at the sampling time plus the delay."""
         imp = self.impairments
-        if imp.loss > 0.0 and self._rng.random() < imp.loss:
-            self.counts["dropped"] += 1
-            return
-        delay = imp.latency_s + (imp.jitter_s * self._rng.uniform(-1.0, 1.0) if imp.jitter_s > 0.0 else 0.0)
-        heapq.heappush(self._queue, (sampled_s + max(delay, 0.0), self._seq, data))
+        for copy in range(self.copies):
+            if imp.loss > 0.0 and self._rng.random() < imp.loss:
+                self.counts["dropped"] += 1
+                continue
+            delay = imp.latency_s + (imp.jitter_s * self._rng.uniform(-1.0, 1.0) if imp.jitter_s > 0.0 else 0.0)
+            heapq.heappush(self._queue, (sampled_s + max(delay, 0.0), self._seq, copy, data))
         self._send_due(time.monotonic())
 
     def _wait(self, deadline: float) -> None:

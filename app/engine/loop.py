@@ -36,6 +36,9 @@ from app.engine.timing import LoopTiming, OverrunPolicy
 SPIN_S = 200e-6
 """The last part of each period is spent spinning on the clock instead of sleeping, s."""
 
+WARMUP_STEPS = 20
+"""The first steps load every numba kernel (tens of ms): they run, unpaced and untimed, before the clock starts."""
+
 MAX_COMMANDS_PER_STEP = 4
 """Queued commands applied per step at most, so a burst of requests cannot stretch a step."""
 
@@ -214,7 +217,8 @@ class Engine:
                     late_s = time.perf_counter() - (t0 + k * self.dt_s) if paced else 0.0
                 t_s = steps * self.dt_s
                 self._step(t_s, late_s)
-                self.timing.record(self._row[E_EXEC], late_s, t_s)
+                if steps >= WARMUP_STEPS:
+                    self.timing.record(self._row[E_EXEC], late_s, t_s)
                 steps += 1
                 if self.timing.overrun_fault and not self.state.terminal:
                     self._fault_now(t_s, "overrun policy",
@@ -223,7 +227,7 @@ class Engine:
                     self._set_state(RunState.STOPPED, t_s, "engine", "stopped")
                 if not paced:
                     continue
-                if steps == 1:  # the first step loads every kernel: deadlines and periods are timed after it
+                if steps <= WARMUP_STEPS:  # deadlines and periods are timed from the end of the warm-up
                     t0, k, previous_start = time.perf_counter(), 0, None
                 elif not clocked:
                     k += 1 + (int(late_s / self.dt_s) if late_s >= self.dt_s else 0)
