@@ -23,12 +23,13 @@ import numpy as np
 from numba import njit
 
 from app.engine import frames as F
-from app.engine import heart_sim, metrics, patient, realism as R, rig
+from app.engine import metrics, patient, realism as R, rig
 from app.engine.control import controller as C, level_ilc
 from app.engine.control.reference import filter_step, new_state, pressure_filter
 from app.engine.limits import ENGINE_STEP_S
 from app.engine.patient_params import load_patient_set
 from app.engine.protocol import Schedule
+from app.engine.pump import flow_step_m3_s
 from app.engine.rig_params import NOMINAL_RIG, PINCH_VALVE_RIG
 from app.units import mmhg_to_pa, rpm_to_hz
 
@@ -176,7 +177,7 @@ def simulate_chunk(n_steps, kind, design, gains, rig_nominal, plant_params, real
 
 @njit(cache=True)
 def _settle_patient(x, p, hm3, n_Hz, hr_bpm, dt_s, n_steps, y, last_q_p, last_head):
-    """Patient + HeartMate 3 without the rig for n_steps (heart_sim's coupling); returns the final Q_p.
+    """Patient + HeartMate 3 without the rig for n_steps (as heart_sim couples them); returns the final Q_p.
 
     The last len(last_q_p) steps' pump flow and head P_AO − P_LV (m³/s, Pa) are written out.
     """
@@ -184,7 +185,7 @@ def _settle_patient(x, p, hm3, n_Hz, hr_bpm, dt_s, n_steps, y, last_q_p, last_he
     n_last = last_q_p.shape[0]
     for i in range(n_steps):
         patient.patient_step(x, p, q_p, hr_bpm, dt_s, y)
-        q_p = heart_sim._pump(y, hm3, n_Hz, True, q_p, dt_s)
+        q_p = flow_step_m3_s(hm3, n_Hz, q_p, y[patient.Y_P_AO_PA] - y[patient.Y_P_LV_PA], dt_s)
         j = i - (n_steps - n_last)
         if j >= 0:
             last_q_p[j] = q_p
@@ -209,7 +210,8 @@ class ClosedLoop:
 
     def __init__(self, design: str, controller: str, gains: C.ControlGains, rig_nominal, poles,
                  realism: R.Realism = R.DEFAULT_REALISM, seed: int = 0, dt_s: float = ENGINE_STEP_S):
-        """A loop with the plant drawn from realism and seed; `start` puts it at its initial state."""
+        """A loop with the plant drawn from realism and seed, levels on target, at rest; `start_patient` (or,
+        without a patient, `set_rig_pressures`) then puts it at its initial state."""
         self.design, self.controller, self.dt_s = design, controller, dt_s
         self.kind, self.design_code = C.CONTROLLERS[controller], C.DESIGNS[design]
         self.gains, self.rig_nominal, self.realism = gains, rig_nominal, realism
@@ -230,7 +232,7 @@ class ClosedLoop:
 
     def start_patient(self, patient_set, params, hr_bpm: float, speed_rpm: float, settle_beats: int) -> None:
         """Start at the periodic state: the patient after settle_beats beats with the HeartMate 3 alone
-        (heart_sim's coupling), the rig's pressures and pump flow where the patient is, and, on the
+        (as heart_sim couples them), the rig's pressures and pump flow where the patient is, and, on the
         atraumatic design, the AO level at its phase of the periodic level cycle (mean on target) with
         that cycle in the level law's history, so the first beat starts from a balanced valve."""
         x = self.arrays.patient
@@ -252,10 +254,8 @@ class ClosedLoop:
             plant[rig.I_Q_BACK] = q_back[-1]
             control = self.arrays.control
             speed_Hz = rpm_to_hz(speed_rpm)
-            for h, q, head, qb in zip(cycle, last_q_p, last_head, q_back):
-                position, filled = int(control[C.C_HIST_POS]), int(control[C.C_HIST_FILL])
-                control[C.C_HIST_POS], control[C.C_HIST_FILL] = level_ilc.history_push(
-                    self.arrays.history, position, filled, h, q, head, qb, speed_Hz)
+            control[C.C_HIST_POS], control[C.C_HIST_FILL] = level_ilc.history_load(
+                self.arrays.history, cycle, last_q_p, last_head, q_back, speed_Hz)
             control[C.C_SPEED_AT_UPDATE] = speed_Hz
         self.patient_started = True
 

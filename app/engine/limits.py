@@ -71,3 +71,7 @@ about 80 MB of recorded waveforms in memory."""
 VALVE_SLIDE = Range(-1.0, 1.0)
 """Normalised slide x_pv of a pneumatic proportional valve: −1 full to vacuum, 0 closed (5 V), +1 full to
 supply (MODEL.md §2.2; the MPYE takes 0-10 V, 5 V neutral)."""
+
+PREFLIGHT_DURATION_S = Range(0.0, 300.0)
+"""Protocol length a pre-flight simulation accepts, s (must be > 0): 5 minutes = 600 000 steps, about 0.1 GB
+of recorded closed-loop signals in the worker and some 3 s of computation."""

@@ -6,7 +6,7 @@ Default realism (`DEFAULT_REALISM`), every item configurable, chosen from the ri
 - pressure sensors (TruWave, accuracy class ±1 mmHg): a constant offset per sensor drawn uniformly in
   ±1 mmHg for the run, plus white noise of 0.15 mmHg std;
 - level sensors (Balluff BCW capacitive): white noise 0.03 mm std, then quantised to 0.032 mm
-  (a 12-bit converter over the 130 mm reservoir height);
+  (a 12-bit converter over the 73 mm reservoir height, rig_params.RESERVOIR_HEIGHT_M);
 - flow sensors (Sonotec Sonoflow CO.55, pump line and backflow line): white noise 0.05 L/min std;
 - MPYE valves: first-order spool response of 3 ms (the datasheet's 80 Hz is 2 ms at full stroke;
   small strokes of a real spool are slower);
@@ -26,6 +26,7 @@ import numpy as np
 from numba import njit
 
 from app.engine import frames as F
+from app.engine.rig_params import RESERVOIR_HEIGHT_M
 from app.engine.rig import I_H_AO, I_H_LV, I_P_AO, I_P_LV, I_Q_BACK, I_Q_P
 from app.units import M3S_PER_LMIN, PA_PER_MMHG, mm_to_m
 
@@ -42,8 +43,8 @@ class Realism(NamedTuple):
     """Pressure-sensor offset bound: each sensor's offset is uniform in ±this for a run, Pa (TruWave ±1 mmHg)."""
     level_noise_m: float = mm_to_m(0.03)
     """Level-sensor white noise, std, m."""
-    level_quantum_m: float = mm_to_m(130.0 / 4096.0)
-    """Level-sensor quantisation step, m (12 bits over 130 mm; 0 = none)."""
+    level_quantum_m: float = RESERVOIR_HEIGHT_M / 4096.0
+    """Level-sensor quantisation step, m (12 bits over the reservoir height; 0 = none)."""
     flow_noise_m3_s: float = 0.05 * M3S_PER_LMIN
     """Flow-sensor white noise, std, m³/s."""
     valve_time_constant_s: float = 3e-3

@@ -71,6 +71,14 @@ PINCH_OPEN_STEPS, PINCH_CLOSED_STEPS = calibrate_pinch_slides(
 PINCH_OPERATING_POINTS (backflow.py; MODEL.md §2.5 expects about 580 and 1290)."""
 
 
+RESERVOIR_VOLUME_M3 = 3.0536e-4
+"""Inner volume of one reservoir, m³ (appendix B.3)."""
+PNEUMATIC_LINE_VOLUME_M3 = 2.3562e-5
+"""Air volume of the pneumatic line between valve and reservoir, m³ (appendix B.3)."""
+RESERVOIR_HEIGHT_M = RESERVOIR_VOLUME_M3 / 4.185e-3
+"""Inner height of a reservoir, m (volume over the cross-section A of Table 2.4: 73.0 mm; 35 mm is half full)."""
+
+
 class RigParams(NamedTuple):
     """Physical constants and geometry of both rig designs (Table 2.4 unless noted)."""
 
@@ -78,9 +86,12 @@ class RigParams(NamedTuple):
     """Supply pressure p+, Pa absolute (+510 mmHg gauge = 1.693e5 Pa)."""
     p_vacuum_Pa: float = _P_VACUUM_PA
     """Supply vacuum p−, Pa absolute (−380 mmHg gauge = 5.066e4 Pa; MODEL.md §2 corrects the table's typo)."""
-    v0_m3: float = 5.441e-4
-    """Reservoir volume V0, m³ (= A × 130 mm). Chosen over the B.3 code's 3.29e-4 m³: it is the
-    geometric volume of Table 2.4; the pneumatic line's 2.4e-5 m³ is within the mismatch tested."""
+    v0_m3: float = RESERVOIR_VOLUME_M3 + PNEUMATIC_LINE_VOLUME_M3
+    """Volume V0 the air and the fluid share, m³: reservoir plus pneumatic line, 3.29e-4 m³, as the thesis's own
+    simulation (appendix B.3, which agreed with the rig within 0.5-1.0 mmHg, Table 3.6) and its control law use.
+    Chosen over Table 2.4's 5.441e-4 (= A × 130 mm): 35 mm is "50 % filling" only for a ~73 mm reservoir, and
+    with the larger air volume the vacuum limit of Table 3.1 caps the LV pressure fall at ~1100 mmHg/s, half
+    of what the patient's relaxation demands."""
     area_m2: float = 4.185e-3
     """Reservoir cross-section A, m²."""
     b_critical: float = _B_CRITICAL

@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from app.engine import frames as F
+from app.engine.rig_params import RESERVOIR_HEIGHT_M
 from app.engine.limits import GEAR_PUMP_VOLTAGE_V, LEVEL_WARN_MM, PINCH_VALVE_STEPS, PUMP_SPEED_RPM
 from app.units import (
     abs_pa_to_gauge_mmhg, celsius_to_kelvin, gauge_mmhg_to_abs_pa, kelvin_to_celsius, lmin_to_m3s, m3s_to_lmin, m_to_mm, mm_to_m, mmhg_to_pa, rpm_to_hz,
@@ -53,13 +54,14 @@ class SafetyLimits:
     """Reservoir pressure trip band, mmHg gauge: well inside supply (+510) and vacuum (−380), before a pump or bag is overloaded."""
     pressure_max_step_mmHg: float = 15.0
     """Largest credible change in one 0.5 ms step, mmHg (30 000 mmHg/s: ten times an LV's dp/dt max plus sensor noise)."""
-    level_sensor_mm: tuple = (0.0, 130.0)
-    """Capacitive level sensor span, mm: the reservoir height (Table 2.4: V0 = A × 130 mm)."""
+    level_sensor_mm: tuple = (0.0, round(m_to_mm(RESERVOIR_HEIGHT_M), 1))
+    """Capacitive level sensor span, mm: the reservoir height (rig_params.RESERVOIR_HEIGHT_M, 73 mm)."""
     level_warn_mm: tuple = (LEVEL_WARN_MM.low, LEVEL_WARN_MM.high)
     """Level warning band, mm: the bounds of the optimisation (2.59)."""
     level_trip_mm: tuple = (15.0, 55.0)
     """Level trip band, mm: below ~15 mm the outlet port can draw air into the blood pump (air embolism of the
-    circuit); above ~55 mm the air cushion has shrunk by more than half, doubling the pressure loop's gain."""
+    circuit); above ~55 mm the fluid nears the pneumatic port of the 73 mm reservoir and the air cushion is down
+    to 2/3 of its volume at the target, raising the pressure loop's gain by half."""
     level_max_step_mm: float = 2.0
     """Largest credible level change in one step, mm (4 m/s of the surface: foam or a sensor fault)."""
     flow_sensor_L_min: tuple = (-20.0, 20.0)

@@ -62,6 +62,8 @@ class ActiveRun:
     """Run time of the newest telemetry row seen, s."""
     report: dict | None = None
     finished: threading.Event = field(default_factory=threading.Event)
+    follower: threading.Thread | None = None
+    """The live metrics reader; joined before the run's metrics are closed."""
 
 
 class RunManager:
@@ -124,8 +126,10 @@ class RunManager:
             recorder.start()
             process.start()
             self.active = active
+            active.follower = threading.Thread(target=self._follow_metrics, args=(active,), name="hmcl-metrics",
+                                               daemon=True)
+            active.follower.start()
             threading.Thread(target=self._monitor, args=(active,), name="hmcl-monitor", daemon=True).start()
-            threading.Thread(target=self._follow_metrics, args=(active,), name="hmcl-metrics", daemon=True).start()
         return run_id
 
     # -- requests -------------------------------------------------------------------------------------------
@@ -234,7 +238,7 @@ class RunManager:
             message = f"engine process ended with exit code {run.process.exitcode} during the run"
             run.state = RunState.ABORTED
             self.store.set_state(run.run_id, RunState.ABORTED, source="monitor", message=message)
-        time.sleep(2 * MONITOR_POLL_S)  # let the metrics reader take the last rows
+        run.follower.join()  # it takes the last rows, then ends
         run.recorder.stop()
         run.metrics.close()
         for window in run.metrics.windows:
@@ -250,14 +254,15 @@ class RunManager:
     def _follow_metrics(self, run: ActiveRun) -> None:
         """Feed the live per-beat and per-window metrics from the ring buffer while the run lasts."""
         seq = run.telemetry.count
-        while not run.finished.is_set():
+        while True:
+            ended = not run.process.is_alive()  # checked before reading: rows written before the end are read
             rows, seq, _missed = run.telemetry.read_since(seq)
             run.metrics.feed(rows)
             if len(rows):
                 run.t_s = float(rows[-1, 0])
-            if not run.process.is_alive() and len(rows) == 0:
+            elif ended:
                 return
-            time.sleep(0.05)
+            time.sleep(MONITOR_POLL_S)
 
     def segment_metrics(self, run_id: str) -> list[dict]:
         """Per-segment metrics of a finished run, from its recording (streamed, O(1) memory)."""

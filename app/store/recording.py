@@ -159,7 +159,7 @@ class Recording:
         schema = None
         for path in segments:
             try:
-                schema = pa.ipc.open_stream(pa.memory_map(str(path))).schema
+                schema = pa.ipc.open_stream(pa.OSFile(str(path))).schema
                 break
             except (OSError, pa.ArrowInvalid):
                 continue
@@ -181,7 +181,7 @@ class Recording:
     def _batches(self, path: Path, columns: list[int]) -> Iterator[pa.RecordBatch]:
         """The segment's intact batches with the given columns; stops at a truncated or damaged tail."""
         try:
-            reader = pa.ipc.open_stream(pa.memory_map(str(path)),
+            reader = pa.ipc.open_stream(pa.OSFile(str(path)),
                                         options=pa.ipc.IpcReadOptions(included_fields=columns))
             while True:
                 yield reader.read_next_batch()

@@ -22,8 +22,8 @@ from numba import njit
 from app.engine import frames as F
 from app.engine.control import level_ilc, mimo, siso
 from app.engine.control.inputs import (
-    gear_pump_command, gear_pump_flow_range_m3_s, pinch_flow_max_m3_s, pinch_valve_command, pinch_valve_flow_m3_s,
-    valve_command, valve_mass_flow_limit_kg_s,
+    gear_pump_command, pinch_flow_max_m3_s, pinch_valve_command, pinch_valve_flow_m3_s, valve_command,
+    valve_mass_flow_limit_kg_s,
 )
 from app.engine.control.reference import (
     ReferencePoles, level_coefficients, level_filter, pressure_coefficient, pressure_filter, response_figures,
@@ -48,14 +48,13 @@ N_REFERENCES = 7
 (C_XI1, C_XI2, C_INT_LV, C_INT_AO, C_INT_LEVEL, C_ILC_INT, C_X_HV, C_HIST_POS, C_HIST_FILL, C_STARTED,
  C_SAT_LV, C_SAT_AO, C_SAT_BACK, C_N_SAT_LV, C_N_SAT_AO, C_N_SAT_BACK, C_N_STEPS, C_BACK_TARGET, C_MDOT_LV,
  C_MDOT_AO, C_BETA, C_STEPS_HELD, C_SPEED_AT_UPDATE, C_STEPS_SINCE_CHANGE) = range(24)
-"""ξ1 (m/s), ξ2 (m/s²); SISO integrals (kg/s, kg/s, m³/s); level-law integral (m³/s); held x_hv
+"""ξ1 (m/s), ξ2 (m/s²); SISO integrals (LV slide, AO slide, m³/s); level-law integral (m³/s); held x_hv
 (steps); history ring position and fill; 1 after the first step; saturation flags of the last step
 (LV valve, AO valve, backflow actuator); saturated-step counts; steps run; backflow target (m³/s);
 the air mass flows commanded after saturation (kg/s); the level law's valve factor β (−), steps since
 the pinch valve last moved, the pump speed at its last update (1/s), steps since that speed changed.
 The SISO level integral starts at the first measured pump flow (bumpless start: backflow = pump flow)."""
 N_CONTROLLER_STATE = 24
-SAT_FLAGS = (C_SAT_LV, C_SAT_AO, C_SAT_BACK)
 
 
 class ControlGains(NamedTuple):
@@ -71,10 +70,10 @@ class ControlGains(NamedTuple):
     """Level coefficient a_3,1, 1/s² (Table 3.2: 78.02)."""
     a32_1_s: float
     """Level coefficient a_3,2, 1/s (Table 3.2: 15.3)."""
-    siso_kp_kg_s_Pa: float
-    """SISO pressure PI proportional gain, kg/(s·Pa) (siso.pressure_pi_gains)."""
-    siso_ki_kg_s2_Pa: float
-    """SISO pressure PI integral gain, kg/(s²·Pa)."""
+    siso_kp_1_Pa: float
+    """SISO pressure PI proportional gain, valve slide per Pa (siso.pressure_pi_gains)."""
+    siso_ki_1_Pa_s: float
+    """SISO pressure PI integral gain, valve slide per Pa·s."""
     siso_level_kp_m2_s: float
     """SISO level PI proportional gain, m³/s per m (siso.level_pi_gains)."""
     siso_level_ki_m2_s2: float
@@ -103,8 +102,12 @@ def control_gains(poles: ReferencePoles, rig, ilc_kp: float, ilc_ki: float, siso
 
 
 def new_controller_state(dt_s: float = ENGINE_STEP_S):
-    """(state, history) arrays for a fresh controller; history holds the longest cycle of HEART_RATE_BPM."""
+    """(state, history) arrays for a fresh controller; history holds the longest cycle of HEART_RATE_BPM.
+
+    No speed change has happened yet: steps since one start at infinity.
+    """
     state = np.zeros(N_CONTROLLER_STATE)
+    state[C_STEPS_SINCE_CHANGE] = np.inf
     n_history = int(math.ceil(60.0 / HEART_RATE_BPM.low / dt_s)) + 1
     return state, np.zeros((level_ilc.N_HISTORY_ROWS, n_history))
 
@@ -171,19 +174,18 @@ def controller_step(kind, design, gains, rig, dt_s, sensors, refs, state, histor
     if kind == SISO and state[C_STARTED] == 0.0:
         state[C_INT_LEVEL] = q_p
     if design == DESIGN_SOTA:
+        level_error = h_ao - refs[R_W_H]
         if kind == SISO:
-            q_min, q_max = gear_pump_flow_range_m3_s(rig, head)
-            q_demand, state[C_INT_LEVEL], _ = siso.pi_step(
-                gains.siso_level_kp_m2_s, gains.siso_level_ki_m2_s2, state[C_INT_LEVEL], h_ao - refs[R_W_H],
-                dt_s, q_min, q_max)
+            q_demand = gains.siso_level_kp_m2_s * level_error + state[C_INT_LEVEL]
         else:
             q_demand = mimo.level_flow_demand_m3_s(rig, q_p, state[C_XI1])
         u_gp, q_back, sat_back = gear_pump_command(rig, q_demand, head)
         state[C_BACK_TARGET] = q_demand
         actuators[F.A_U_GP] = u_gp
-        if kind != SISO:
-            if sat_back != 0.0:
-                state[C_XI1] = (q_p - q_back) / rig.area_m2
+        if kind == SISO:
+            state[C_INT_LEVEL] = siso.pi_integrate(gains.siso_level_ki_m2_s2, state[C_INT_LEVEL], level_error, dt_s,
+                                                   q_demand, q_back)
+        else:
             state[C_XI1], state[C_XI2] = mimo.dynamic_extension_step(
                 gains.a30_1_s3, gains.a31_1_s2, gains.a32_1_s, state[C_XI1], state[C_XI2], refs[R_W_H], h_ao,
                 dt_s)
@@ -197,8 +199,10 @@ def controller_step(kind, design, gains, rig, dt_s, sensors, refs, state, histor
     e_lv = refs[R_W_LV] - p_lv
     e_ao = refs[R_W_AO] - p_ao
     if kind == SISO:
-        mdot_lv = gains.siso_kp_kg_s_Pa * e_lv + state[C_INT_LV]
-        mdot_ao = gains.siso_kp_kg_s_Pa * e_ao + state[C_INT_AO]
+        actuators[F.A_X_PV_LV], state[C_MDOT_LV], state[C_INT_LV], sat_lv = siso.valve_pi(
+            rig, gains.siso_kp_1_Pa, gains.siso_ki_1_Pa_s, state[C_INT_LV], e_lv, dt_s, p_lv)
+        actuators[F.A_X_PV_AO], state[C_MDOT_AO], state[C_INT_AO], sat_ao = siso.valve_pi(
+            rig, gains.siso_kp_1_Pa, gains.siso_ki_1_Pa_s, state[C_INT_AO], e_ao, dt_s, p_ao)
     else:
         v_lv = gains.a10_1_s * e_lv
         v_ao = gains.a20_1_s * e_ao
@@ -210,13 +214,8 @@ def controller_step(kind, design, gains, rig, dt_s, sensors, refs, state, histor
                 rig, valve_mass_flow_limit_kg_s(rig, p_ao, dw_ao), p_ao, h_ao, inflow_ao))
         mdot_lv = mimo.mass_flow_for_rate(rig, v_lv, p_lv, h_lv, -inflow_ao)
         mdot_ao = mimo.mass_flow_for_rate(rig, v_ao, p_ao, h_ao, inflow_ao)
-    actuators[F.A_X_PV_LV], state[C_MDOT_LV], sat_lv = valve_command(rig, mdot_lv, p_lv)
-    actuators[F.A_X_PV_AO], state[C_MDOT_AO], sat_ao = valve_command(rig, mdot_ao, p_ao)
-    if kind == SISO:
-        state[C_INT_LV] = siso.pi_integrate(gains.siso_ki_kg_s2_Pa, state[C_INT_LV], e_lv, dt_s, mdot_lv,
-                                            state[C_MDOT_LV])
-        state[C_INT_AO] = siso.pi_integrate(gains.siso_ki_kg_s2_Pa, state[C_INT_AO], e_ao, dt_s, mdot_ao,
-                                            state[C_MDOT_AO])
+        actuators[F.A_X_PV_LV], state[C_MDOT_LV], sat_lv = valve_command(rig, mdot_lv, p_lv)
+        actuators[F.A_X_PV_AO], state[C_MDOT_AO], sat_ao = valve_command(rig, mdot_ao, p_ao)
 
     state[C_SAT_LV], state[C_SAT_AO], state[C_SAT_BACK] = sat_lv, sat_ao, sat_back
     state[C_N_SAT_LV] += sat_lv

@@ -22,7 +22,7 @@ from app.engine.backflow import (
     gear_pump_flow_m3_s, gear_pump_voltage_V, pinch_conductance_m3_s_Pa, pinch_slide_for_conductance,
 )
 from app.engine.limits import GEAR_PUMP_VOLTAGE_V, PINCH_VALVE_STEPS, VALVE_AIR_FLOW_M3_S
-from app.engine.pneumatics import reference_volume_to_mass_flow_kg_s, slide_for_mass_flow, valve_mass_flow_kg_s
+from app.engine.pneumatics import port_mass_flow_and_slope, reference_volume_to_mass_flow_kg_s, slide_for_mass_flow
 
 U_GP_MIN_V, U_GP_MAX_V = GEAR_PUMP_VOLTAGE_V
 X_HV_MIN_STEPS, X_HV_MAX_STEPS = PINCH_VALVE_STEPS
@@ -35,10 +35,15 @@ FLOW_ROUND_OFF_M3_S = 1e-12
 @njit(cache=True)
 def valve_mass_flow_limit_kg_s(rig, p_res_Pa, direction):
     """Largest air mass flow in kg/s a valve delivers into (direction ≥ 0) or out of (direction < 0) a
-    reservoir at p_res: Table 3.1 ∩ full slide (2.10); signed, 0 when the supply cannot drive that way."""
+    reservoir at p_res: Table 3.1 ∩ full slide (2.10); signed, 0 when the supply cannot drive that way.
+
+    Full slide passes the whole installed path conductance (the Festo curve reaches 1 at |x| = 1).
+    """
     if direction >= 0.0:
-        return min(reference_volume_to_mass_flow_kg_s(rig, Q_VALVE_MAX_M3_S), max(valve_mass_flow_kg_s(rig, 1.0, p_res_Pa), 0.0))
-    return max(reference_volume_to_mass_flow_kg_s(rig, Q_VALVE_MIN_M3_S), min(valve_mass_flow_kg_s(rig, -1.0, p_res_Pa), 0.0))
+        full = port_mass_flow_and_slope(rig, rig.valve_c_supply_m3_s_Pa, rig.p_supply_Pa, p_res_Pa)[0]
+        return min(reference_volume_to_mass_flow_kg_s(rig, Q_VALVE_MAX_M3_S), max(full, 0.0))
+    full = port_mass_flow_and_slope(rig, rig.valve_c_exhaust_m3_s_Pa, rig.p_vacuum_Pa, p_res_Pa)[0]
+    return max(reference_volume_to_mass_flow_kg_s(rig, Q_VALVE_MIN_M3_S), min(full, 0.0))
 
 
 @njit(cache=True)
@@ -52,12 +57,6 @@ def valve_command(rig, mdot_kg_s, p_res_Pa):
     delivered = min(mdot_kg_s, limit) if mdot_kg_s >= 0.0 else max(mdot_kg_s, limit)
     saturated = 1.0 if delivered != mdot_kg_s else 0.0
     return slide_for_mass_flow(rig, delivered, p_res_Pa), delivered, saturated
-
-
-@njit(cache=True)
-def gear_pump_flow_range_m3_s(rig, head_Pa):
-    """(Q_min, Q_max) in m³/s the gear pump delivers at head H over Table 3.1's voltage range (2.14)."""
-    return gear_pump_flow_m3_s(rig, U_GP_MIN_V, head_Pa), gear_pump_flow_m3_s(rig, U_GP_MAX_V, head_Pa)
 
 
 @njit(cache=True)

@@ -7,14 +7,19 @@ history ring buffer) of the AO level ȳ3, the pump flow Q̄_p and the head H̄:
     u3_est_c = Q̄_p / H̄                                  mean backflow = mean pump flow
     Δū_{c+1} = (k_p ē_c + I_{c+1}) / H̄,  I_{c+1} = I_c + k_i ē_c,   ē_c = (ȳ3 − h_dmd) A / t_c
 
-i.e. the two-degree-of-freedom PI of (2.64) on the mean level error, and the slide for u3 comes from
-the inverse static map at H̄ (`inputs.pinch_valve_command`) corrected by a learned valve factor
-β = Q̄_back / (u3(x_hv) H̄): the measured mean pinch-valve flow of the last beat over what the static
-map promised at the held slide. A pulsating head passes less mean flow through the quadratic orifice
-than the steady map at the mean head (backflow.py), by an amount that differs between conditions;
-learning it each beat ("to compensate for model errors", section 2.3.3) keeps that bias out of the
-integral, so a change of condition does not wait for the integral to re-learn it. β is learned only
-from a cycle over which the slide did not move.
+i.e. the two-degree-of-freedom PI of (2.64) on the mean level error. The error is expressed as the
+mean flow ē_c that would clear it within one cycle, so k_p and k_i are dimensionless fractions per
+beat and the per-beat loop does not depend on the operating point (t_c, H̄). (2.63) writes the sign
+the other way round, K(h_dmd − ȳ3) with K < 0: a level above target needs more backflow. The integral
+I is kept as a flow (m³/s), so it carries over a change of H̄. The valve is then held for the beat.
+
+The slide for u3 comes from the inverse static map at H̄ (`inputs.pinch_valve_command`) corrected by a
+learned valve factor β = Q̄_back / (u3(x_hv) H̄): the measured mean pinch-valve flow of the last beat
+over what the static map promised at the held slide. A pulsating head passes less mean flow through
+the quadratic orifice than the steady map at the mean head (backflow.py), by an amount that differs
+between conditions; learning it each beat ("to compensate for model errors", section 2.3.3) keeps that
+bias out of the integral, so a change of condition does not wait for the integral to re-learn it. β is
+learned only from a cycle over which the slide did not move.
 
 The valve "moves only when the operating condition changes" (section 3.2.2): a change of the blood-pump
 speed (the engine's own set-point) re-runs the law at once, mid-beat, with the last cycle's mean pump
@@ -22,11 +27,7 @@ flow moved to the new speed along the HeartMate 3's static curve at the mean hea
 (`speed_corrected_mean_flow_m3_s`); the beats after it hold that valve until the running mean spans a
 whole cycle of the new condition (a mean mixing old and new flow and head would set it wrong). Without
 this a pump-speed step waits up to a beat, then acts a beat on such a mixed mean, while the level runs
-away at the flow difference. The error is expressed as the
-mean flow ē_c that would clear it within one cycle, so k_p and k_i are dimensionless fractions per
-beat and the per-beat loop does not depend on the operating point (t_c, H̄). (2.63) writes the sign
-the other way round, K(h_dmd − ȳ3) with K < 0: a level above target needs more backflow. The integral
-I is kept as a flow (m³/s), so it carries over a change of H̄. The valve is then held for the beat.
+away at the flow difference.
 """
 
 import numpy as np
@@ -56,6 +57,15 @@ def history_push(history, position, filled, h_ao_m, q_p_m3_s, head_Pa, q_back_m3
     history[HIST_SPEED, position] = speed_Hz
     size = history.shape[1]
     return (position + 1) % size, min(filled + 1, size)
+
+
+def history_load(history, h_ao_m, q_p_m3_s, head_Pa, q_back_m3_s, speed_Hz):
+    """Fill an empty history with whole arrays (oldest first, at most its size); returns (position, filled)."""
+    n = min(len(h_ao_m), history.shape[1])
+    for row, values in ((HIST_LEVEL, h_ao_m), (HIST_PUMP_FLOW, q_p_m3_s), (HIST_HEAD, head_Pa),
+                        (HIST_BACKFLOW, q_back_m3_s), (HIST_SPEED, np.broadcast_to(speed_Hz, len(h_ao_m)))):
+        history[row, :n] = np.asarray(values)[-n:]
+    return n % history.shape[1], n
 
 
 @njit(cache=True)

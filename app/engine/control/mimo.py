@@ -11,7 +11,10 @@ so solving them for ṁ with ṗ = v is (2.52) rows 1-2 (state-of-the-art: Q_bac
 commanded voltage, the J_13, J_23 terms) and (2.58) (atraumatic: Q_back = the measured Q_hv). The third
 row, ḣ_AO = (Q_p − Q_back)/A, with the dynamic extension ḣ_AO = ξ1, ξ̇1 = ξ2, ξ̇2 = v3 (2.38), asks the
 gear pump for Q_gp = Q_p − A ξ1; the inverse gear-pump fit turns that into U_gp (`inputs`), which is
-(2.52) row 3, u3 = J33⁻¹ (ξ1 − l3).
+(2.52) row 3, u3 = J33⁻¹ (ξ1 − l3). The extension ξ is a stable filter of the measured level (its poles
+are those of G_c3) and gets no anti-windup: the gear pump saturates only briefly, at 0 V when the pump
+flow falls below what the standing gear pump leaks, and resetting ξ1 to the rate achieved there would
+shift the mean level by the sum of the resets.
 
 Synthetic inputs (2.51), (2.57): v_k = a_k0 (w_k − y_k), and with reference feedforward (`mimo-ff`)
 v_k = ẇ_k + a_k0 (w_k − y_k), ẇ limited so that v stays inside what the valves can deliver.

@@ -1,0 +1,91 @@
+"""The FastAPI application: `create_app(context)` with every router under /api/v1.
+
+Routers live one per module in app/api/routes (ROUTE_MODULES, each exposing `router`), so the run
+and stream endpoints plug in as further modules. Middleware, outermost first: the audit log of
+writes (app/api/auth.py), then the body guard (413 over 1 MiB, 422 for invalid or non-finite
+JSON; app/api/problems.py). Every error is problem+json. The OpenAPI document
+(/api/v1/openapi.json, browsable at /api/v1/docs) marks each route's bearer security and the
+role it needs, and gives every 4xx/5xx response as application/problem+json.
+"""
+
+import importlib
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+
+from app import __version__
+from app.api.auth import AuditLog
+from app.api.context import AppContext
+from app.api.problems import PROBLEM_MEDIA_TYPE, BodyGuard, install_problem_handlers
+
+API_PREFIX = "/api/v1"
+ROUTE_MODULES = ("system", "tokens", "protocols", "preflight")
+"""Modules of app.api.routes, each with an APIRouter `router` mounted under API_PREFIX."""
+
+DESCRIPTION = """REST API of hmcl, the hybrid mock circulatory loop dashboard.
+
+Authenticate with `Authorization: Bearer <token>`. Roles: viewer < operator < admin (viewers read,
+operators validate, simulate and run, admins edit protocols and tokens). Errors are RFC 9457
+problem details (`application/problem+json`); invalid input names each field in `errors`.
+"""
+
+
+def _required_role(dependant) -> str | None:
+    """The role a route's dependencies require (the `hmcl_role` mark of require_role), or None."""
+    for sub in dependant.dependencies:
+        role = getattr(sub.call, "hmcl_role", None) or _required_role(sub)
+        if role is not None:
+            return role
+    return None
+
+
+def _openapi(app: FastAPI, routers: list) -> dict:
+    """The OpenAPI document with bearer security and the required role on each authenticated route."""
+    if app.openapi_schema is None:
+        schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+        schema.setdefault("components", {})["securitySchemes"] = {
+            "bearer": {"type": "http", "scheme": "bearer", "description": "an hmcl API token (hmcl token create)"}}
+        for route in (r for router in routers for r in router.routes):
+            role = _required_role(route.dependant) if hasattr(route, "dependant") else None
+            if role is None or not hasattr(route, "methods"):
+                continue
+            for method in route.methods:
+                operation = schema["paths"].get(API_PREFIX + route.path_format, {}).get(method.lower())
+                if operation is not None:
+                    operation["security"] = [{"bearer": []}]
+                    operation["x-required-role"] = role
+                    operation["description"] = (operation.get("description", "") + f"\n\nRequires the **{role}** "
+                                                "role or higher.").strip()
+        problem = {"schema": {"$ref": "#/components/schemas/Problem"}}
+        for path in schema["paths"].values():
+            for operation in path.values():
+                for status, response in operation.get("responses", {}).items():
+                    if status[0] in "45":
+                        response["content"] = {PROBLEM_MEDIA_TYPE: problem}
+        for unused in ("HTTPValidationError", "ValidationError"):
+            schema["components"]["schemas"].pop(unused, None)
+        app.openapi_schema = schema
+    return app.openapi_schema
+
+
+def create_app(context: AppContext) -> FastAPI:
+    """The API application over `context` (which the caller opens and closes)."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        context.preflight.start()
+        yield
+        context.preflight.close()
+
+    app = FastAPI(title="hmcl", version=__version__, description=DESCRIPTION, lifespan=lifespan,
+                  openapi_url=f"{API_PREFIX}/openapi.json", docs_url=f"{API_PREFIX}/docs", redoc_url=None)
+    app.state.context = context
+    install_problem_handlers(app)
+    routers = [importlib.import_module(f"app.api.routes.{name}").router for name in ROUTE_MODULES]
+    for router in routers:
+        app.include_router(router, prefix=API_PREFIX)
+    app.add_middleware(BodyGuard, max_bytes=context.max_body_bytes)
+    app.add_middleware(AuditLog, store=context.api)
+    app.openapi = lambda: _openapi(app, routers)
+    return app

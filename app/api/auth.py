@@ -1,0 +1,181 @@
+"""API tokens and roles (viewer < operator < admin), and the audit log of every write.
+
+A request authenticates with `Authorization: Bearer <token>`. Browsers cannot set that header on a
+WebSocket or an EventSource, so streams may carry the token elsewhere:
+
+- WebSocket: the subprotocol list `["hmcl", "bearer.<token>"]` (JavaScript:
+  `new WebSocket(url, ["hmcl", "bearer." + token])`); the server accepts with subprotocol `hmcl`
+  (`WS_SUBPROTOCOL`) so the token is never echoed. A `?token=` query parameter works too.
+- SSE (and any route that opts in with `query_token=True`): the `?token=` query parameter.
+  Query strings land in access logs, so prefer the header wherever the client can set it.
+
+`require_role(role)` (or the route parameter types Viewer, Operator, Admin) is the dependency for
+all of these: it reads the token from the connection (Request or WebSocket), answers 401 (no valid token) or 403 (role too low) as problem+json on HTTP,
+and on a WebSocket raises WebSocketException 1008 before the handshake is accepted (the server then
+refuses the upgrade with HTTP 403). The token lookup is one indexed SQLite read on the event loop,
+so authentication never waits for the thread pool (E-stop must not queue behind other requests).
+
+`AuditLog` (ASGI middleware) writes every POST, PUT, PATCH and DELETE to the audit table with the
+token (or none), method, path and final status, before the response leaves, whatever the outcome
+(the insert runs in a worker thread of its own quota, never behind the busy default pool).
+"""
+
+import os
+from collections.abc import Callable
+from typing import Annotated, NamedTuple
+
+import anyio
+from fastapi import Depends, WebSocketException
+from starlette.requests import HTTPConnection
+
+from app.api.problems import ApiProblem
+from app.store.api_db import ROLES, ApiStore
+
+ROLE_RANK = {role: rank for rank, role in enumerate(ROLES)}
+WS_SUBPROTOCOL = "hmcl"
+"""Subprotocol a WebSocket route accepts with (`websocket.accept(subprotocol=WS_SUBPROTOCOL)`)."""
+WS_TOKEN_PREFIX = "bearer."
+ADMIN_TOKEN_ENV = "HMCL_ADMIN_TOKEN"
+MIN_ENV_TOKEN_CHARS = 32
+"""Shortest HMCL_ADMIN_TOKEN accepted (32 characters of URL-safe base64 carry 192 bits)."""
+WRITE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+_AUDIT_KEY = "hmcl.audit"
+
+
+class Principal(NamedTuple):
+    """Who a request acts as."""
+
+    token_id: int
+    role: str
+    label: str
+
+    @property
+    def author(self) -> str:
+        """How stored records name this caller."""
+        return f"token:{self.token_id}:{self.label}" if self.label else f"token:{self.token_id}"
+
+
+def token_from(connection: HTTPConnection, *, query_token: bool = False) -> str | None:
+    """The bearer token of a request or WebSocket handshake (module docstring), or None."""
+    scheme, _, credentials = connection.headers.get("authorization", "").partition(" ")
+    if scheme.lower() == "bearer" and credentials.strip():
+        return credentials.strip()
+    websocket = connection.scope["type"] == "websocket"
+    if websocket:
+        for offered in connection.scope.get("subprotocols", ()):
+            if offered.startswith(WS_TOKEN_PREFIX) and len(offered) > len(WS_TOKEN_PREFIX):
+                return offered[len(WS_TOKEN_PREFIX):]
+    if websocket or query_token:
+        return connection.query_params.get("token") or None
+    return None
+
+
+def _deny(connection: HTTPConnection, status: int, title: str, detail: str) -> Exception:
+    if connection.scope["type"] == "websocket":
+        return WebSocketException(code=1008, reason=detail[:120])
+    headers = {"WWW-Authenticate": 'Bearer realm="hmcl"'} if status == 401 else None
+    return ApiProblem(status, "unauthorized" if status == 401 else "forbidden", title, detail, headers=headers)
+
+
+def require_role(minimum: str, *, query_token: bool = False) -> Callable:
+    """Dependency: the caller's Principal if its token holds `minimum` or a higher role; 401/403 otherwise."""
+    if minimum not in ROLE_RANK:
+        raise ValueError(f"role '{minimum}' is unknown (allowed: {', '.join(ROLES)})")
+
+    async def dependency(connection: HTTPConnection) -> Principal:
+        token = token_from(connection, query_token=query_token)
+        if token is None:
+            raise _deny(connection, 401, "Unauthorized", "send a token: Authorization: Bearer <token>")
+        info = connection.app.state.context.api.token_for(token)
+        if info is None:
+            raise _deny(connection, 401, "Unauthorized", "the token is unknown or revoked")
+        principal = Principal(info.id, info.role, info.label)
+        audit = connection.scope.get(_AUDIT_KEY)
+        if audit is not None:
+            audit["principal"] = principal
+        if ROLE_RANK[info.role] < ROLE_RANK[minimum]:
+            raise _deny(connection, 403, "Forbidden", f"this needs the {minimum} role or higher; "
+                                                      f"the token has {info.role}")
+        return principal
+
+    dependency.__name__ = f"require_{minimum}"
+    dependency.hmcl_role = minimum
+    return dependency
+
+
+Viewer = Annotated[Principal, Depends(require_role("viewer"))]
+"""Route parameter type: a caller with at least the viewer role."""
+Operator = Annotated[Principal, Depends(require_role("operator"))]
+"""Route parameter type: a caller with at least the operator role."""
+Admin = Annotated[Principal, Depends(require_role("admin"))]
+"""Route parameter type: an admin."""
+
+
+def ensure_admin_token(api: ApiStore, environ=os.environ) -> str | None:
+    """Make sure an admin can log in: returns a new admin token to print once, or None.
+
+    HMCL_ADMIN_TOKEN (at least MIN_ENV_TOKEN_CHARS characters), when set and not yet stored, is
+    stored as an admin token. Otherwise, when the database holds no unrevoked admin token (the first
+    start, or every admin token revoked), a random admin token is created and returned; only its
+    hash is stored, so it cannot be shown again.
+    """
+    env_token = environ.get(ADMIN_TOKEN_ENV, "")
+    if env_token:
+        if len(env_token) < MIN_ENV_TOKEN_CHARS:
+            raise ValueError(f"{ADMIN_TOKEN_ENV} has {len(env_token)} characters (allowed: at least "
+                             f"{MIN_ENV_TOKEN_CHARS})")
+        if not api.has_token(env_token):
+            api.add_token(env_token, "admin", label=ADMIN_TOKEN_ENV, created_by="environment")
+        return None
+    if any(t.role == "admin" and t.revoked_utc is None for t in api.tokens()):
+        return None
+    token, _ = api.create_token("admin", label="first start", created_by="first start")
+    return token
+
+
+class AuditLog:
+    """ASGI middleware: every write request goes to the audit table with its final status."""
+
+    def __init__(self, app, store: ApiStore) -> None:
+        self.app, self._store = app, store
+        self._limiter: anyio.CapacityLimiter | None = None
+        """Thread quota of the audit inserts (made in the event loop on the first request)."""
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http" or scope["method"] not in WRITE_METHODS:
+            await self.app(scope, receive, send)
+            return
+        audit = scope[_AUDIT_KEY] = {}
+        written = False
+        if self._limiter is None:
+            self._limiter = anyio.CapacityLimiter(2)
+
+        def insert(status: int) -> None:
+            store = self._store
+            principal = audit.get("principal")
+            if principal is None:  # refused before a route authenticated it (413, invalid JSON): look it up
+                token = token_from(HTTPConnection(scope))
+                info = store.token_for(token) if token else None
+                principal = Principal(info.id, info.role, info.label) if info else None
+            client = scope.get("client")
+            store.audit(token_id=principal.token_id if principal else None, role=principal.role if principal else None,
+                        method=scope["method"], path=scope["path"], status=status,
+                        client=f"{client[0]}:{client[1]}" if client else None)
+
+        async def write(status: int) -> None:
+            nonlocal written
+            written = True
+            await anyio.to_thread.run_sync(insert, status, limiter=self._limiter)
+
+        async def audited_send(message):
+            if message["type"] == "http.response.start" and not written:
+                await write(message["status"])
+            await send(message)
+
+        try:
+            await self.app(scope, receive, audited_send)
+        except BaseException:
+            if not written:
+                with anyio.CancelScope(shield=True):
+                    await write(500)
+            raise

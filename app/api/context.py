@@ -1,0 +1,65 @@
+"""What the API's routes share: the stores, the protocol library, the pre-flight worker, the run manager.
+
+`AppContext.open(data_dir)` is the embedded default: one SQLite file `hmcl.sqlite` in the data
+directory for runs (app/store/db.py) and the API's tables (app/store/api_db.py), recordings under
+`recordings/`. `create_app` puts the context on `app.state.context`. `run_manager` is None until the
+engine runtime provides one; routes that need it answer 503 without it.
+"""
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from app.api.library import LoadReport, ProtocolLibrary
+from app.api.preflight import PreflightWorker
+from app.api.problems import MAX_BODY_BYTES
+from app.store.api_db import ApiStore
+from app.store.db import RunStore
+
+DATABASE_FILE = "hmcl.sqlite"
+RECORDINGS_DIR = "recordings"
+
+
+@dataclass
+class AppContext:
+    """Shared state of one API server."""
+
+    data_dir: Path
+    runs: RunStore
+    """Runs and their events."""
+    api: ApiStore
+    """Tokens, audit log, protocols and revisions."""
+    library: ProtocolLibrary
+    preflight: PreflightWorker = field(default_factory=PreflightWorker)
+    driver: str = "sim"
+    """The --driver the engine runs with: 'sim' or 'udp://HOST:PORT'."""
+    run_manager: Any = None
+    """The engine runtime's run manager (app/runtime), or None without an engine. GET /system calls its
+    `system_state() -> dict` (JSON values; key `engine` is the engine's state in a word)."""
+    max_body_bytes: int = MAX_BODY_BYTES
+    library_report: LoadReport | None = None
+    """What loading the protocols directory did at start."""
+
+    @classmethod
+    def open(cls, data_dir: str | Path, *, driver: str = "sim", protocols_dir: str | Path | None = None,
+             run_manager: Any = None) -> "AppContext":
+        """Open (creating if needed) the data directory's database and load the protocols directory."""
+        data_dir = Path(data_dir)
+        (data_dir / RECORDINGS_DIR).mkdir(parents=True, exist_ok=True)
+        runs = RunStore(data_dir / DATABASE_FILE)
+        api = ApiStore(data_dir / DATABASE_FILE)
+        library = ProtocolLibrary(api)
+        report = library.load_directory(protocols_dir) if protocols_dir is not None else None
+        return cls(data_dir=data_dir, runs=runs, api=api, library=library, driver=driver, run_manager=run_manager,
+                   library_report=report)
+
+    @property
+    def recordings_dir(self) -> Path:
+        """Where runs' recordings live (one directory per run id)."""
+        return self.data_dir / RECORDINGS_DIR
+
+    def close(self) -> None:
+        """Stop the pre-flight worker and close the databases."""
+        self.preflight.close()
+        self.runs.close()
+        self.api.close()

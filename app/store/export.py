@@ -1,0 +1,358 @@
+"""Streaming exports of a recording: CSV, Parquet, MAT (v5) and HDF5, in clinical units, with events.
+
+`prepare_export(recording, fmt, signals=, t0=, t1=, every=, events=, metadata=)` checks the selection
+(ExportError naming the field and the allowed values) and returns an `Export`: media type, file name
+and `chunks()`, a generator of bytes for a StreamingResponse. The time signal always comes first.
+Columns are renamed to their clinical unit (app/store/clinical.py: `p_lv_Pa` -> `p_lv_mmHg` gauge);
+every format names each column's unit and carries the metadata (recording and caller's, the window,
+the decimation), the run's events (`app.store.db.Event`) and its parameter log (the events of kind
+`parameter`):
+
+- csv: `#` comment lines first (format, metadata JSON, units JSON, one `# event {json}` per event;
+  `pandas.read_csv(comment="#")` skips them), then a header row and the rows (pyarrow.csv).
+- parquet: one table; each field's unit in its metadata; metadata, units, events and parameters as
+  JSON in the file's key-value metadata (a Parquet file holds one table). Row groups of BLOCK_ROWS.
+- mat: MATLAB v5 (scipy.io.loadmat reads it): each signal a column vector named as its column,
+  structs `hmcl` (metadata, JSON text), `units`, `events` and `parameters` (struct of columns).
+  scipy.io.savemat writes the header and the small variables; the signal vectors are miMATRIX
+  elements of the MAT-file v5 format (a v5 variable must stay below 2 GiB), filled in one pass.
+- h5: HDF5 (h5py): `/signals/<column>` chunked float64 datasets with attribute `unit`, groups
+  `/events` and `/parameters` of columns, root attributes `metadata` and `units` (JSON). HDF5 files
+  are not written front to back, so the file is built in a temporary file on disk and then streamed.
+
+Memory: one block of at most BLOCK_ROWS rows at a time (recording.iter_chunks reads one batch at a
+time). MAT and HDF5 count the rows in a pass over the time column alone, fill a temporary file on
+disk (MAT: each signal vector is contiguous, so all are filled by seeking, in one pass over the
+recording) and stream it: their first byte leaves only when the file is complete.
+"""
+
+import io
+import json
+import math
+import struct
+import tempfile
+from collections.abc import Iterator, Sequence
+from typing import NamedTuple
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pa_csv
+import pyarrow.parquet as pq
+
+from app.store.clinical import ClinicalColumn, clinical_column
+from app.store.recording import Recording
+
+FORMATS = {
+    "csv": ("text/csv; charset=utf-8", "csv"),
+    "parquet": ("application/vnd.apache.parquet", "parquet"),
+    "mat": ("application/x-matlab-data", "mat"),
+    "h5": ("application/x-hdf5", "h5"),
+}
+"""Format -> (media type, file extension)."""
+
+BLOCK_ROWS = 16384
+"""Rows gathered before a block is written (a Parquet row group, an HDF5 chunk): 5 MB at 40 signals."""
+STREAM_BYTES = 1 << 20
+"""Size of the pieces a file built on disk is streamed in, bytes."""
+MAX_EVERY = 1_000_000
+"""Largest decimation factor."""
+_MAT_MAX_BYTES = 2**31 - 1
+"""A MAT v5 variable's data must stay below 2 GiB."""
+
+
+class ExportError(ValueError):
+    """An export selection that cannot be served: `field` is the offending parameter."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(f"{field}: {message}")
+        self.field, self.message = field, message
+
+
+class Export(NamedTuple):
+    """A prepared export: what to send and how to call it."""
+
+    media_type: str
+    filename: str
+    chunks: Iterator[bytes]
+
+
+class _Plan(NamedTuple):
+    recording: Recording
+    columns: list[ClinicalColumn]
+    t0: float | None
+    t1: float | None
+    every: int
+    metadata: dict
+    events: list[dict]
+    parameters: list[dict]
+
+    @property
+    def names(self) -> list[str]:
+        return [c.source for c in self.columns]
+
+    @property
+    def units(self) -> dict:
+        return {c.name: c.unit for c in self.columns}
+
+    def blocks(self) -> Iterator[np.ndarray]:
+        """The selected rows in clinical units, float64 [rows, columns], in blocks of exactly BLOCK_ROWS rows
+        (the last one shorter), so that blocks fill whole HDF5 chunks and Parquet row groups."""
+        pending, count = [], 0
+        for chunk in self.recording.iter_chunks(self.names, self.t0, self.t1, self.every):
+            pending.append(chunk)
+            count += len(chunk)
+            while count >= BLOCK_ROWS:
+                rows = np.concatenate(pending) if len(pending) > 1 else pending[0]
+                yield self._clinical(rows[:BLOCK_ROWS])
+                pending, count = [rows[BLOCK_ROWS:]], count - BLOCK_ROWS
+        if count:
+            yield self._clinical(np.concatenate(pending))
+
+    def _clinical(self, rows: np.ndarray) -> np.ndarray:
+        return np.column_stack([c.values(rows[:, i]) for i, c in enumerate(self.columns)])
+
+    def row_count(self) -> int:
+        """Rows in the selection (a pass over the time column)."""
+        time_signal = self.recording.time_signal
+        return sum(len(c) for c in self.recording.iter_chunks([time_signal], self.t0, self.t1, self.every))
+
+
+def _event_dict(event) -> dict:
+    """An app.store.db.Event as a flat dict of export columns (JSON text for old, new and data)."""
+    return {"id": event.id, "t_s": event.t_s, "wall_utc": event.wall_utc, "kind": event.kind, "source": event.source,
+            "old_json": json.dumps(event.old), "new_json": json.dumps(event.new), "message": event.message,
+            "data_json": json.dumps(event.data)}
+
+
+EVENT_COLUMNS = ("id", "t_s", "wall_utc", "kind", "source", "old_json", "new_json", "message", "data_json")
+
+
+def _finite_or_none(name: str, value: float | None) -> float | None:
+    if value is not None and not math.isfinite(value):
+        raise ExportError(name, f"{value} is not a finite time in s")
+    return value
+
+
+def prepare_export(recording: Recording, fmt: str, *, signals: Sequence[str] | None = None, t0: float | None = None,
+                   t1: float | None = None, every: int = 1, events: Sequence = (), metadata: dict | None = None,
+                   name: str = "recording") -> Export:
+    """Check the selection and return the export (module docstring); ExportError naming the bad field."""
+    if fmt not in FORMATS:
+        raise ExportError("format", f"'{fmt}' is not an export format (allowed: {', '.join(FORMATS)})")
+    recorded = dict(recording.signals)
+    wanted = list(recorded) if not signals else list(dict.fromkeys(signals))
+    unknown = [s for s in wanted if s not in recorded]
+    if unknown:
+        raise ExportError("signals", f"{', '.join(unknown)} not recorded (allowed: {', '.join(recorded)})")
+    t0, t1 = _finite_or_none("t0", t0), _finite_or_none("t1", t1)
+    if t0 is not None and t1 is not None and t1 <= t0:
+        raise ExportError("t1", f"{t1:g} s must be after t0 = {t0:g} s")
+    if not 1 <= every <= MAX_EVERY:
+        raise ExportError("every", f"{every} is outside the allowed range 1-{MAX_EVERY}")
+    t_last = recording.t_last_s
+    if t_last is not None:  # what is on disk now: a recording still being written grows no further here
+        t1 = min(t1, t_last + recording.sample_period_s / 2) if t1 is not None else t_last + recording.sample_period_s / 2
+    time_signal = recording.time_signal
+    names = [time_signal] + [s for s in wanted if s != time_signal]
+    columns = [clinical_column(s, recorded[s]) for s in names]
+    event_rows = [_event_dict(e) for e in events]
+    info = {"format": "hmcl-export/1", "source": name, "recording": recording.metadata,
+            "sample_period_s": recording.sample_period_s * every, "t0_s": t0, "t1_s": t1, "every": every,
+            **(metadata or {})}
+    plan = _Plan(recording, columns, t0, t1, every, info, event_rows,
+                 [e for e in event_rows if e["kind"] == "parameter"])
+    if fmt == "mat":
+        _check_mat(recording, columns, t0, t1, every)
+    media_type, extension = FORMATS[fmt]
+    writer = {"csv": _csv_chunks, "parquet": _parquet_chunks, "mat": _mat_chunks, "h5": _h5_chunks}[fmt]
+    return Export(media_type, f"{name}.{extension}", writer(plan))
+
+
+def _check_mat(recording: Recording, columns: list[ClinicalColumn], t0: float | None, t1: float | None,
+               every: int) -> None:
+    """ExportError unless every column can be a MATLAB v5 variable: its name, and below 2 GiB of data."""
+    bad_names = [c.name for c in columns if len(c.name) > 63 or not c.name.isidentifier()]
+    if bad_names:
+        raise ExportError("signals", f"{', '.join(bad_names)} cannot be MATLAB variable names (up to 63 "
+                                     "letters, digits and _)")
+    first, last = recording.t_first_s, recording.t_last_s
+    if first is None:
+        return
+    span_s = min(last, t1 if t1 is not None else last) - max(first, t0 if t0 is not None else first)
+    rows = span_s / (recording.sample_period_s * every) + 2
+    if 8 * rows > _MAT_MAX_BYTES:
+        raise ExportError("every", f"about {rows:.0f} rows per signal exceed a MAT v5 variable's 2 GiB (allowed: "
+                                   f"up to {_MAT_MAX_BYTES // 8} rows); raise every, narrow t0-t1, or use h5")
+
+
+def _csv_chunks(plan: _Plan) -> Iterator[bytes]:
+    lines = ["# hmcl recording export (CSV); lines starting with # are metadata",
+             f"# metadata {json.dumps(plan.metadata)}", f"# units {json.dumps(plan.units)}"]
+    lines += [f"# event {json.dumps(e)}" for e in plan.events]
+    yield ("\n".join(lines) + "\n").encode()
+    schema = pa.schema([(c.name, pa.float64()) for c in plan.columns])
+    sink = _Sink()
+    with pa_csv.CSVWriter(sink, schema, write_options=pa_csv.WriteOptions(include_header=True)) as writer:
+        yield sink.take()
+        for block in plan.blocks():
+            writer.write_batch(pa.record_batch([pa.array(block[:, i]) for i in range(block.shape[1])], schema=schema))
+            yield sink.take()
+    yield sink.take()
+
+
+class _Sink:
+    """A write-only file that hands out what was written since the last `take()` (for CSV and Parquet)."""
+
+    def __init__(self) -> None:
+        self._parts: list[bytes] = []
+        self._position = 0
+        self.closed = False
+
+    def write(self, data) -> int:
+        data = bytes(data)
+        self._parts.append(data)
+        self._position += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._position
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self.closed = True
+
+    def take(self) -> bytes:
+        data = b"".join(self._parts)
+        self._parts.clear()
+        return data
+
+
+def _parquet_chunks(plan: _Plan) -> Iterator[bytes]:
+    schema = pa.schema([pa.field(c.name, pa.float64(), metadata={"unit": c.unit, "source": c.source})
+                        for c in plan.columns],
+                       metadata={"hmcl": json.dumps(plan.metadata), "units": json.dumps(plan.units),
+                                 "events": json.dumps(plan.events), "parameters": json.dumps(plan.parameters)})
+    sink = _Sink()
+    writer = pq.ParquetWriter(sink, schema, compression="zstd", use_dictionary=False)
+    for block in plan.blocks():
+        writer.write_table(pa.table([pa.array(block[:, i]) for i in range(block.shape[1])], schema=schema))
+        yield sink.take()
+    writer.close()
+    yield sink.take()
+
+
+def _mat_tag(data_type: int, n_bytes: int) -> bytes:
+    return struct.pack("<II", data_type, n_bytes)
+
+
+def _pad8(n: int) -> int:
+    return -n % 8
+
+
+_MI_INT8, _MI_INT32, _MI_UINT32, _MI_DOUBLE, _MI_MATRIX = 1, 5, 6, 9, 14
+_MX_DOUBLE_CLASS = 6
+
+
+def _mat_vector_header(name: str, rows: int) -> bytes:
+    """The MAT v5 element header of a real double column vector [rows x 1] named `name`; its 8 * rows bytes
+    of little-endian float64 follow (a multiple of 8: no padding)."""
+    encoded = name.encode("ascii")
+    data_bytes = 8 * rows
+    body = (_mat_tag(_MI_UINT32, 8) + struct.pack("<II", _MX_DOUBLE_CLASS, 0)
+            + _mat_tag(_MI_INT32, 8) + struct.pack("<ii", rows, 1)
+            + _mat_tag(_MI_INT8, len(encoded)) + encoded + b"\0" * _pad8(len(encoded))
+            + _mat_tag(_MI_DOUBLE, data_bytes))
+    return _mat_tag(_MI_MATRIX, len(body) + data_bytes) + body
+
+
+def _table_struct(rows: list[dict]) -> dict:
+    """Event rows as a MATLAB struct of columns: t_s and id as double vectors, the rest cell arrays of text."""
+    out = {}
+    for column in EVENT_COLUMNS:
+        values = [r[column] for r in rows]
+        if column in ("id", "t_s"):
+            out[column] = np.array([np.nan if v is None else float(v) for v in values], dtype=np.float64).reshape(-1, 1)
+        else:
+            cell = np.empty((len(values), 1), dtype=object)
+            for i, v in enumerate(values):
+                cell[i, 0] = v
+            out[column] = cell
+    return out
+
+
+def _mat_chunks(plan: _Plan) -> Iterator[bytes]:
+    from scipy.io import savemat
+
+    rows = plan.row_count()
+    small = io.BytesIO()
+    savemat(small, {"hmcl": {"metadata_json": json.dumps(plan.metadata)}, "units": plan.units,
+                    "events": _table_struct(plan.events), "parameters": _table_struct(plan.parameters)},
+            long_field_names=True)
+    with tempfile.TemporaryFile(prefix="hmcl-export-", suffix=".mat") as file:
+        file.write(small.getvalue())
+        offsets = []
+        for column in plan.columns:  # each vector's header, then room for its rows (known: one pass fills all)
+            file.write(_mat_vector_header(column.name, rows))
+            offsets.append(file.tell())
+            file.seek(8 * rows, io.SEEK_CUR)
+        file.truncate(file.tell())
+        written = 0
+        for block in plan.blocks():
+            if written + len(block) > rows:
+                raise RuntimeError(f"recording changed while exporting: more than the {rows} rows counted")
+            for offset, values in zip(offsets, block.T):
+                file.seek(offset + 8 * written)
+                file.write(np.ascontiguousarray(values, dtype="<f8").tobytes())
+            written += len(block)
+        yield from _stream(file)
+
+
+def _h5_chunks(plan: _Plan) -> Iterator[bytes]:
+    import h5py
+
+    rows = plan.row_count()
+    with tempfile.TemporaryFile(prefix="hmcl-export-", suffix=".h5") as file:
+        # Blocks fill whole chunks, so no chunk cache is needed (HDF5 2.0's default one held ~300 MB at 40 signals).
+        with h5py.File(file, "w", rdcc_nbytes=0) as h5:
+            h5.attrs["metadata"] = json.dumps(plan.metadata)
+            h5.attrs["units"] = json.dumps(plan.units)
+            group = h5.create_group("signals")
+            chunk_rows = max(1, min(BLOCK_ROWS, rows))
+            datasets = []
+            for column in plan.columns:
+                dataset = group.create_dataset(column.name, shape=(rows,), maxshape=(None,), dtype="f8",
+                                               chunks=(chunk_rows,))
+                dataset.attrs["unit"] = column.unit
+                dataset.attrs["source"] = column.source
+                datasets.append(dataset)
+            start = 0
+            for block in plan.blocks():
+                if start + len(block) > rows:
+                    raise RuntimeError(f"recording changed while exporting: more than the {rows} rows counted")
+                for i, dataset in enumerate(datasets):
+                    dataset[start:start + len(block)] = block[:, i]
+                start += len(block)
+            for table, event_rows in (("events", plan.events), ("parameters", plan.parameters)):
+                _h5_table(h5.create_group(table), event_rows)
+        yield from _stream(file)
+
+
+def _stream(file) -> Iterator[bytes]:
+    """A file built on disk, from its start, in pieces of STREAM_BYTES."""
+    file.seek(0)
+    while piece := file.read(STREAM_BYTES):
+        yield piece
+
+
+def _h5_table(group, rows: list[dict]) -> None:
+    import h5py
+
+    text = h5py.string_dtype()
+    for column in EVENT_COLUMNS:
+        values = [r[column] for r in rows]
+        if column in ("id", "t_s"):
+            group.create_dataset(column, data=np.array([np.nan if v is None else float(v) for v in values]))
+        else:
+            group.create_dataset(column, data=np.array(values, dtype=object), dtype=text)

@@ -1,0 +1,153 @@
+"""Speed of the whole closed loop unpaced (issue 3): real-time factor and µs per 0.5 ms step.
+
+Runs protocols/partial-91.yaml (20 s) with each design and controller through closed_loop.run_protocol —
+patient, controller, simulated rig, realism (noise, delay, valve lag, mismatch) and streaming metrics,
+the noise drawn and every step recorded — best of 3 after a warm-up that compiles. Then it splits one
+step's cost into its kernels (each in its own numba loop over the same number of steps) and prints
+what one `loop_step` (patient + controller: what the engine thread calls per step) costs when called
+from Python instead of from the compiled loop. The whole-loop figure is given on the wall clock and on
+the process's CPU time (the latter is what the loop costs when other processes share the cores).
+
+    python3 benchmarks/closed_loop_speed.py [--protocol protocols/partial-91.yaml]
+"""
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+
+from app.engine import closed_loop as CL
+from app.engine import frames as F
+from app.engine import patient, realism as R, rig
+from app.engine.control import controller as C
+from app.engine.limits import ENGINE_STEP_S
+from app.engine.patient_params import load_patient_set
+from app.engine.protocol import load_protocol
+from app.units import rpm_to_hz
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def best_of(runs: int, work, clock=time.perf_counter) -> float:
+    """Shortest time of `runs` calls of work() on clock (wall by default), s."""
+    times = []
+    for _ in range(runs):
+        start = clock()
+        work()
+        times.append(clock() - start)
+    return min(times)
+
+
+@njit(cache=True)
+def _patient_only(x, p, q_p, hr, dt_s, y, n):
+    for _ in range(n):
+        patient.patient_step(x, p, q_p, hr, dt_s, y)
+
+
+@njit(cache=True)
+def _controller_only(kind, design, gains, rig_params, dt_s, sensors, refs, state, history, acts, n):
+    for k in range(n):
+        refs[C.R_NEW_BEAT] = 1.0 if k % 1319 == 0 else 0.0
+        C.controller_step(kind, design, gains, rig_params, dt_s, sensors, refs, state, history, acts)
+
+
+@njit(cache=True)
+def _rig_only(state, params, design, backflow, n_Hz, dt_s, n):
+    for k in range(n):
+        x = 0.2 * np.sin(2.0 * np.pi * 1.5 * k * dt_s)
+        rig.rig_step(state, params, design, x, -x, True, backflow, n_Hz, dt_s)
+
+
+@njit(cache=True)
+def _measure_only(state, realism, offsets, noise, frame):
+    for i in range(noise.shape[0]):
+        R.measure(state, realism, offsets, noise[i], frame)
+
+
+def per_step_us(wall_s: float, steps: int) -> float:
+    return wall_s / steps * 1e6
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--protocol", default=str(ROOT / "protocols" / "partial-91.yaml"))
+    args = parser.parse_args()
+    protocol = load_protocol(args.protocol)
+    steps = int(round(protocol.duration_s / ENGINE_STEP_S))
+    print(f"{protocol.name}: {protocol.duration_s:g} s simulated = {steps} steps of {ENGINE_STEP_S * 1e3:g} ms, "
+          "best of 3 after a compiling warm-up")
+    for design in ("sota", "atraumatic"):
+        for controller in C.CONTROLLERS:
+            CL.run_protocol(protocol, design, controller)
+            wall = best_of(3, lambda: CL.run_protocol(protocol, design, controller))
+            cpu = best_of(3, lambda: CL.run_protocol(protocol, design, controller), time.process_time)
+            print(f"  whole closed loop  {design:10s} {controller:7s} {per_step_us(wall, steps):7.3f} µs/step  "
+                  f"{protocol.duration_s / wall:7.0f}× real time (wall clock)  {protocol.duration_s / cpu:7.0f}× "
+                  "(process CPU time)")
+
+    n = steps
+    dt = ENGINE_STEP_S
+    partial = load_patient_set("partial")
+    p = partial.kernel_params()
+    y = np.zeros(patient.N_OUTPUTS)
+    x = partial.initial_state()
+    _patient_only(x, p, 4e-5, 91.0, dt, y, 10)
+    t_patient = best_of(3, lambda: _patient_only(partial.initial_state(), p, 4e-5, 91.0, dt, y, n))
+
+    rig_nominal = CL.rig_for_design("atraumatic")
+    gains = CL.gains_for(protocol.controller, rig_nominal)
+    sensors = np.zeros(F.N_SENSORS)
+    plant = rig.initial_state(rig_nominal, rig_nominal.level_target_m, 1e4)
+    sensors[F.S_P_LV], sensors[F.S_P_AO] = plant[rig.I_P_LV], plant[rig.I_P_AO] + 6e3
+    sensors[F.S_H_LV] = sensors[F.S_H_AO] = rig_nominal.level_target_m
+    sensors[F.S_Q_PUMP], sensors[F.S_Q_BACK] = 4e-5, 3.8e-5
+    sensors[F.S_SPEED] = rpm_to_hz(4450.0)
+    refs = np.zeros(C.N_REFERENCES)
+    refs[C.R_W_LV], refs[C.R_W_AO] = sensors[F.S_P_LV] + 500.0, sensors[F.S_P_AO] - 500.0
+    refs[C.R_W_H] = sensors[F.S_H_AO]
+    refs[C.R_CYCLE_S] = 60.0 / 91.0
+    acts = np.zeros(F.N_ACTUATORS)
+    ctrl_times = {}
+    for design in ("sota", "atraumatic"):
+        code = C.DESIGNS[design]
+        state, history = C.new_controller_state()
+        _controller_only(C.MIMO, code, gains, rig_nominal, dt, sensors, refs, state, history, acts, 10)
+        ctrl_times[design] = best_of(3, lambda: _controller_only(C.MIMO, code, gains, rig_nominal, dt, sensors,
+                                                                 refs, *C.new_controller_state(), acts, n))
+    _rig_only(plant.copy(), rig_nominal, rig.DESIGN_ATRAUMATIC, 1190.0, rpm_to_hz(4450.0), dt, 10)
+    t_rig = best_of(3, lambda: _rig_only(plant.copy(), rig_nominal, rig.DESIGN_ATRAUMATIC, 1190.0,
+                                         rpm_to_hz(4450.0), dt, n))
+    noise = np.random.default_rng(0).standard_normal((n, R.N_NOISE))
+    offsets = np.zeros(2)
+    _measure_only(plant, R.DEFAULT_REALISM, offsets, noise[:10], sensors.copy())
+    t_measure = best_of(3, lambda: _measure_only(plant, R.DEFAULT_REALISM, offsets, noise, sensors.copy()))
+    t_noise = best_of(3, lambda: np.random.default_rng(0).standard_normal((n, R.N_NOISE)))
+    print("  kernels, each in its own compiled loop (controller: valves away from their set-points, so both")
+    print("  slides are inverted every step):")
+    print(f"    patient_step (Colacino)        {per_step_us(t_patient, n):7.3f} µs/step")
+    for design, t in ctrl_times.items():
+        print(f"    controller_step mimo {design:10s}{per_step_us(t, n):7.3f} µs/step")
+    print(f"    rig_step (atraumatic)          {per_step_us(t_rig, n):7.3f} µs/step")
+    print(f"    realism.measure                {per_step_us(t_measure, n):7.3f} µs/step")
+    print(f"    noise draw (numpy Generator)   {per_step_us(t_noise, n):7.3f} µs/step")
+
+    state, history = C.new_controller_state()
+    x = partial.initial_state()
+    python_steps = 20000
+    no_refs = np.full(3, np.nan)
+
+    def python_loop():
+        for _ in range(python_steps):
+            CL.loop_step(C.MIMO, rig.DESIGN_ATRAUMATIC, gains, rig_nominal, True, p, 91.0, no_refs, dt, sensors, x, y,
+                         refs, state, history, acts)
+
+    python_loop()
+    t_python = best_of(3, python_loop)
+    print(f"  loop_step (patient + controller) called from Python: {per_step_us(t_python, python_steps):7.3f} µs/step "
+          f"(dispatch overhead of a per-step engine thread)")
+
+
+if __name__ == "__main__":
+    main()

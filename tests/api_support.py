@@ -1,0 +1,52 @@
+"""Shared set-up of the API tests: a data directory with tokens of each role, and a real uvicorn server."""
+
+import socket
+import threading
+import time
+from pathlib import Path
+
+import uvicorn
+
+from app.api.app import create_app
+from app.api.context import AppContext
+
+PROTOCOLS_DIR = Path(__file__).resolve().parent.parent / "protocols"
+ROLES = ("viewer", "operator", "admin")
+
+
+def open_context(data_dir: Path) -> tuple[AppContext, dict]:
+    """A context over data_dir with the shipped protocol library, and a token per role."""
+    context = AppContext.open(data_dir, protocols_dir=PROTOCOLS_DIR)
+    tokens = {role: context.api.create_token(role, label=f"test {role}")[0] for role in ROLES}
+    return context, tokens
+
+
+def bearer(token: str | None) -> dict:
+    return {"Authorization": f"Bearer {token}"} if token else {}
+
+
+class LiveServer:
+    """uvicorn serving create_app(context) on 127.0.0.1 at a port the OS chose, in a thread."""
+
+    def __init__(self, context: AppContext) -> None:
+        self.socket = socket.socket()
+        self.socket.bind(("127.0.0.1", 0))
+        self.port = self.socket.getsockname()[1]
+        self.url = f"http://127.0.0.1:{self.port}"
+        config = uvicorn.Config(create_app(context), log_level="warning", lifespan="on")
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.socket]}, daemon=True)
+
+    def __enter__(self) -> "LiveServer":
+        self.thread.start()
+        deadline = time.monotonic() + 20
+        while not self.server.started:
+            if time.monotonic() > deadline or not self.thread.is_alive():
+                raise RuntimeError("uvicorn did not start")
+            time.sleep(0.02)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.server.should_exit = True
+        self.thread.join(10)
+        self.socket.close()

@@ -1,0 +1,202 @@
+"""Control laws against known answers: the thesis's matrices (2.34)/(2.52)/(2.58), the reference behaviour G_c3
+for the dynamic extension, the SISO loop's bandwidth in a time-domain simulation, the level law per beat."""
+
+import math
+
+import numpy as np
+import pytest
+
+from app.engine.control import level_ilc, mimo, siso
+from app.engine.control.controller import control_gains
+from app.engine.control.inputs import gear_pump_command
+from app.engine.control.reference import ReferencePoles, filter_step, level_filter, new_state
+from app.engine.limits import ENGINE_STEP_S
+from app.engine.rig_params import NOMINAL_RIG
+from app.units import gauge_mmhg_to_abs_pa, lmin_to_m3s, mm_to_m, mmhg_to_pa
+
+RIG = NOMINAL_RIG
+RT = RIG.r_air_J_kg_K * RIG.t_air_K
+
+
+def _state(rng):
+    """A plausible plant state x = (h_LV, h_AO, p_LV, p_AO, Q_p), SI (MODEL.md §5)."""
+    return (mm_to_m(rng.uniform(28, 42)), mm_to_m(rng.uniform(28, 42)), gauge_mmhg_to_abs_pa(rng.uniform(5, 95)),
+            gauge_mmhg_to_abs_pa(rng.uniform(60, 95)), lmin_to_m3s(rng.uniform(-0.5, 6.0)))
+
+
+def _head(x):
+    return x[3] - x[2] + RIG.rho_kg_m3 * RIG.g_m_s2 * (x[1] - x[0])
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_state_of_the_art_law_equals_thesis_matrix_form(seed):
+    """u = J⁻¹([v1, v2, ξ1] − l) with l, J of MODEL.md §6 (state of the art) equals the law as implemented."""
+    rng = np.random.default_rng(seed)
+    x = _state(rng)
+    v1, v2, xi1 = rng.uniform(-2e4, 2e4), rng.uniform(-2e4, 2e4), rng.uniform(-2e-3, 2e-3)
+    head = _head(x)
+    va_lv, va_ao = RIG.v0_m3 - RIG.area_m2 * x[0], RIG.v0_m3 - RIG.area_m2 * x[1]
+    q = x[4] - RIG.gp_p00_m3_s + RIG.gp_p01_m3_s_Pa * head
+    k = RIG.gp_p10_m3_s_V - RIG.gp_p11_m3_s_V_Pa * head
+    l_vec = np.array([-x[2] * q / va_lv, x[3] * q / va_ao, q / RIG.area_m2])
+    jac = np.array([[RT / va_lv, 0.0, x[2] * k / va_lv],
+                    [0.0, RT / va_ao, -x[3] * k / va_ao],
+                    [0.0, 0.0, -k / RIG.area_m2]])
+    u_thesis = np.linalg.solve(jac, np.array([v1, v2, xi1]) - l_vec)
+
+    u_gp, q_gp, saturated = gear_pump_command(RIG, mimo.level_flow_demand_m3_s(RIG, x[4], xi1), head)
+    if saturated:
+        pytest.skip("this draw needs a voltage outside Table 3.1")
+    inflow_ao = x[4] - q_gp
+    mdot_lv = mimo.mass_flow_for_rate(RIG, v1, x[2], x[0], -inflow_ao)
+    mdot_ao = mimo.mass_flow_for_rate(RIG, v2, x[3], x[1], inflow_ao)
+    assert np.allclose([mdot_lv, mdot_ao, u_gp], u_thesis, rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_atraumatic_pressure_law_equals_thesis_2_58(seed):
+    """(2.58): [u1, u2] = J*⁻¹([v1, v2] − l − [x3/(V − A x1), −x4/(V − A x2)] Q_hv) with l, J of (2.34)."""
+    rng = np.random.default_rng(100 + seed)
+    x = _state(rng)
+    q_hv = lmin_to_m3s(rng.uniform(0.0, 6.0))
+    v1, v2 = rng.uniform(-2e4, 2e4), rng.uniform(-2e4, 2e4)
+    va_lv, va_ao = RIG.v0_m3 - RIG.area_m2 * x[0], RIG.v0_m3 - RIG.area_m2 * x[1]
+    l12 = np.array([-x[2] * x[4] / va_lv, x[3] * x[4] / va_ao])
+    j_star = np.diag([RT / va_lv, RT / va_ao])
+    disturbance = np.array([x[2] / va_lv, -x[3] / va_ao]) * q_hv
+    u_thesis = np.linalg.solve(j_star, np.array([v1, v2]) - l12 - disturbance)
+    inflow_ao = x[4] - q_hv
+    ours = [mimo.mass_flow_for_rate(RIG, v1, x[2], x[0], -inflow_ao),
+            mimo.mass_flow_for_rate(RIG, v2, x[3], x[1], inflow_ao)]
+    assert np.allclose(ours, u_thesis, rtol=1e-9, atol=1e-15)
+    assert mimo.rate_for_mass_flow(RIG, ours[0], x[2], x[0], -inflow_ao) == pytest.approx(v1, rel=1e-9, abs=1e-9)
+
+
+def test_dynamic_extension_gives_the_level_reference_behaviour():
+    """With ḣ_AO = ξ1 (an exact law), a level step follows G_c3 (3.1b): within 1 % of the ZOH filter's response."""
+    poles = ReferencePoles()
+    gains = control_gains(poles, RIG, 0.5, 0.1, mmhg_to_pa(42.7))
+    dt = ENGINE_STEP_S
+    filt = level_filter(poles, dt)
+    ref_state = new_state(filt, 0.0)
+    h, xi1, xi2 = 0.0, 0.0, 0.0
+    step = mm_to_m(5.0)
+    worst = 0.0
+    for _ in range(int(4.0 / dt)):
+        y_ref = filter_step(filt.ad, filt.bd, ref_state, step)
+        worst = max(worst, abs(h - y_ref))
+        h += dt * xi1
+        xi1, xi2 = mimo.dynamic_extension_step(gains.a30_1_s3, gains.a31_1_s2, gains.a32_1_s, xi1, xi2, step, h, dt)
+    assert worst < 0.01 * step
+    assert h == pytest.approx(step, rel=0.02)
+
+
+def test_limited_feedforward_cuts_but_never_reverses():
+    """mimo-ff: ẇ passes inside the reach, is cut at it, and is dropped when the feedback alone is beyond."""
+    assert mimo.limited_feedforward(100.0, 50.0, 1000.0) == 100.0
+    assert mimo.limited_feedforward(2000.0, 500.0, 1000.0) == 500.0
+    assert mimo.limited_feedforward(2000.0, 1500.0, 1000.0) == 0.0
+    assert mimo.limited_feedforward(-2000.0, -500.0, -1000.0) == -500.0
+    assert mimo.limited_feedforward(-2000.0, 300.0, -1000.0) == -1300.0
+
+
+def test_pi_anti_windup_freezes_only_while_pushing_into_the_limit():
+    """Conditional integration: no growth while saturated in the error's direction, unwinding is allowed."""
+    assert siso.pi_integrate(2.0, 1.0, 0.5, 0.1, 1.0, 1.0) == pytest.approx(1.1)
+    assert siso.pi_integrate(2.0, 1.0, 0.5, 0.1, 3.0, 2.0) == 1.0
+    assert siso.pi_integrate(2.0, 1.0, -0.5, 0.1, 3.0, 2.0) == pytest.approx(0.9)
+    command, integral, saturated = siso.pi_step(1.0, 1.0, 0.0, 10.0, 0.1, -1.0, 1.0)
+    assert (command, integral, saturated) == (1.0, 0.0, 1.0)
+
+
+def _siso_loop_gain_at(omega, kp, ki, dt, lag, b, cycles=30):
+    """Time-domain amplitude ratio y/w of the discrete SISO pressure loop for a sinusoid at omega (rad/s).
+
+    Plant: ṗ = b ṁ_valve, valve first order with lag, one step of measurement delay (as the tuning assumes).
+    """
+    n = int(round(cycles * 2 * math.pi / omega / dt))
+    p = integral = valve = 0.0
+    measured_prev = 0.0
+    alpha = 1.0 - math.exp(-dt / lag)
+    out = np.empty(n)
+    for k in range(n):
+        w = math.sin(omega * k * dt)
+        e = w - measured_prev
+        command = kp * e + integral
+        integral += ki * e * dt
+        measured_prev = p
+        valve += alpha * (command - valve)
+        p += dt * b * valve
+        out[k] = p
+    tail = out[n // 2:]
+    return (tail.max() - tail.min()) / 2.0
+
+
+def test_siso_pressure_pi_has_the_mimo_bandwidth_in_simulation():
+    """The PI tuned by loop shaping falls to −3 dB at 19.05 Hz in a time-domain simulation (±10 %), passes
+    a 0.5 Hz sinusoid (integral action), and is well damped (peak gain below +3 dB)."""
+    poles = ReferencePoles()
+    gains = control_gains(poles, RIG, 0.5, 0.1, mmhg_to_pa(42.7))
+    b = RT / (RIG.v0_m3 - RIG.area_m2 * RIG.level_target_m)
+    args = (gains.siso_kp_kg_s_Pa, gains.siso_ki_kg_s2_Pa, ENGINE_STEP_S, siso.MPYE_LAG_S, b)
+    assert _siso_loop_gain_at(2 * math.pi * 19.05, *args) == pytest.approx(1 / math.sqrt(2), rel=0.1)
+    assert _siso_loop_gain_at(2 * math.pi * 0.5, *args, cycles=4) == pytest.approx(1.0, abs=0.02)
+    assert max(_siso_loop_gain_at(2 * math.pi * f, *args) for f in (3.0, 6.0, 10.0)) < math.sqrt(2)
+
+
+def test_cycle_means_over_the_ring_wrap():
+    """The running means of the last n samples match numpy's, also across the ring's wrap-around."""
+    history = np.zeros((level_ilc.N_HISTORY_ROWS, 7))
+    position = filled = 0
+    samples = np.arange(50.0).reshape(10, 5)
+    for row in samples:
+        position, filled = level_ilc.history_push(history, position, filled, *row)
+    means = level_ilc.cycle_means(history, position, filled, 5)
+    assert np.allclose(means, samples[-5:].mean(axis=0))
+    assert np.allclose(level_ilc.cycle_means(history, position, filled, 50), samples[-7:].mean(axis=0))
+    loaded = np.zeros_like(history)
+    position, filled = level_ilc.history_load(loaded, *samples[:, :4].T, 2.0)
+    assert (position, filled) == (0, 7)
+    assert np.allclose(level_ilc.cycle_means(loaded, position, filled, 3)[:4], samples[-3:, :4].mean(axis=0))
+
+
+def test_level_law_balances_and_clears_a_level_error_per_beat():
+    """(2.62)-(2.64) on the mean level: on target, u3 = Q̄_p/H̄; off target, the per-beat loop clears a 3 mm
+    error and, by its integral, a 10 % bias of the valve within 15 beats."""
+    area, target, cycle = RIG.area_m2, RIG.level_target_m, 60.0 / 91.0
+    q_p, head = lmin_to_m3s(2.3), mmhg_to_pa(42.7)
+    u3, integral, _ = level_ilc.level_update(0.5, 0.1, 0.0, area, target, cycle, target, q_p, head)
+    assert u3 == pytest.approx(q_p / head) and integral == 0.0
+    level, integral = target + mm_to_m(3.0), 0.0
+    errors = []
+    for _ in range(15):
+        u3, integral, _ = level_ilc.level_update(0.5, 0.1, integral, area, target, cycle, level, q_p, head)
+        q_back = 0.9 * u3 * head
+        level += cycle * (q_p - q_back) / area
+        errors.append(abs(level - target))
+    assert errors[-1] < mm_to_m(0.1)
+    assert level_ilc.level_update(0.5, 0.1, 0.0, area, target, cycle, target + 1e-3, q_p, head)[0] > q_p / head
+
+
+def test_valve_factor_is_bounded():
+    """β = measured / modelled mean backflow, held to VALVE_FACTOR_BOUNDS and 1 without a usable model flow."""
+    low, high = level_ilc.VALVE_FACTOR_BOUNDS
+    assert level_ilc.valve_factor(0.9, 1.0) == pytest.approx(0.9)
+    assert level_ilc.valve_factor(10.0, 1.0) == high
+    assert level_ilc.valve_factor(0.01, 1.0) == low
+    assert level_ilc.valve_factor(1.0, 0.0) == 1.0
+
+
+@pytest.mark.parametrize("speed_rpm, head_mmHg", [(4450.0, 42.7), (5450.0, 54.0), (5450.0, 80.0)])
+def test_pump_static_flow_solves_the_heartmate_3_curve(speed_rpm, head_mmHg):
+    """Q_s(n, H) balances a n² − R1 n Q − R2 Q² + rec − R_per Q|Q| = H (MODEL.md §3) on the falling branch."""
+    from app.engine.pump import HEARTMATE3, periphery_loss_Pa, static_head_Pa
+
+    n, head = speed_rpm / 60.0, mmhg_to_pa(head_mmHg)
+    q = level_ilc.pump_static_flow_m3_s(HEARTMATE3, n, head)
+    assert static_head_Pa(HEARTMATE3, n, q) - periphery_loss_Pa(HEARTMATE3, q) == pytest.approx(head, abs=1e-3)
+    assert level_ilc.pump_static_flow_m3_s(HEARTMATE3, n, head + 100.0) < q
+    assert level_ilc.pump_static_flow_m3_s(HEARTMATE3, n + 5.0, head) > q
+    assert level_ilc.speed_corrected_mean_flow_m3_s(HEARTMATE3, 3e-5, head, n, n) == 3e-5
+    moved = level_ilc.speed_corrected_mean_flow_m3_s(HEARTMATE3, 3e-5, head, n, n + 5.0)
+    assert moved - 3e-5 == pytest.approx(level_ilc.pump_static_flow_m3_s(HEARTMATE3, n + 5.0, head) - q)
