@@ -16,11 +16,10 @@ import hashlib
 import os
 import secrets
 import sqlite3
-import threading
 from dataclasses import dataclass
-from pathlib import Path
 
 from app import __version__
+from app.store.sqlite import SqliteFile
 from app.store.db import utc_now
 
 COMPONENT = "api"
@@ -131,30 +130,13 @@ class Conflict(Exception):
     """A write that contradicts what is stored (a protocol that exists, or one that is archived)."""
 
 
-class ApiStore:
+class ApiStore(SqliteFile):
     """The API tables of the database at `path` (created and migrated on open)."""
 
     def __init__(self, path: str | os.PathLike) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._local = threading.local()
-        self._connections: list[sqlite3.Connection] = []
-        self._lock = threading.Lock()
+        super().__init__(path)
         conn = self._conn()
-        conn.execute("PRAGMA journal_mode=WAL")
         self._migrate(conn)
-
-    def _conn(self) -> sqlite3.Connection:
-        """This thread's connection."""
-        conn = getattr(self._local, "conn", None)
-        if conn is None:
-            conn = sqlite3.connect(self.path, timeout=10.0, isolation_level=None, check_same_thread=False)
-            conn.execute("PRAGMA foreign_keys=ON")
-            conn.execute("PRAGMA synchronous=NORMAL")
-            self._local.conn = conn
-            with self._lock:
-                self._connections.append(conn)
-        return conn
 
     def _migrate(self, conn: sqlite3.Connection) -> None:
         """Apply the migrations the API tables lack, each in its own transaction."""
@@ -331,10 +313,3 @@ class ApiStore:
             raise KeyError(f"no protocol '{name}'")
         return self.revision(name)
 
-    def close(self) -> None:
-        """Close every thread's connection."""
-        with self._lock:
-            for conn in self._connections:
-                conn.close()
-            self._connections.clear()
-        self._local = threading.local()

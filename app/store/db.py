@@ -23,12 +23,12 @@ import json
 import os
 import secrets
 import sqlite3
-import threading
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
 from app import __version__
+from app.store.sqlite import SqliteFile
 from app.engine.run_state import TERMINAL_STATES, RunState, transition
 
 SCHEMA_VERSION = 1
@@ -156,32 +156,15 @@ def _this_process() -> tuple[int, str]:
     return os.getpid(), process_token(os.getpid())
 
 
-class RunStore:
+class RunStore(SqliteFile):
     """The run database at `path` (created if missing), migrated and recovered on open."""
 
     def __init__(self, path: str | os.PathLike) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._local = threading.local()
-        self._connections: list[sqlite3.Connection] = []
-        self._lock = threading.Lock()
+        super().__init__(path)
         conn = self._conn()
-        conn.execute("PRAGMA journal_mode=WAL")
         self._migrate(conn)
         self.recovered = self._recover(conn)
         """Ids of the runs this open marked aborted because their process had died."""
-
-    def _conn(self) -> sqlite3.Connection:
-        """This thread's connection."""
-        conn = getattr(self._local, "conn", None)
-        if conn is None:
-            conn = sqlite3.connect(self.path, timeout=10.0, isolation_level=None, check_same_thread=False)
-            conn.execute("PRAGMA foreign_keys=ON")
-            conn.execute("PRAGMA synchronous=NORMAL")
-            self._local.conn = conn
-            with self._lock:
-                self._connections.append(conn)
-        return conn
 
     def _migrate(self, conn: sqlite3.Connection) -> None:
         """Apply the migrations this file lacks, each in its own transaction."""
@@ -311,14 +294,6 @@ class RunStore:
             f"WHERE run_id=? {where} ORDER BY id", (run_id, *args))
         return [Event(*row[:6], *(None if v is None else json.loads(v) for v in row[6:8]), row[8],
                       None if row[9] is None else json.loads(row[9])) for row in rows.fetchall()]
-
-    def close(self) -> None:
-        """Close every thread's connection."""
-        with self._lock:
-            for conn in self._connections:
-                conn.close()
-            self._connections.clear()
-        self._local = threading.local()
 
     def __enter__(self) -> "RunStore":
         return self
