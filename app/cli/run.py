@@ -3,14 +3,20 @@
 Prints per analysis window the error measures of MODEL.md §9 (a table, or with --json the one JSON
 object of issue 3: {"protocol", "design", "controller", "segments": [{"name", "start_s", "end_s",
 "metrics"}]}). --fast runs unpaced, as fast as it computes; without it the run is paced to real time.
+
+With --driver (sim, or udp://HOST:PORT for a real-time target or `hmcl emulator`) the run goes through the
+engine runtime instead: its own engine process, the safety supervisor, a recording and a run record in
+--data-dir; the output adds `run_id`, `state` and `timing`. --realtime paces it (a UDP target always is).
 """
 
 import json
 
 from app.cli.errors import CliError
-from app.engine.closed_loop import run_protocol, run_summary
+from app.engine.closed_loop import run_protocol, run_summary, segment_metrics_schema
 from app.engine.control.controller import CONTROLLERS, DESIGNS
 from app.engine.protocol import ProtocolError, load_protocol
+from app.drivers.base import check_driver_spec
+from app.runtime.manager import RunManager
 
 
 def _choice(name: str, value, allowed) -> None:
@@ -27,7 +33,8 @@ def _pair(e: dict) -> str:
 
 def _table(summary: dict) -> str:
     """The summary as a plain-text table, one line per analysis window."""
-    lines = [f"{summary['protocol']}: {summary['design']} design, {summary['controller']} controller",
+    lines = [f"{summary['protocol']}: {summary['design']} design, {summary['controller']} controller"
+             + (f", run {summary['run_id']} {summary['state']}" if "run_id" in summary else ""),
              "  window                 LV e RMSE/max  e* RMSE/max   AO e RMSE/max  e* RMSE/max   "
              "h_AO mean±std (max dev)"]
     for s in summary["segments"]:
@@ -49,10 +56,36 @@ def run(args) -> int:
         protocol = load_protocol(args.protocol)
     except ProtocolError as error:
         raise CliError(str(error)) from None
-    result = run_protocol(protocol, args.design, args.controller, args.seed, paced=not args.fast)
-    summary = run_summary(result)
+    if args.driver is None:
+        summary = run_summary(run_protocol(protocol, args.design, args.controller, args.seed, paced=not args.fast))
+    else:
+        summary = _engine_run(args, protocol)
     print(json.dumps(summary) if args.json else _table(summary))
     return 0
+
+
+def _engine_run(args, protocol) -> dict:
+    """Run through the engine runtime and record it; the summary plus run id, final state and timing health."""
+    try:
+        check_driver_spec(args.driver)
+    except ValueError as error:
+        raise CliError(str(error)) from None
+    paced = args.realtime or args.driver.startswith("udp://")
+    manager = RunManager(args.data_dir, driver=args.driver)
+    try:
+        with open(args.protocol, encoding="utf-8") as file:
+            run_id = manager.start(file.read(), source=args.protocol, design=args.design,
+                                   controller=args.controller, seed=args.seed, paced=paced, operator="cli")
+        manager.wait(run_id)
+        record = manager.store.run(run_id)
+        report = manager.status()["report"] or {}
+        segments = [{"name": w["name"], "start_s": w["start_s"], "end_s": w["end_s"],
+                     "metrics": segment_metrics_schema(w["metrics"])} for w in manager.segment_metrics(run_id)]
+    finally:
+        manager.close()
+    return {"run_id": run_id, "state": record.state.value, "fault_cause": record.fault_cause,
+            "protocol": protocol.name, "design": record.rig_design, "controller": record.settings["controller"],
+            "segments": segments, "timing": report.get("timing")}
 
 
 def register(subparsers) -> None:
@@ -70,4 +103,8 @@ def register(subparsers) -> None:
                         help="seed of noise, offsets and mismatch, 0 or more (default: the protocol's)")
     parser.add_argument("--fast", action="store_true", help="run unpaced, as fast as it computes")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    parser.add_argument("--driver", default=None,
+                        help="run through the engine runtime with this driver: sim | udp://HOST:PORT (recorded)")
+    parser.add_argument("--realtime", action="store_true", help="with --driver sim: pace the run to real time")
+    parser.add_argument("--data-dir", default="data", help="with --driver: where runs are recorded (default ./data)")
     parser.set_defaults(func=run)

@@ -88,6 +88,16 @@ def parse_address(text: str) -> tuple[str, int]:
     return host, int(port_text)
 
 
+def check_driver_spec(spec: str) -> str:
+    """spec if it names a driver ('sim' or 'udp://HOST:PORT' with an IPv4 HOST); ValueError with the reason otherwise."""
+    if spec == "sim":
+        return spec
+    if spec.startswith(UDP_SCHEME):
+        parse_address(spec[len(UDP_SCHEME):])
+        return spec
+    raise ValueError(f"driver '{spec}' is unknown (allowed: sim, udp://HOST:PORT)")
+
+
 def open_driver(spec: str, **options) -> Driver:
     """The (not yet opened) driver named by spec: 'sim' (options: sim.SimDriver's) or 'udp://HOST:PORT'
     (options: udp.UdpDriver's). ValueError with the reason for any other spec."""
@@ -100,4 +110,4 @@ def open_driver(spec: str, **options) -> Driver:
 
         host, port = parse_address(spec[len(UDP_SCHEME):])
         return UdpDriver(host, port, **options)
-    raise ValueError(f"driver '{spec}' is unknown (allowed: sim, udp://HOST:PORT)")
+    check_driver_spec(spec)

@@ -5,6 +5,11 @@ recorder thread (Arrow IPC files under `<data dir>/runs/<run id>/`), a live metr
 monitor thread that writes the engine's events to the store and notices when the engine process
 dies. One run at a time: a second start while a run is active raises `RunActive`. A latched fault
 (trip) outlives its run: no run starts until an operator acknowledges it.
+
+Listeners (the API's SSE stream) `subscribe()` to the run events as they arrive from the engine
+(app/runtime/feed.py: bounded queues, the oldest dropped when a listener falls behind).
+`telemetry_since(seq)` reads the active run's ring buffer for live views, safe against the run
+ending under the reader.
 """
 
 import multiprocessing as mp
@@ -15,6 +20,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from app.drivers.base import check_driver_spec
 from app.engine.limits import ENGINE_STEP_S
 from app.engine.loop import Command, telemetry_signals
 from app.engine.program import PROGRAM_SIGNALS
@@ -25,6 +31,7 @@ from app.engine.safety import SafetyLimits
 from app.engine.telemetry import TelemetryBuffer
 from app.engine.timing import OverrunPolicy
 from app.runtime.engine_process import RunSpec, engine_main
+from app.runtime.feed import EventFeed, Subscription
 from app.runtime.run_metrics import RunMetrics
 from app.store.db import RunStore
 from app.store.recording import Recorder, open_recording
@@ -35,6 +42,10 @@ MONITOR_POLL_S = 0.05
 """How often the monitor thread looks at the engine process while no event arrives, s."""
 RECORDING_FLOAT32 = ("exec_s", "late_s")
 """Signals recorded in single precision (timing figures need no more)."""
+RECORDINGS_DIR = "runs"
+"""Subdirectory of the data directory holding one recording directory per run id."""
+LIVE_TIMING_S = 1.0
+"""Window of the newest telemetry rows the live timing health is computed over, s."""
 
 
 class RunActive(RuntimeError):
@@ -57,6 +68,8 @@ class ActiveRun:
     telemetry: TelemetryBuffer
     recorder: Recorder
     metrics: RunMetrics
+    segments: tuple = ()
+    """Names of the protocol's segments, in order."""
     state: RunState = RunState.IDLE
     t_s: float = 0.0
     """Run time of the newest telemetry row seen, s."""
@@ -64,6 +77,10 @@ class ActiveRun:
     finished: threading.Event = field(default_factory=threading.Event)
     follower: threading.Thread | None = None
     """The live metrics reader; joined before the run's metrics are closed."""
+    notes: queue.SimpleQueue = field(default_factory=queue.SimpleQueue)
+    """Events requested by callers that must not wait for the database (E-stop); the monitor logs them."""
+    telemetry_lock: threading.Lock = field(default_factory=threading.Lock)
+    """Held while live views read the telemetry and while the monitor closes it."""
 
 
 class RunManager:
@@ -81,10 +98,19 @@ class RunManager:
         self.active: ActiveRun | None = None
         self.latched_fault: dict | None = None
         """The trip of the last faulted run until an operator acknowledges it."""
+        self._feed = EventFeed()
 
     def recording_dir(self, run_id: str) -> Path:
         """Where a run's recording lives."""
-        return self.data_dir / "runs" / run_id
+        return self.data_dir / RECORDINGS_DIR / run_id
+
+    def subscribe(self, maxsize: int = 1000) -> Subscription:
+        """A queue of the run events from now on: dicts {kind, run_id, ...fields} (app/runtime/feed.py)."""
+        return self._feed.subscribe(maxsize)
+
+    def unsubscribe(self, subscription: Subscription) -> None:
+        """Stop delivering events to a subscription."""
+        self._feed.unsubscribe(subscription)
 
     def start(self, protocol_text: str, *, protocol_name: str | None = None, revision: str = "file",
               source: str = "<protocol>", design: str | None = None, controller: str | None = None,
@@ -95,7 +121,7 @@ class RunManager:
         design = design or protocol.rig
         controller = controller or protocol.controller.kind
         seed = protocol.realism.seed if seed is None else seed
-        driver = driver or self.driver
+        driver = check_driver_spec(driver or self.driver)
         with self._lock:
             if self.active is not None and not self.active.finished.is_set():
                 raise RunActive(f"run {self.active.run_id} is {self.active.state.value}")
@@ -122,7 +148,8 @@ class RunManager:
                                             args=(spec, commands, events, self._estop, os.getpid()), daemon=True)
             segment_names = [segment.name for segment in protocol.segments]
             active = ActiveRun(run_id, design, process, commands, events, telemetry, recorder,
-                               RunMetrics(design, ENGINE_STEP_S, segment_names, NOMINAL_RIG.level_target_m))
+                               RunMetrics(design, ENGINE_STEP_S, segment_names, NOMINAL_RIG.level_target_m),
+                               tuple(segment_names))
             recorder.start()
             process.start()
             self.active = active
@@ -130,16 +157,22 @@ class RunManager:
                                                daemon=True)
             active.follower.start()
             threading.Thread(target=self._monitor, args=(active,), name="hmcl-monitor", daemon=True).start()
+        self._feed.publish({"kind": "created", "run_id": run_id, "protocol": protocol_name or protocol.name,
+                            "revision": revision, "operator": operator})
         return run_id
 
     # -- requests -------------------------------------------------------------------------------------------
 
     def estop(self, source: str) -> None:
-        """E-stop: set the shared flag the engine reads every step, and log who asked."""
+        """E-stop: set the shared flag the engine reads every step; who asked is logged by the monitor.
+
+        Never blocks: no lock, no database write in the caller's thread.
+        """
         self._estop.value = 1
         run = self.active
         if run is not None and not run.finished.is_set():
-            self.store.log_event(run.run_id, "operator", source=source, message="E-stop requested")
+            run.notes.put(("operator", {"source": source, "message": "E-stop requested"}))
+        self._feed.publish({"kind": "estop", "run_id": None if run is None else run.run_id, "source": source})
 
     def _send(self, kind: str, source: str, name: str | None = None, value=None) -> None:
         run = self.active
@@ -168,6 +201,8 @@ class RunManager:
             run.commands.put(Command("ack", source))
         if cleared is not None and run is not None:
             self.store.log_event(run.run_id, "operator", source=source, message=f"fault acknowledged: {cleared['cause']}")
+        self._feed.publish({"kind": "acknowledged", "run_id": None if cleared is None else cleared["run_id"],
+                            "source": source, "cause": None if cleared is None else cleared["cause"]})
         return cleared
 
     def wait(self, run_id: str, timeout: float | None = None) -> bool:
@@ -186,9 +221,64 @@ class RunManager:
                 "latest_beat": run.metrics.latest_beat, "latched_fault": self.latched_fault,
                 "report": run.report}
 
+    def telemetry_since(self, seq: int | None, max_rows: int | None = None):
+        """(run id, signals, rows, next_seq, missed) of the active run's telemetry from seq on (None: from now on).
+
+        None when no run is active or its telemetry is closed; a seq beyond the buffer's count starts
+        from now on (a new run restarted the numbering).
+        """
+        run = self.active
+        if run is None or run.finished.is_set():
+            return None
+        with run.telemetry_lock:
+            telemetry = run.telemetry
+            if telemetry.header is None:
+                return None
+            count = telemetry.count
+            start = count if seq is None or seq > count else seq
+            rows, next_seq, missed = telemetry.read_since(start, max_rows)
+            return run.run_id, telemetry.signals, rows, next_seq, missed
+
+    def live_state(self) -> dict | None:
+        """The active run's segment, timing health and safety state from its newest telemetry, or None."""
+        run = self.active
+        if run is None or run.finished.is_set():
+            return None
+        with run.telemetry_lock:
+            if run.telemetry.header is None:
+                return None
+            signals, rows = run.telemetry.signals, run.telemetry.latest(int(LIVE_TIMING_S / ENGINE_STEP_S))
+        if not len(rows):
+            return None
+        names = [name for name, _ in signals]
+        last = rows[-1]
+        segment = int(last[names.index("segment_index")])
+        late = rows[:, names.index("late_s")]
+        execution = rows[:, names.index("exec_s")]
+        return {"segment_index": segment,
+                "segment": run.segments[segment] if 0 <= segment < len(run.segments) else None,
+                "timing": {"window_s": len(rows) * ENGINE_STEP_S, "exec_mean_us": float(execution.mean() * 1e6),
+                           "exec_max_us": float(execution.max() * 1e6), "late_max_us": float(late.max() * 1e6),
+                           "late_steps": int((late > ENGINE_STEP_S).sum())},
+                "safety": {"tripped": bool(last[names.index("tripped")]),
+                           "warn_mask": int(last[names.index("warn_mask")])}}
+
+    def system_state(self) -> dict:
+        """Engine, driver, active run, its live timing health, and the latched fault (JSON values)."""
+        run = self.active
+        active = run is not None and not run.finished.is_set()
+        return {"engine": run.state.value if active else ("faulted" if self.latched_fault else "idle"),
+                "driver": self.driver, "run_id": run.run_id if active else None,
+                "live": self.live_state() if active else None, "latched_fault": self.latched_fault,
+                "estop": bool(self._estop.value)}
+
     # -- threads --------------------------------------------------------------------------------------------
 
     def _on_event(self, run: ActiveRun, kind: str, fields: dict) -> None:
+        self._record_event(run, kind, fields)
+        self._feed.publish({**fields, "kind": kind, "run_id": run.run_id})
+
+    def _record_event(self, run: ActiveRun, kind: str, fields: dict) -> None:
         store, run_id = self.store, run.run_id
         if kind == "state":
             run.state = RunState(fields["new"])
@@ -220,6 +310,7 @@ class RunManager:
     def _monitor(self, run: ActiveRun) -> None:
         """Write the engine's events to the store until the process ends; then close the run's books."""
         while True:
+            self._log_notes(run)
             try:
                 kind, fields = run.events.get(timeout=MONITOR_POLL_S)
             except queue.Empty:
@@ -227,6 +318,7 @@ class RunManager:
                     break
                 continue
             self._on_event(run, kind, fields)
+        self._log_notes(run)
         while True:  # events still in the pipe after the process ended
             try:
                 kind, fields = run.events.get(timeout=MONITOR_POLL_S)
@@ -248,18 +340,34 @@ class RunManager:
                              message=f"{run.recorder.rows_written} rows written, {run.recorder.rows_missed} missed",
                              data={"rows_written": run.recorder.rows_written, "rows_missed": run.recorder.rows_missed,
                                    "error": None if run.recorder.error is None else str(run.recorder.error)})
-        run.telemetry.close()
+        with run.telemetry_lock:
+            run.telemetry.close()
         run.finished.set()
+        self._feed.publish({"kind": "finished", "run_id": run.run_id, "state": run.state.value})
+
+    def _log_notes(self, run: ActiveRun) -> None:
+        """Write the events callers queued on the run (ActiveRun.notes)."""
+        while True:
+            try:
+                kind, fields = run.notes.get_nowait()
+            except queue.Empty:
+                return
+            self.store.log_event(run.run_id, kind, **fields)
 
     def _follow_metrics(self, run: ActiveRun) -> None:
         """Feed the live per-beat and per-window metrics from the ring buffer while the run lasts."""
         seq = run.telemetry.count
+        warn_column, warn_mask = run.telemetry.column("warn_mask"), 0
         while True:
             ended = not run.process.is_alive()  # checked before reading: rows written before the end are read
             rows, seq, _missed = run.telemetry.read_since(seq)
             run.metrics.feed(rows)
             if len(rows):
                 run.t_s = float(rows[-1, 0])
+                if int(rows[-1, warn_column]) != warn_mask:  # at most one alarm event per poll
+                    warn_mask = int(rows[-1, warn_column])
+                    self._feed.publish({"kind": "alarm", "run_id": run.run_id, "t_s": run.t_s,
+                                        "warn_mask": warn_mask})
             elif ended:
                 return
             time.sleep(MONITOR_POLL_S)
