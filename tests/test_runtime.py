@@ -131,3 +131,42 @@ def test_engine_killed_mid_run_is_aborted_and_its_data_kept_to_within_a_second(m
     assert record.state is RunState.ABORTED and "exit code -9" in manager.store.events(run_id, kind="state")[-1].message
     t = recorded(manager, run_id, "t_s")[:, 0]
     assert t[-1] >= t_killed - 1.0
+
+
+HOST_SCRIPT = """
+import sys, time
+from app.runtime.manager import RunManager
+if __name__ == "__main__":
+    manager = RunManager(sys.argv[1])
+    run_id = manager.start(open(sys.argv[2]).read(), paced=True)
+    while manager.status()["t_s"] < 2.0:
+        time.sleep(0.02)
+    print(run_id, manager.active.process.pid, manager.status()["t_s"], flush=True)
+    time.sleep(60)
+"""
+
+
+def test_host_killed_mid_run_leaves_an_aborted_run_its_data_and_no_engine_behind(tmp_path):
+    import subprocess
+    import sys
+
+    script, protocol_file = tmp_path / "host.py", tmp_path / "p.yaml"
+    script.write_text(HOST_SCRIPT)
+    protocol_file.write_text(protocol(60))
+    host = subprocess.Popen([sys.executable, str(script), str(tmp_path / "data"), str(protocol_file)],
+                            stdout=subprocess.PIPE, text=True)
+    run_id, engine_pid, t_seen = host.stdout.readline().split()
+    time.sleep(0.5)
+    host.kill()
+    host.wait()
+    deadline = time.monotonic() + 10
+    while os.path.exists(f"/proc/{engine_pid}") and "zombie" not in open(f"/proc/{engine_pid}/status").read():
+        assert time.monotonic() < deadline, "the engine outlived its host"
+        time.sleep(0.05)
+    restarted = RunManager(tmp_path / "data")
+    try:
+        assert restarted.store.run(run_id).state is RunState.ABORTED
+        t = np.concatenate(list(open_recording(restarted.recording_dir(run_id)).iter_chunks(["t_s"])))[:, 0]
+        assert t[-1] >= float(t_seen) + 0.5 - 1.0
+    finally:
+        restarted.close()
