@@ -232,7 +232,10 @@ class TelemetryBuffer:
         """Drop the views; the creator of a shared block also unlinks it."""
         self.header = self.data = None
         if self._release is not None:
-            self._release()
+            try:
+                self._release()
+            except BufferError:  # a reader thread still holds a view: the mapping goes when it lets go
+                pass
             self._release = None
         if self._shm is not None:
             self._shm.unlink()

@@ -1,0 +1,194 @@
+"""The live view: a viser server on the loopback interface and the thread that feeds it.
+
+`LiveView(get_buffer)` owns one viser server (display only: a status line, the plots of app/view/panels
+and the twin of app/view/scene, no control that changes anything; commands go through the
+authenticated API) and a publisher thread. Every 1/rate_hz s the publisher asks get_buffer() for the
+telemetry of the active run (None between runs; a new buffer object starts a new window), reads the
+rows written since its last read, reduces them (app/view/window) and, while a viewer is connected,
+has viser's loop thread apply one batched frame (`server.atomic()`). The engine runs in its own
+process and only ever writes the shared ring, so the publisher cannot delay its steps except by the
+CPU it takes; `cpu_seconds` reports that CPU.
+
+viser has no authentication and accepts any Origin (see ../shared/notes/viser.md §3.5): the server
+binds to a loopback address only, and people reach it through app/view/proxy.py.
+"""
+
+import asyncio
+import ipaddress
+import logging
+import threading
+import time
+from collections.abc import Callable
+
+import viser
+
+from app.engine.telemetry import TelemetryBuffer
+from app.view.panels import PANEL_COLUMNS, Panels
+from app.view.scene import SCENE_COLUMNS, RigTwin
+from app.view.window import LiveWindow
+
+WINDOW_S = 5.0
+"""Time the panels show, s."""
+BUCKET_ROWS = 80
+"""Telemetry rows per envelope bucket (40 ms at 2 kHz: 250 min/max pairs per 5 s series)."""
+SAMPLE_ROWS = 10
+"""Telemetry rows per sample of the pressure-volume loop (5 ms at 2 kHz)."""
+FRAME_TIMEOUT_S = 1.0
+"""Longest wait for viser's loop to apply one frame, s."""
+COLUMNS = ("t_s",) + tuple(dict.fromkeys(PANEL_COLUMNS + SCENE_COLUMNS))
+"""Telemetry columns the view reads, time first."""
+_log = logging.getLogger(__name__)
+
+
+def _require_loopback(host: str) -> None:
+    """ValueError unless host is a loopback address (viser itself has no authentication)."""
+    try:
+        loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = False
+    if not loopback:
+        raise ValueError(f"live view host {host!r} is not a loopback address (allowed: 127.0.0.0/8, ::1, localhost)")
+
+
+class LiveView:
+    """viser server plus publisher thread (module docstring). `start()`, `stop()`, `port`, `frames_sent`."""
+
+    def __init__(self, get_buffer: Callable[[], TelemetryBuffer | None], host: str = "127.0.0.1", port: int = 0,
+                 *, rate_hz: float = 30.0) -> None:
+        """port 0 lets the OS choose; rate_hz is the publishing rate, 1-60 frames/s (viser sends ≤ 60)."""
+        _require_loopback(host)
+        if not 1.0 <= rate_hz <= 60.0:
+            raise ValueError(f"live view rate {rate_hz} frames/s is outside 1-60")
+        self._get_buffer, self.host, self._requested_port, self.rate_hz = get_buffer, host, port, rate_hz
+        self.server: viser.ViserServer | None = None
+        self.frames_sent = 0
+        """Batched frames the publisher has sent since start() (none while no viewer is connected)."""
+        self.cpu_seconds = 0.0
+        """CPU time the publisher has used since start(), s: its thread, plus its frames' updates on viser's
+        loop thread (viser's serialisation and sending of them are not included)."""
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._buffer: TelemetryBuffer | None = None
+        self._window: LiveWindow | None = None
+        self._seq = 0
+        self._loop_cpu_s = 0.0
+
+    @property
+    def port(self) -> int:
+        """TCP port viser listens on (after start())."""
+        if self.server is None:
+            raise RuntimeError("the live view is not started")
+        return self.server.get_port()
+
+    def start(self) -> None:
+        """Start the viser server and the publisher thread."""
+        if self.server is not None:
+            raise RuntimeError("the live view is already started")
+        server = viser.ViserServer(host=self.host, port=self._requested_port, label="hmcl live view", verbose=False)
+        if self._requested_port and server.get_port() != self._requested_port:
+            taken = server.get_port()
+            server.stop()
+            raise RuntimeError(f"live view port {self._requested_port} is busy (viser moved to {taken})")
+        server.gui.configure_theme(control_width="large", show_logo=False, show_share_button=False)
+        server.gui.main_panel.dock_right()
+        server.request_share_url = self._refuse_share_url
+        server.initial_camera.position = (0.0, -0.42, 0.12)
+        server.initial_camera.look_at = (0.0, 0.0, 0.01)
+        self._status = server.gui.add_markdown("No run active")
+        self._panels = Panels(server.gui)
+        self._twin = RigTwin(server.scene)
+        self.server = server
+        self.frames_sent, self.cpu_seconds, self._loop_cpu_s = 0, 0.0, 0.0
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._publish, name="hmcl-live-view", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the publisher and the viser server (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+        self._buffer = self._window = None
+
+    def __enter__(self) -> "LiveView":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    @staticmethod
+    def _refuse_share_url(*_args, **_kwargs) -> None:
+        """Any client can ask viser for a public share tunnel; the view never opens one."""
+        _log.warning("live view: a client asked for a public share URL; refused")
+
+    def _publish(self) -> None:
+        period = 1.0 / self.rate_hz
+        cpu0 = time.thread_time()
+        last = next_tick = time.monotonic()
+        while not self._stop.wait(max(0.0, next_tick - time.monotonic())):
+            now = time.monotonic()
+            next_tick = max(next_tick + period, now)
+            try:
+                self._tick(now - last)
+            except Exception:
+                _log.exception("live view: frame failed")
+            last = now
+            self.cpu_seconds = time.thread_time() - cpu0 + self._loop_cpu_s
+
+    def _read(self):
+        """New rows of the active run's telemetry, or None when there is none (closed or between runs)."""
+        buffer = self._get_buffer()
+        try:
+            if buffer is not self._buffer:
+                self._buffer, self._window = buffer, None
+                if buffer is not None and buffer.data is not None:
+                    self._seq = max(0, buffer.count - buffer.capacity + 1)
+                    self._window = LiveWindow(buffer.names, COLUMNS, WINDOW_S, BUCKET_ROWS, SAMPLE_ROWS)
+            if self._window is None:
+                return None
+            rows, self._seq, _missed = buffer.read_since(self._seq)
+        except (TypeError, AttributeError):  # the run manager closed the buffer (its views are None)
+            self._window = None
+            return None
+        return rows
+
+    def _tick(self, dt_s: float) -> None:
+        rows = self._read()
+        if rows is None:
+            if self._status.content != "No run active":
+                self._on_viser_loop(self._show_idle)
+            return
+        window = self._window
+        window.feed(rows)
+        if window.latest is None or not self.server.get_clients():
+            return  # nobody watches: keep the window current, send nothing (a new viewer gets the next frame)
+        self._on_viser_loop(lambda: self._send(window, dt_s))
+        self.frames_sent += 1
+
+    def _on_viser_loop(self, update: Callable[[], None]) -> None:
+        """Run update on viser's event loop thread and wait for it; add its CPU time to cpu_seconds.
+
+        viser's message buffer wakes its sender with an asyncio.Event set from the calling thread, which
+        races with the loop (seen as "deque mutated during iteration" under load); on the loop it cannot."""
+
+        async def run() -> float:
+            cpu0 = time.thread_time()
+            update()
+            return time.thread_time() - cpu0
+
+        self._loop_cpu_s += asyncio.run_coroutine_threadsafe(run(), self.server.get_event_loop()).result(FRAME_TIMEOUT_S)
+
+    def _show_idle(self) -> None:
+        self._status.content = "No run active"
+
+    def _send(self, window: LiveWindow, dt_s: float) -> None:
+        """One batched frame: panels, twin, status line."""
+        with self.server.atomic():
+            self._panels.update(window)
+            self._twin.update(window, dt_s)
+            self._status.content = f"Run time **{window.latest[0]:.1f} s** since start"

@@ -1,0 +1,169 @@
+"""The live view on the API's origin: viser's page under /view/ and its WebSocket at /view, both behind the API's auth.
+
+viser is not an ASGI app (it serves its own page and WebSocket on its own loopback port), so
+`mount_view(app, live_view, require_viewer)` adds two routes to a FastAPI app:
+
+- `GET /view/` serves viser's single-file client (viser/client/build/index.html, fully offline).
+  The token comes from `?token=<token>` (an iframe cannot send headers), an `Authorization: Bearer`
+  header, or the cookie below. A query token that passes is moved into the cookie
+  `hmcl_view_token` (HttpOnly, SameSite=Strict, Path=/view, Secure over https) and answered with a
+  303 redirect to `/view/` without it, so the token leaves the address bar and history.
+- `WebSocket /view` (the client derives it from the page URL) takes the token from that cookie, or
+  from `?token=` for non-browser clients. Without a valid token the handshake is refused before it
+  is accepted: HTTP 401 (403 for a token without the viewer role, or an Origin that is not the
+  page's host) where the ASGI server supports denial responses, else close code 1008. An accepted
+  connection is relayed frame by frame to viser, offering only viser's own `viser-v<version>`
+  subprotocol.
+
+`require_viewer(connection)` is the API's auth (for example `app.api.auth.require_role("viewer")`):
+called with a starlette HTTPConnection of an http scope (for the WebSocket, its handshake request)
+that carries the token as an `Authorization: Bearer` header; it returns (or awaits to) anything on
+success and raises HTTPException, or any exception with a 4xx `status`/`status_code` that the app
+answers as such, to refuse. The token is checked again at every page load
+and every WebSocket handshake; a connection already open is not cut when its token is revoked.
+"""
+
+import asyncio
+import inspect
+from pathlib import Path
+
+import viser
+import websockets
+from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect, WebSocketException
+from fastapi.responses import FileResponse, PlainTextResponse, RedirectResponse
+from starlette.requests import HTTPConnection
+
+VIEW_PATH = "/view"
+"""Where the page (VIEW_PATH + "/") and its WebSocket (VIEW_PATH) live."""
+COOKIE = "hmcl_view_token"
+"""Cookie the page route sets for the WebSocket handshake."""
+CLIENT_INDEX = Path(viser.__file__).parent / "client" / "build" / "index.html"
+"""viser's whole browser client in one file."""
+_PAGE_HEADERS = {"Cache-Control": "no-store", "X-Frame-Options": "SAMEORIGIN", "Referrer-Policy": "no-referrer",
+                 "X-Content-Type-Options": "nosniff"}
+_DENIAL_EXTENSION = "websocket.http.response"
+
+
+class _Refused(Exception):
+    """A handshake refused with this HTTP status."""
+
+    def __init__(self, status: int, reason: str) -> None:
+        super().__init__(reason)
+        self.status, self.reason = status, reason
+
+
+def _as_http(connection: HTTPConnection, token: str | None) -> HTTPConnection:
+    """The connection as require_viewer sees it: an http scope (a WebSocket handshake is an HTTP request)
+    with the token, if any, as its Authorization header, so that a refusal comes as an HTTP status. A token
+    that cannot be a header value (not printable ASCII) is left out, so it is refused as missing."""
+    scope = dict(connection.scope, type="http")
+    if token is not None and token.isascii() and token.isprintable():
+        scope["headers"] = [(k, v) for k, v in connection.scope["headers"] if k != b"authorization"]
+        scope["headers"].append((b"authorization", f"Bearer {token}".encode("latin-1")))
+    return HTTPConnection(scope)
+
+
+async def _authorise(require_viewer, connection: HTTPConnection, token: str | None) -> None:
+    result = require_viewer(_as_http(connection, token))
+    if inspect.isawaitable(result):
+        await result
+
+
+def _denied_status(denied: Exception) -> int | None:
+    """HTTP status of an auth refusal (HTTPException, or any exception with an int status or status_code)."""
+    if isinstance(denied, WebSocketException):
+        return 401
+    status = getattr(denied, "status_code", getattr(denied, "status", None))
+    return status if isinstance(status, int) and 400 <= status < 500 else None
+
+
+def _same_origin(connection: HTTPConnection) -> bool:
+    """True without an Origin header (not a browser) or when it names the host the request was sent to."""
+    origin = connection.headers.get("origin")
+    if origin is None:
+        return True
+    return origin.split("://", 1)[-1].rstrip("/") == connection.headers.get("host", "")
+
+
+async def _refuse(websocket: WebSocket, status: int, reason: str) -> None:
+    if _DENIAL_EXTENSION in websocket.scope.get("extensions", {}):
+        await websocket.send_denial_response(PlainTextResponse(reason, status_code=status))
+    else:
+        await websocket.close(code=1008, reason=reason[:120])
+
+
+async def _relay(websocket: WebSocket, upstream) -> None:
+    """Copy frames both ways until either side closes."""
+
+    async def to_viser():
+        while True:
+            message = await websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            await upstream.send(message["bytes"] if message.get("bytes") is not None else message["text"])
+
+    async def to_browser():
+        async for message in upstream:
+            if isinstance(message, bytes):
+                await websocket.send_bytes(message)
+            else:
+                await websocket.send_text(message)
+
+    tasks = [asyncio.create_task(to_viser()), asyncio.create_task(to_browser())]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+
+
+def _upstream_url(live_view) -> str:
+    host = f"[{live_view.host}]" if ":" in live_view.host else live_view.host
+    return f"ws://{host}:{live_view.port}"
+
+
+def mount_view(app: FastAPI, live_view, require_viewer) -> None:
+    """Add the page and WebSocket routes of the live view to app (module docstring)."""
+
+    @app.get(VIEW_PATH + "/", include_in_schema=False)
+    async def view_page(request: Request):
+        query_token = request.query_params.get("token")
+        token = query_token or request.cookies.get(COOKIE)
+        await _authorise(require_viewer, request, token)
+        response = (RedirectResponse(VIEW_PATH + "/", status_code=303, headers=_PAGE_HEADERS) if query_token
+                    else FileResponse(CLIENT_INDEX, media_type="text/html", headers=_PAGE_HEADERS))
+        if token is not None:
+            response.set_cookie(COOKIE, token, httponly=True, samesite="strict", path=VIEW_PATH,
+                                secure=request.url.scheme == "https")
+        return response
+
+    @app.websocket(VIEW_PATH)
+    async def view_socket(websocket: WebSocket):
+        try:
+            if not _same_origin(websocket):
+                raise _Refused(403, "the Origin is not this server")
+            token = websocket.cookies.get(COOKIE) or websocket.query_params.get("token")
+            try:
+                await _authorise(require_viewer, websocket, token)
+            except Exception as denied:
+                status = _denied_status(denied)
+                if status is None:
+                    raise
+                raise _Refused(status, "forbidden" if status == 403 else "unauthorized") from None
+        except _Refused as refused:
+            await _refuse(websocket, refused.status, refused.reason)
+            return
+        offered = [p for p in websocket.scope.get("subprotocols", ()) if p.startswith("viser-v")]
+        try:
+            upstream = await websockets.connect(_upstream_url(live_view), subprotocols=offered or None,
+                                                max_size=None, compression=None, open_timeout=5)
+        except (OSError, RuntimeError, websockets.WebSocketException, asyncio.TimeoutError):
+            await websocket.close(code=1011, reason="live view unavailable")
+            return
+        async with upstream:
+            await websocket.accept(subprotocol=upstream.subprotocol)
+            try:
+                await _relay(websocket, upstream)
+            except (WebSocketDisconnect, websockets.ConnectionClosed):
+                pass
