@@ -108,3 +108,4 @@ def test_pinch_valve_command_saturates_at_both_ends():
     assert PINCH_VALVE_STEPS.contains(closed) and PINCH_VALVE_STEPS.contains(opened)
     assert inputs.pinch_valve_flow_m3_s(rig, opened, head) > inputs.pinch_valve_flow_m3_s(rig, 1000.0, head) > 0.0
     assert np.isclose(inputs.pinch_valve_flow_m3_s(rig, rig.pinch_closed_steps, head), 0.0)
+

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from app.engine.control import level_ilc, mimo, siso
+from app.engine.pump import static_flow_m3_s
 from app.engine.control.controller import control_gains
 from app.engine.control.inputs import gear_pump_command
 from app.engine.control.reference import ReferencePoles, filter_step, level_filter, new_state
@@ -109,39 +110,59 @@ def test_pi_anti_windup_freezes_only_while_pushing_into_the_limit():
     assert (command, integral, saturated) == (1.0, 0.0, 1.0)
 
 
-def _siso_loop_gain_at(omega, kp, ki, dt, lag, b, cycles=30):
-    """Time-domain amplitude ratio y/w of the discrete SISO pressure loop for a sinusoid at omega (rad/s).
+def _siso_rig_gain_at(frequency_Hz, gains, chunk_steps=1, cycles=6):
+    """Amplitude ratio of the simulated rig's LV pressure to a 10 mmHg sine reference at frequency_Hz under siso.
 
-    Plant: ṗ = b ṁ_valve, valve first order with lag, one step of measurement delay (as the tuning assumes).
+    Both references carry the same sine around 60 mmHg, so the head stays zero and no fluid moves: the
+    pressure loop alone, on the rig's own ISO 6358 valves and air (rig.rig_step), the spool lagging by the
+    MPYE's 2 ms, no noise, no mismatch. References are updated every chunk_steps steps.
     """
-    n = int(round(cycles * 2 * math.pi / omega / dt))
-    p = integral = valve = 0.0
-    measured_prev = 0.0
-    alpha = 1.0 - math.exp(-dt / lag)
-    out = np.empty(n)
-    for k in range(n):
-        w = math.sin(omega * k * dt)
-        e = w - measured_prev
-        command = kp * e + integral
-        integral += ki * e * dt
-        measured_prev = p
-        valve += alpha * (command - valve)
-        p += dt * b * valve
-        out[k] = p
-    tail = out[n // 2:]
-    return (tail.max() - tail.min()) / 2.0
+    from app.engine import closed_loop as CL, realism
+    from app.engine.patient_params import load_patient_set
 
-
-def test_siso_pressure_pi_has_the_mimo_bandwidth_in_simulation():
-    """The PI tuned by loop shaping falls to −3 dB at 19.05 Hz in a time-domain simulation (±10 %), passes
-    a 0.5 Hz sinusoid (integral action), and is well damped (peak gain below +3 dB)."""
     poles = ReferencePoles()
-    gains = control_gains(poles, RIG, 0.5, 0.1, mmhg_to_pa(42.7))
-    b = RT / (RIG.v0_m3 - RIG.area_m2 * RIG.level_target_m)
-    args = (gains.siso_kp_kg_s_Pa, gains.siso_ki_kg_s2_Pa, ENGINE_STEP_S, siso.MPYE_LAG_S, b)
-    assert _siso_loop_gain_at(2 * math.pi * 19.05, *args) == pytest.approx(1 / math.sqrt(2), rel=0.1)
-    assert _siso_loop_gain_at(2 * math.pi * 0.5, *args, cycles=4) == pytest.approx(1.0, abs=0.02)
-    assert max(_siso_loop_gain_at(2 * math.pi * f, *args) for f in (3.0, 6.0, 10.0)) < math.sqrt(2)
+    plant_realism = realism.IDEAL._replace(valve_time_constant_s=siso.MPYE_LAG_S)
+    loop = CL.ClosedLoop("sota", "siso", gains, RIG, poles, plant_realism, seed=0)
+    p0 = gauge_mmhg_to_abs_pa(60.0)
+    loop.set_rig_pressures(p0, p0)
+    params = load_patient_set("partial").kernel_params()
+    n = int(round(cycles / frequency_Hz / ENGINE_STEP_S))
+    for k in range(0, n, chunk_steps):
+        w = p0 + mmhg_to_pa(10.0) * math.sin(2 * math.pi * frequency_Hz * k * ENGINE_STEP_S)
+        loop.run(chunk_steps, params, 60.0, 0.0, False, (w, w, RIG.level_target_m))
+    y = loop.record()["p_lv_true_Pa"][n // 2:]
+    return float(np.ptp(y) / 2.0 / mmhg_to_pa(10.0))
+
+
+def test_siso_pressure_pi_has_the_mimo_bandwidth_on_the_rig():
+    """The PI from pressure error to valve slide, tuned by the sine test, falls to −3 dB at 19.05 Hz on the
+    simulated rig (±10 %), passes 0.5 Hz (integral action) and is well damped (peak gain below +3 dB)."""
+    gains = control_gains(ReferencePoles(), RIG, 0.5, 0.1, mmhg_to_pa(42.7))
+    assert _siso_rig_gain_at(19.05, gains) == pytest.approx(1 / math.sqrt(2), rel=0.1)
+    assert _siso_rig_gain_at(0.5, gains, chunk_steps=10, cycles=3) == pytest.approx(1.0, abs=0.03)
+    assert max(_siso_rig_gain_at(f, gains) for f in (3.0, 6.0, 10.0)) < math.sqrt(2)
+
+
+def test_pulsation_factor_constant_head_is_one_and_a_systolic_dip_is_bridged_by_the_line_inertia():
+    """Backflow line (2.15)-(2.19) under a head cycle: a constant head gives the static map (factor 1); a sine
+    of ±30 mmHg is slow for the line, so the factor is the quasi-static mean of the concave map (< 1,
+    Jensen); a short systolic dip of the head below zero is bridged by the inertance, so the line passes
+    more than the quasi-static mean (the flow does not reverse as the static map would)."""
+    from app.engine.backflow import pinch_steady_flow_m3_s
+    from app.engine.rig_params import PINCH_VALVE_RIG
+
+    rig, x = PINCH_VALVE_RIG, 1193.0
+    t = np.arange(1319) * ENGINE_STEP_S
+
+    def quasi_static(head):
+        return np.mean([pinch_steady_flow_m3_s(rig, x, h) for h in head]) / pinch_steady_flow_m3_s(rig, x, head.mean())
+
+    assert level_ilc.pulsation_factor(rig, x, np.full(1319, mmhg_to_pa(54.0)), ENGINE_STEP_S) == pytest.approx(1.0)
+    sine = mmhg_to_pa(54.0 + 30.0 * np.sin(2 * np.pi * t / t[-1]))
+    assert level_ilc.pulsation_factor(rig, x, sine, ENGINE_STEP_S) == pytest.approx(quasi_static(sine), rel=1e-3)
+    assert quasi_static(sine) < 0.99
+    dip = mmhg_to_pa(54.0 + 60.0 * np.where(t < 0.1, -1.0, 0.18))
+    assert level_ilc.pulsation_factor(rig, x, dip, ENGINE_STEP_S) > quasi_static(dip) + 0.02
 
 
 def test_cycle_means_over_the_ring_wrap():
@@ -193,10 +214,10 @@ def test_pump_static_flow_solves_the_heartmate_3_curve(speed_rpm, head_mmHg):
     from app.engine.pump import HEARTMATE3, periphery_loss_Pa, static_head_Pa
 
     n, head = speed_rpm / 60.0, mmhg_to_pa(head_mmHg)
-    q = level_ilc.pump_static_flow_m3_s(HEARTMATE3, n, head)
+    q = static_flow_m3_s(HEARTMATE3, n, head)
     assert static_head_Pa(HEARTMATE3, n, q) - periphery_loss_Pa(HEARTMATE3, q) == pytest.approx(head, abs=1e-3)
-    assert level_ilc.pump_static_flow_m3_s(HEARTMATE3, n, head + 100.0) < q
-    assert level_ilc.pump_static_flow_m3_s(HEARTMATE3, n + 5.0, head) > q
+    assert static_flow_m3_s(HEARTMATE3, n, head + 100.0) < q
+    assert static_flow_m3_s(HEARTMATE3, n + 5.0, head) > q
     assert level_ilc.speed_corrected_mean_flow_m3_s(HEARTMATE3, 3e-5, head, n, n) == 3e-5
     moved = level_ilc.speed_corrected_mean_flow_m3_s(HEARTMATE3, 3e-5, head, n, n + 5.0)
-    assert moved - 3e-5 == pytest.approx(level_ilc.pump_static_flow_m3_s(HEARTMATE3, n + 5.0, head) - q)
+    assert moved - 3e-5 == pytest.approx(static_flow_m3_s(HEARTMATE3, n + 5.0, head) - q)

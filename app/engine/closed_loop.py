@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit
 
 from app.engine import frames as F
+from app.engine.backflow import pinch_slide_for_conductance
 from app.engine import metrics, patient, realism as R, rig
 from app.engine.control import controller as C, level_ilc
 from app.engine.control.reference import filter_step, new_state, pressure_filter
@@ -176,12 +177,12 @@ def simulate_chunk(n_steps, kind, design, gains, rig_nominal, plant_params, real
 
 
 @njit(cache=True)
-def _settle_patient(x, p, hm3, n_Hz, hr_bpm, dt_s, n_steps, y, last_q_p, last_head):
-    """Patient + HeartMate 3 without the rig for n_steps (as heart_sim couples them); returns the final Q_p.
+def _settle_patient(x, p, hm3, n_Hz, hr_bpm, dt_s, n_steps, y, last_q_p, last_head, q_p=0.0):
+    """Patient + HeartMate 3 without the rig for n_steps from pump flow q_p (as heart_sim couples them);
+    returns the final Q_p.
 
     The last len(last_q_p) steps' pump flow and head P_AO − P_LV (m³/s, Pa) are written out.
     """
-    q_p = 0.0
     n_last = last_q_p.shape[0]
     for i in range(n_steps):
         patient.patient_step(x, p, q_p, hr_bpm, dt_s, y)
@@ -228,13 +229,15 @@ class ClosedLoop:
             filter_lv=new_state(filt), filter_ao=new_state(filt), accumulator=metrics.new_accumulator(),
             counters=np.zeros(1, dtype=np.int64))
         self.patient_started = False
+        self.predicted_speed_Hz = np.nan
         self.records: list[np.ndarray] = []
 
     def start_patient(self, patient_set, params, hr_bpm: float, speed_rpm: float, settle_beats: int) -> None:
         """Start at the periodic state: the patient after settle_beats beats with the HeartMate 3 alone
         (as heart_sim couples them), the rig's pressures and pump flow where the patient is, and, on the
         atraumatic design, the AO level at its phase of the periodic level cycle (mean on target) with
-        that cycle in the level law's history, so the first beat starts from a balanced valve."""
+        that cycle in the level law's history and the valve factor β at its pulsation factor
+        (level_ilc.pulsation_factor at the balancing slide), so the first beat starts from a balanced valve."""
         x = self.arrays.patient
         x[:] = patient_set.initial_state()
         y = self.arrays.patient_out
@@ -257,7 +260,41 @@ class ClosedLoop:
             control[C.C_HIST_POS], control[C.C_HIST_FILL] = level_ilc.history_load(
                 self.arrays.history, cycle, last_q_p, last_head, q_back, speed_Hz)
             control[C.C_SPEED_AT_UPDATE] = speed_Hz
+            mean_head = np.mean(last_head)
+            x_balanced = pinch_slide_for_conductance(self.rig_nominal, np.mean(last_q_p) / mean_head, mean_head)
+            control[C.C_BETA] = level_ilc.pulsation_factor(self.rig_nominal, x_balanced, last_head, self.dt_s)
         self.patient_started = True
+
+    def predict_operating_point(self, params, hr_bpm: float, speed_rpm: float, q_p_m3_s: float | None = None) -> None:
+        """Level-law feedforward of a set-point change (atraumatic design): the patient model, from its present
+        state, run with the HeartMate 3's nominal model for PREDICT_BEATS beats at the new parameters and
+        speed (the engine knows them in advance); the last beat's mean pump flow and mean head go into the
+        reference frame (R_FF_*), where the level law takes them when the pump speed changes, with the change
+        of the pinch line's pulsation factor from the last measured cycle's heads to the predicted ones."""
+        x, y = self.arrays.patient.copy(), self.arrays.patient_out.copy()
+        n_cycle = int(round(60.0 / hr_bpm / self.dt_s))
+        q_p, head = np.zeros(n_cycle), np.zeros(n_cycle)
+        _settle_patient(x, params, self.rig_nominal.hm3, rpm_to_hz(speed_rpm), float(hr_bpm), self.dt_s,
+                        PREDICT_BEATS * n_cycle, y, q_p, head,
+                        float(self.arrays.plant[rig.I_Q_P] if q_p_m3_s is None else q_p_m3_s))
+        control, history = self.arrays.control, self.arrays.history
+        n_last = min(n_cycle, int(control[C.C_HIST_FILL]))
+        last = history[level_ilc.HIST_HEAD, (int(control[C.C_HIST_POS]) - 1 - np.arange(n_last)) % history.shape[1]]
+        x_hv = control[C.C_X_HV]
+        ratio = (level_ilc.pulsation_factor(self.rig_nominal, x_hv, head, self.dt_s)
+                 / level_ilc.pulsation_factor(self.rig_nominal, x_hv, last[::-1], self.dt_s)) if n_last > 0 else 1.0
+        refs = self.arrays.refs
+        refs[C.R_FF_SPEED], refs[C.R_FF_Q_P], refs[C.R_FF_HEAD] = rpm_to_hz(speed_rpm), np.mean(q_p), np.mean(head)
+        refs[C.R_FF_BETA_RATIO] = ratio
+        self.predicted_speed_Hz = rpm_to_hz(speed_rpm)
+
+    def prepare_set_points(self, patient_params, hr_bpm: float, speed_rpm: float, patient_on: bool,
+                           q_p_m3_s: float | None = None) -> None:
+        """Before the loop runs at new set-points: on the atraumatic design, a pump-speed change gets the level
+        law's feedforward (`predict_operating_point`, from pump flow q_p_m3_s, default the plant's)."""
+        if (self.design_code == rig.DESIGN_ATRAUMATIC and patient_on and self.patient_started
+                and not abs(rpm_to_hz(speed_rpm) - self.predicted_speed_Hz) <= level_ilc.SPEED_TRIGGER_HZ):
+            self.predict_operating_point(patient_params, hr_bpm, speed_rpm, q_p_m3_s)
 
     def set_rig_pressures(self, p_lv_Pa: float, p_ao_Pa: float) -> None:
         """Initial reservoir pressures (absolute), with the reference filters at rest there."""
@@ -275,6 +312,7 @@ class ClosedLoop:
             explicit_refs=None) -> None:
         """Run n_steps with these set-points held and record them. explicit_refs: (p_LV Pa abs, p_AO Pa abs,
         h_AO m) instead of the patient (patient_params then only fixes the kernel's types)."""
+        self.prepare_set_points(patient_params, hr_bpm, speed_rpm, explicit_refs is None)
         noise = self.rng.standard_normal((n_steps, R.N_NOISE))
         record = np.empty((n_steps, N_RECORD))
         refs = np.full(3, np.nan) if explicit_refs is None else np.asarray(explicit_refs, dtype=np.float64)
@@ -303,6 +341,9 @@ PACED_CHUNK_STEPS = 40
 
 SETTLE_BEATS = 10
 """Beats the patient runs with the HeartMate 3 alone before the closed loop starts (initial state)."""
+
+PREDICT_BEATS = 3
+"""Beats the level-law feedforward runs the patient ahead at a new set-point (`predict_operating_point`)."""
 
 
 class SegmentResult(NamedTuple):

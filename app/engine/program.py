@@ -116,6 +116,8 @@ class ProtocolProgram:
         self._condition_ramp: tuple | None = None
         self._condition: str | None = None
         self._t_s = 0.0
+        self._last_q_pump: float | None = None
+        """The last measured pump flow, m³/s (None before the first step: the set-up's own flow is used)."""
         self._next_refresh_s = 0.0
         self._refresh(0.0)
 
@@ -144,6 +146,7 @@ class ProtocolProgram:
         self.hr_bpm, self.speed_rpm = float(hr), float(speed_rpm)
         self._patient_on = params is not None
         self._params = params if params is not None else self._type_params
+        self.loop.prepare_set_points(self._params, self.hr_bpm, self.speed_rpm, self._patient_on, self._last_q_pump)
         self._refs = (np.full(3, np.nan) if point.references_abs_Pa_m is None
                       else np.asarray(point.references_abs_Pa_m, dtype=np.float64))
         ramping = self.schedule.ramping(t_s) or any(not r.done(t_s) for r in self._overrides.values()) or (
@@ -155,6 +158,7 @@ class ProtocolProgram:
     def step(self, t_s: float, sensors: np.ndarray, command: np.ndarray, row: np.ndarray) -> bool:
         """Compute this step's actuator frame into command and fill row; False once the protocol is over."""
         self._t_s = t_s
+        self._last_q_pump = sensors[F.S_Q_PUMP]
         if t_s >= self._next_refresh_s - 0.5 * self.dt_s:
             self._refresh(t_s)
         loop = self.loop

@@ -63,6 +63,24 @@ def periphery_loss_Pa(p, q_m3_s):
 
 
 @njit(cache=True)
+def static_flow_m3_s(p, n_Hz, head_Pa):
+    """Steady HeartMate 3 flow at speed n against head H, m³/s: a n² − R1 n Q − R2 Q² + rec(Q) − R_per Q|Q| = H
+    ((2.2)-(2.5), MODEL.md §3), by bisection on the falling branch above the curve's maximum (the flow there
+    when H exceeds what the pump can build)."""
+    low = max(0.0, -p.r1_Pa_s_per_m3 * n_Hz / (2.0 * (p.r2_Pa_s2_per_m6 + p.r_per_Pa_s2_per_m6)))
+    high = 1e-3
+    if static_head_Pa(p, n_Hz, low) - periphery_loss_Pa(p, low) <= head_Pa:
+        return low
+    for _ in range(60):
+        mid = 0.5 * (low + high)
+        if static_head_Pa(p, n_Hz, mid) - periphery_loss_Pa(p, mid) > head_Pa:
+            low = mid
+        else:
+            high = mid
+    return 0.5 * (low + high)
+
+
+@njit(cache=True)
 def total_inertance_Pa_s2_per_m3(p):
     """L_p + L_per, Pa·s²/m³: the inertance of the pump flow between the two pressures."""
     return p.l_p_Pa_s2_per_m3 + p.l_per_Pa_s2_per_m3

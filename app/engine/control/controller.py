@@ -4,7 +4,7 @@
 reference frame (the patient's w, ẇ, cycle length, beat flag) in, an actuator frame out. The same
 kernel runs in the simulated closed loop (`app.engine.closed_loop`) and would run against hardware.
 
-    siso     PI per pressure on its own valve + PI level loop (siso.py; section 3.2.1)
+    siso     PI per pressure from its error straight to its valve slide + PI level loop (siso.py; section 3.2.1)
     mimo     feedback linearisation (mimo.py): (2.52) with dynamic extension (state-of-the-art design),
              (2.58) + the cycle-mean level law (level_ilc.py, (2.62)-(2.64)) (atraumatic design)
     mimo-ff  mimo with reference feedforward v_k = ẇ_k + a_k0 (w_k − y_k), ẇ limited to the valves' reach
@@ -39,10 +39,14 @@ DESIGNS = {"sota": DESIGN_SOTA, "atraumatic": DESIGN_ATRAUMATIC}
 """Rig design names (state-of-the-art with gear pump, atraumatic with pinch valve) and their codes."""
 
 # Reference frame: what the virtual patient (or an explicit reference) demands this step.
-R_W_LV, R_W_AO, R_W_H, R_DW_LV, R_DW_AO, R_CYCLE_S, R_NEW_BEAT = range(7)
+(R_W_LV, R_W_AO, R_W_H, R_DW_LV, R_DW_AO, R_CYCLE_S, R_NEW_BEAT, R_FF_SPEED, R_FF_Q_P, R_FF_HEAD,
+ R_FF_BETA_RATIO) = range(11)
 """w_LV, w_AO (Pa absolute), w_3 = AO level target (m), ẇ_LV, ẇ_AO (Pa/s), cycle length t_c (s), 1.0 in
-the step a beat starts."""
-N_REFERENCES = 7
+the step a beat starts; the operating point the patient model predicts for a new set-point (level-law
+feedforward, atraumatic design; 0 when none): the blood-pump speed it holds for (1/s), its mean pump
+flow (m³/s) and mean head P_AO − P_LV (Pa), and the factor its head pulsation puts on the learned valve
+factor β (level_ilc.pulsation_factor of the predicted over the last cycle, −)."""
+N_REFERENCES = 11
 
 # Controller state (float64 array).
 (C_XI1, C_XI2, C_INT_LV, C_INT_AO, C_INT_LEVEL, C_ILC_INT, C_X_HV, C_HIST_POS, C_HIST_FILL, C_STARTED,
@@ -104,10 +108,12 @@ def control_gains(poles: ReferencePoles, rig, ilc_kp: float, ilc_ki: float, siso
 def new_controller_state(dt_s: float = ENGINE_STEP_S):
     """(state, history) arrays for a fresh controller; history holds the longest cycle of HEART_RATE_BPM.
 
-    No speed change has happened yet: steps since one start at infinity.
+    No speed change has happened yet: steps since one start at infinity; the valve factor β starts at 1
+    (the static map), unless the caller knows the cycle (closed_loop.ClosedLoop.start_patient).
     """
     state = np.zeros(N_CONTROLLER_STATE)
     state[C_STEPS_SINCE_CHANGE] = np.inf
+    state[C_BETA] = 1.0
     n_history = int(math.ceil(60.0 / HEART_RATE_BPM.low / dt_s)) + 1
     return state, np.zeros((level_ilc.N_HISTORY_ROWS, n_history))
 
@@ -138,11 +144,13 @@ def _atraumatic_level(kind, gains, rig, dt_s, h_ao, q_p, q_back, head, speed_Hz,
         return state[C_SAT_BACK]
     mean_h, mean_q, mean_head, mean_back, mean_speed = level_ilc.cycle_means(
         history, int(state[C_HIST_POS]), int(state[C_HIST_FILL]), n_cycle)
-    if not started:
-        state[C_BETA] = 1.0
-    elif state[C_STEPS_HELD] >= n_cycle:
+    if started and state[C_STEPS_HELD] >= n_cycle:
         state[C_BETA] = level_ilc.valve_factor(mean_back, pinch_valve_flow_m3_s(rig, state[C_X_HV], mean_head))
-    mean_q = level_ilc.speed_corrected_mean_flow_m3_s(rig.hm3, mean_q, mean_head, mean_speed, speed_Hz)
+    if speed_changed and refs[R_FF_HEAD] > 0.0 and abs(refs[R_FF_SPEED] - speed_Hz) <= level_ilc.SPEED_TRIGGER_HZ:
+        mean_q, mean_head = refs[R_FF_Q_P], refs[R_FF_HEAD]
+        state[C_BETA] *= refs[R_FF_BETA_RATIO]
+    else:
+        mean_q = level_ilc.speed_corrected_mean_flow_m3_s(rig.hm3, mean_q, mean_head, mean_speed, speed_Hz)
     previous = state[C_ILC_INT]
     u3, state[C_ILC_INT], state[C_BACK_TARGET] = level_ilc.level_update(
         gains.ilc_kp, gains.ilc_ki, previous, rig.area_m2, refs[R_W_H], refs[R_CYCLE_S], mean_h, mean_q, mean_head)

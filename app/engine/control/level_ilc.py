@@ -19,21 +19,28 @@ over what the static map promised at the held slide. A pulsating head passes les
 the quadratic orifice than the steady map at the mean head (backflow.py), by an amount that differs
 between conditions; learning it each beat ("to compensate for model errors", section 2.3.3) keeps that
 bias out of the integral, so a change of condition does not wait for the integral to re-learn it. β is
-learned only from a cycle over which the slide did not move.
+learned only from a cycle over which the slide did not move; it starts at the model's value for the
+initial head cycle (`pulsation_factor`, closed_loop.ClosedLoop.start_patient), else at 1.
 
 The valve "moves only when the operating condition changes" (section 3.2.2): a change of the blood-pump
-speed (the engine's own set-point) re-runs the law at once, mid-beat, with the last cycle's mean pump
-flow moved to the new speed along the HeartMate 3's static curve at the mean head
-(`speed_corrected_mean_flow_m3_s`); the beats after it hold that valve until the running mean spans a
-whole cycle of the new condition (a mean mixing old and new flow and head would set it wrong). Without
-this a pump-speed step waits up to a beat, then acts a beat on such a mixed mean, while the level runs
-away at the flow difference.
+speed (the engine's own set-point) re-runs the law at once, mid-beat. Its estimate u3_est is then the
+feedforward of the known set-point change: the mean pump flow and mean head of the new condition that
+the patient model, run ahead at the new parameters and speed with the HeartMate 3's model, predicts
+(closed_loop.ClosedLoop.predict_operating_point; controller reference frame R_FF_*), with β scaled by the
+change of the line's pulsation factor between the last cycle's and the predicted head cycle
+(`pulsation_factor`). Without a prediction, the last cycle's mean pump flow is moved to the new speed
+along the HeartMate 3's static curve at the old mean head (`speed_corrected_mean_flow_m3_s`). The beats
+after the change hold that valve until the running mean spans a whole cycle of the new condition (a mean
+mixing old and new flow and head would set it wrong). Without this a partial -> full step (4450 -> 5450 rpm
+and the ESPVR at once, the mean head rising 54 -> 64 mmHg here) waits up to a beat, then acts a beat on such
+a mixed mean, while the level runs away at the flow difference.
 """
 
 import numpy as np
 from numba import njit
 
-from app.engine.pump import periphery_loss_Pa, static_head_Pa
+from app.engine.backflow import pinch_line_step_m3_s, pinch_steady_flow_m3_s
+from app.engine.pump import static_flow_m3_s
 
 HIST_LEVEL, HIST_PUMP_FLOW, HIST_HEAD, HIST_BACKFLOW, HIST_SPEED = 0, 1, 2, 3, 4
 """Rows of the history ring buffer: AO level (m), pump flow (m³/s), head (Pa), measured backflow (m³/s),
@@ -83,34 +90,44 @@ def cycle_means(history, position, filled, n_samples):
 
 
 @njit(cache=True)
-def pump_static_flow_m3_s(hm3, n_Hz, head_Pa):
-    """Steady HeartMate 3 flow at speed n against head H, m³/s: a n² − R1 n Q − R2 Q² + rec(Q) − R_per Q|Q| = H
-    (2.2)-(2.5), MODEL.md §3), by bisection on the falling branch above the curve's maximum (the flow there
-    when H exceeds what the pump can build)."""
-    low = max(0.0, -hm3.r1_Pa_s_per_m3 * n_Hz / (2.0 * (hm3.r2_Pa_s2_per_m6 + hm3.r_per_Pa_s2_per_m6)))
-    high = 1e-3
-    if static_head_Pa(hm3, n_Hz, low) - periphery_loss_Pa(hm3, low) <= head_Pa:
-        return low
-    for _ in range(60):
-        mid = 0.5 * (low + high)
-        if static_head_Pa(hm3, n_Hz, mid) - periphery_loss_Pa(hm3, mid) > head_Pa:
-            low = mid
-        else:
-            high = mid
-    return 0.5 * (low + high)
-
-
-@njit(cache=True)
 def speed_corrected_mean_flow_m3_s(hm3, mean_flow_m3_s, mean_head_Pa, mean_speed_Hz, speed_Hz):
     """Mean pump flow of the last cycle moved to the current speed: Q̄_p + Q_s(n, H̄) − Q_s(n̄, H̄), m³/s.
 
-    Q_s is the pump's static flow (`pump_static_flow_m3_s`); when the speed was the same over the whole
+    Q_s is the pump's static flow (`pump.static_flow_m3_s`); when the speed was the same over the whole
     cycle the correction is zero. This is the law's feedforward of a known set-point change.
     """
     if abs(speed_Hz - mean_speed_Hz) < 1e-9:
         return mean_flow_m3_s
-    return (mean_flow_m3_s + pump_static_flow_m3_s(hm3, speed_Hz, mean_head_Pa)
-            - pump_static_flow_m3_s(hm3, mean_speed_Hz, mean_head_Pa))
+    return (mean_flow_m3_s + static_flow_m3_s(hm3, speed_Hz, mean_head_Pa)
+            - static_flow_m3_s(hm3, mean_speed_Hz, mean_head_Pa))
+
+
+PULSATION_PERIODS = 3
+"""Periods of a head cycle the pinch line runs through in `pulsation_factor`; the last one is averaged."""
+
+
+@njit(cache=True)
+def pulsation_factor(rig, x_steps, head_Pa, dt_s):
+    """Mean pinch-line flow over a periodic cycle of heads over the steady flow at their mean head, −.
+
+    The line (2.15)-(2.19) at slide x_hv driven by the head cycle (samples dt_s apart) repeated
+    PULSATION_PERIODS times from the steady flow at the first head; the quadratic orifice and the line's
+    inertance make a pulsating head pass a mean flow other than the static map's at the mean head, by an
+    amount that differs between conditions. This is the valve factor β the model predicts: the start
+    value of the learned β, and (ratio of the predicted cycle's to the last measured cycle's) its change
+    at a set-point change.
+    """
+    at_mean = pinch_steady_flow_m3_s(rig, x_steps, np.mean(head_Pa))
+    if at_mean <= 0.0:
+        return 1.0
+    q = pinch_steady_flow_m3_s(rig, x_steps, head_Pa[0])
+    total = 0.0
+    for period in range(PULSATION_PERIODS):
+        for h in head_Pa:
+            q = pinch_line_step_m3_s(rig, x_steps, q, h, dt_s)
+            if period == PULSATION_PERIODS - 1:
+                total += q
+    return total / len(head_Pa) / at_mean
 
 
 @njit(cache=True)

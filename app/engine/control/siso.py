@@ -8,29 +8,34 @@ laws use is part of the design under evaluation, not of the baseline. The level 
 Q_back (m³/s), turned into U_gp by the gear-pump fit, or into a pinch-valve slide through a conductance
 Q_back / H_design linearised at a design head.
 
-Tuning (loop shaping on the linearised diagonal plant at the operating point, `pressure_pi_gains`,
-`level_pi_gains`):
+Tuning to the MIMO reference behaviour's bandwidth (19.05 Hz for the −120 s⁻¹ pressure pole, 0.413 Hz
+for the level poles; section 3.1.3), the same speed as the decoupling law, for a fair comparison:
 
-    pressure i:  G(s) = b e^(−s τ) / (s (τ_v s + 1)),  b = R T k_x / (V0 − A h_dmd)   (2.6), pump flow a disturbance
-                 k_x = ρ0 (Q_max − Q_min) / 2: the valve's air flow per unit slide, the mean slope of its
-                 flow curve over the stroke from Table 3.1 (72.0 and −34.8 L/min at full slide) — what the
-                 datasheet and the actuator limits give without the rig model
-                 τ = one step of measurement delay + half a step of zero-order hold; τ_v the MPYE spool lag
-    level:       G(s) = 1 / (A s)                                                 (2.11), pump flow a disturbance
-    PI:          C(s) = k_p (1 + ω_z / s), ω_z = ω_b / ZERO_RATIO
+    pressure i:  PI C(s) = k_p (1 + ω_z / s), ω_z = ω_b / ZERO_RATIO (the zero a quarter of the bandwidth
+                 below it: integral action without eating the phase margin). k_p is found as an engineer
+                 tunes on the rig: a sine test of TUNING_AMPLITUDE_PA at the bandwidth frequency around
+                 TUNING_PRESSURE_PA (`sine_test_gain`), k_p raised until the pressure follows with −3 dB
+                 (`pressure_pi_gains`). The test loop is one reservoir at h_dmd (2.6), the valve's flow
+                 curve (2.9)-(2.10) behind the MPYE spool lag, one step of delay: the rig's nominal
+                 physics standing in for the rig during tuning; the PI itself holds no model. The
+                 start value comes from the linearised plant
+                 G(s) = b e^(−s τ) / (s (τ_v s + 1)), b = R T k_x / (V0 − A h_dmd), with k_x the valve's
+                 mean flow per unit slide over the stroke (Table 3.1: (72.0 + 34.8)/2 L/min): a
+                 datasheet linearisation that underestimates the slope where physiological pressure
+                 rates put the slide (|x| ≈ 0.15-0.5), so tuned on it alone the loop would be slower
+                 than the MIMO law (about 14 Hz instead of 19 Hz): an artificial detuning the sine test avoids.
+    level:       G(s) = 1 / (A s) (2.11), pump flow a disturbance; k_p so that the closed loop falls to
+                 −3 dB at the level bandwidth (crossover 0.33 Hz, 73° phase margin).
 
-k_p is solved so that the closed-loop −3 dB bandwidth equals that of the MIMO reference behaviour
-(19.05 Hz for the −120 s⁻¹ pressure pole, 0.413 Hz for the level poles; section 3.1.3), the same speed
-as the decoupling law, for a fair comparison. The PI zero a quarter of the bandwidth below it gives the
-integral action without eating the phase margin: the pressure loop crosses over at 12.1 Hz with 57°
-phase margin and peaks 2.3 dB at k_x, and keeps ≥ 40° where the curve is twice as steep (k_p = 1.1e-4
-per Pa, k_i = 3.3e-3 per Pa·s at the nominal rig: 0.015 slide per mmHg, 0.44 per mmHg·s; the thesis's
-P = 0.06, I = 1.00, read as volts per mmHg on the MPYE's ±5 V half-stroke, are 0.012 and 0.2). Inside
-the valve's dead band (|x| < 0.07) the real slope is far below k_x, so small errors are corrected
-slower: the baseline's honest weakness, which the MIMO laws' inverse map removes. The level loop
-crosses at 0.33 Hz with 73°. Anti-windup: the integrator holds while the actuator delivers less than
-commanded in the direction the error pushes (conditional integration, `pi_integrate`); a slide is
-also cut where its flow would leave Table 3.1.
+At the nominal rig the sine test gives k_p = 2.57e-4 per Pa, k_i = 7.7e-3 per Pa·s (0.034 slide per mmHg,
+1.03 per mmHg·s; 1.8 times the datasheet linearisation's k_p), with a resonance of +1.7 dB at 3-5 Hz. The
+thesis's P = 0.06, I = 1.00 are for its own rig in unpublished units (read as volts per mmHg on the MPYE's
+±5 V half-stroke, 0.012 and 0.2 slide per mmHg and per mmHg·s: slower than the bandwidth match).
+Inside the valve's dead band (|x| < 0.07) the slope is far below the tuned one, so small errors are
+corrected slower: the baseline's honest weakness, which the MIMO laws' inverse valve map removes.
+Anti-windup: the integrator holds while the actuator delivers less than commanded in the direction the
+error pushes (conditional integration, `pi_integrate`); a slide is also cut where its flow would leave
+Table 3.1.
 """
 
 import math
@@ -42,9 +47,20 @@ from scipy import optimize
 from app.engine.control.inputs import valve_mass_flow_limit_kg_s
 from app.engine.limits import VALVE_AIR_FLOW_M3_S
 from app.engine.pneumatics import slide_for_mass_flow, valve_mass_flow_kg_s
+from app.units import P_ATM_PA, mmhg_to_pa
 
 ZERO_RATIO = 4.0
 """Bandwidth / PI-zero frequency, dimensionless (design choice, module docstring)."""
+
+TUNING_PRESSURE_PA = P_ATM_PA + mmhg_to_pa(60.0)
+"""Mean pressure of the sine test, Pa absolute: mid-range of the patient's pressures (LV 9-92, AO 71-93 mmHg
+gauge, section 3.2.2)."""
+
+TUNING_AMPLITUDE_PA = mmhg_to_pa(10.0)
+"""Amplitude of the sine test, Pa (10 mmHg: puts the slide where the heartbeat's pressure rates put it)."""
+
+TUNING_CYCLES = 8
+"""Sine periods of the test; the amplitude is read over the second half."""
 
 MPYE_LAG_S = 1.0 / (2.0 * math.pi * 80.0)
 """Spool lag the tuning assumes, s: the MPYE-5-1/4's 80 Hz limit frequency (notes/models.md §6.2)."""
@@ -89,6 +105,31 @@ def valve_pi(rig, k_p, k_i, integral, error_Pa, dt_s, p_res_Pa):
     return x, mdot, pi_integrate(k_i, integral, error_Pa, dt_s, raw, x), saturated
 
 
+@njit(cache=True)
+def sine_test_gain(rig, k_p, k_i, dt_s, valve_lag_s, p_mean_Pa, amplitude_Pa, omega_rad_s, n_cycles):
+    """Amplitude ratio y/w of the pressure PI on one reservoir for w = p_mean + amplitude sin(ω t), −.
+
+    Reservoir at h_dmd, ṗ = R T ṁ(x_v, p) / (V0 − A h_dmd) (2.6), ṁ the valve's ISO 6358 flow (2.9)-(2.10)
+    at the spool position x_v, which follows the PI's slide with the first-order lag valve_lag_s; the PI
+    sees the pressure one step late. Explicit Euler at dt_s.
+    """
+    rt_over_v = rig.r_air_J_kg_K * rig.t_air_K / (rig.v0_m3 - rig.area_m2 * rig.level_target_m)
+    alpha = 1.0 - math.exp(-dt_s / valve_lag_s) if valve_lag_s > 0.0 else 1.0
+    n = int(round(n_cycles * 2.0 * math.pi / omega_rad_s / dt_s))
+    p = measured = p_mean_Pa
+    integral = spool = 0.0
+    high, low = -np.inf, np.inf
+    for k in range(n):
+        error = p_mean_Pa + amplitude_Pa * math.sin(omega_rad_s * k * dt_s) - measured
+        x, _, integral, _ = valve_pi(rig, k_p, k_i, integral, error, dt_s, measured)
+        measured = p
+        spool += alpha * (x - spool)
+        p += dt_s * rt_over_v * valve_mass_flow_kg_s(rig, spool, p)
+        if k >= n // 2:
+            high, low = max(high, p), min(low, p)
+    return (high - low) / (2.0 * amplitude_Pa)
+
+
 def valve_slide_gain_kg_s(rig):
     """Air mass flow per unit slide, kg/s: ρ0 (Q_max − Q_min)/2 over the stroke (Table 3.1; module docstring)."""
     return rig.rho0_kg_m3 * (VALVE_AIR_FLOW_M3_S.high - VALVE_AIR_FLOW_M3_S.low) / 2.0
@@ -111,7 +152,8 @@ def _bandwidth_matched_kp(bandwidth_rad_s, omega_z, plant, k_guess):
 
 
 def pressure_pi_gains(rig, bandwidth_rad_s, dt_s, valve_lag_s=MPYE_LAG_S):
-    """(k_p in 1/Pa, k_i in 1/(Pa·s)) of the pressure PI, error -> slide, for the given closed-loop bandwidth."""
+    """(k_p in 1/Pa, k_i in 1/(Pa·s)) of the pressure PI, error -> slide: −3 dB at bandwidth_rad_s in the sine
+    test, started from the linearised plant's k_p (module docstring)."""
     b = rig.r_air_J_kg_K * rig.t_air_K * valve_slide_gain_kg_s(rig) / (rig.v0_m3 - rig.area_m2 * rig.level_target_m)
     delay = 1.5 * dt_s
 
@@ -119,7 +161,15 @@ def pressure_pi_gains(rig, bandwidth_rad_s, dt_s, valve_lag_s=MPYE_LAG_S):
         return b * np.exp(-s * delay) / (s * (valve_lag_s * s + 1.0))
 
     omega_z = bandwidth_rad_s / ZERO_RATIO
-    k_p = _bandwidth_matched_kp(bandwidth_rad_s, omega_z, plant, bandwidth_rad_s / b)
+    k_linear = _bandwidth_matched_kp(bandwidth_rad_s, omega_z, plant, bandwidth_rad_s / b)
+
+    def excess(log_kp):
+        k_p = math.exp(log_kp)
+        return sine_test_gain(rig, k_p, k_p * omega_z, dt_s, valve_lag_s, TUNING_PRESSURE_PA, TUNING_AMPLITUDE_PA,
+                              bandwidth_rad_s, TUNING_CYCLES) - 1.0 / math.sqrt(2.0)
+
+    log_linear = math.log(k_linear)
+    k_p = math.exp(optimize.brentq(excess, log_linear - 1.0, log_linear + 2.0, xtol=1e-4))
     return k_p, k_p * omega_z
 
 
