@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from app.engine import frames as F
-from app.engine.loop import (ACTUATOR_COLUMN0, E_TRIPPED, Command, Engine, SENSOR_COLUMN0, telemetry_signals)
+from app.engine.loop import (ACTUATOR_COLUMN0, E_TRIPPED, WARMUP_STEPS, Command, Engine, SENSOR_COLUMN0,
+                             telemetry_signals)
 from app.engine.run_state import RunState
 from app.engine.safety import SafetySupervisor
 from app.engine.telemetry import TelemetryBuffer
@@ -162,7 +163,7 @@ def test_paced_run_keeps_its_period_and_counts_an_injected_slow_step():
     assert report.timing["missed_deadlines"] >= 1
     # 2.6 ms of sleeping past a 0.5 ms deadline loses at least 4 whole periods, and the loop re-aligns
     assert report.timing["missed_cycles"] >= 4
-    assert elapsed >= 398 * DT_S  # deadlines start after the first step
+    assert elapsed >= (400 - WARMUP_STEPS - 1) * DT_S  # paced once the warm-up steps are done
 
 
 def test_overrun_policy_faults_the_run():
