@@ -14,7 +14,6 @@ import argparse
 import json
 import tempfile
 import threading
-import time
 from pathlib import Path
 
 from app.drivers.sim import SimDriver

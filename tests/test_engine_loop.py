@@ -4,11 +4,9 @@ import math
 import time
 
 import numpy as np
-import pytest
 
 from app.engine import frames as F
-from app.engine.loop import (ACTUATOR_COLUMN0, E_TRIPPED, WARMUP_STEPS, Command, Engine, SENSOR_COLUMN0,
-                             telemetry_signals)
+from app.engine.loop import ACTUATOR_COLUMN0, E_TRIPPED, WARMUP_STEPS, Command, Engine, telemetry_signals
 from app.engine.run_state import RunState
 from app.engine.safety import SafetySupervisor
 from app.engine.telemetry import TelemetryBuffer

@@ -114,7 +114,7 @@ def test_atrial_contraction_ends_at_ventricular_onset():
     y = np.zeros(patient.N_OUTPUTS)
     dt, hr = 0.5e-3, 75.0
     d_a = p.atrial_duration_ref_s * patient.timing_scale(60.0 / hr, p.t_c_ref_s, p.timing_exponent)
-    progress = []
+    progress, last = [], 0.0
     for _ in range(8000):
         if patient.patient_step(x, p, 0.0, hr, dt, y):
             progress.append(last)
