@@ -18,7 +18,7 @@ from pathlib import Path
 
 from app.drivers.sim import SimDriver
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.loop import Engine, telemetry_signals
+from app.engine.loop import Command, Engine, telemetry_signals
 from app.engine.program import ProtocolProgram
 from app.engine.protocol import parse_protocol
 from app.engine.safety import SafetySupervisor
@@ -62,6 +62,8 @@ def run_in_thread(text: str) -> dict:
     result = {}
     thread = threading.Thread(target=lambda: result.update(engine.run(paced=True).timing))
     thread.start()
+    thread.join(program.duration_s)  # wall time: a starved thread executes fewer steps than the protocol has
+    engine.submit(Command("stop", "benchmark"))
     thread.join()
     telemetry.close()
     return result
@@ -112,6 +114,7 @@ def soak(manager: RunManager, seconds: float) -> None:
         if run.process.is_alive() and run.t_s > 0.0:
             samples.append((run.t_s, rss_mb(run.process.pid)))
     size_mb = sum(f.stat().st_size for f in manager.recording_dir(run_id).iterdir()) / 1e6
+    samples = [(t, rss) for t, rss in samples if rss == rss]  # NaN once the process has ended
     first, last = samples[0], samples[-1]
     print(f"soak: {seconds:g} s simulated unpaced, {manager.status()['state']}")
     print(f"  engine process RSS at t = {first[0]:.0f} s: {first[1]:.1f} MB; at t = {last[0]:.0f} s: {last[1]:.1f} MB "

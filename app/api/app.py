@@ -5,12 +5,14 @@ and stream endpoints plug in as further modules. Middleware, outermost first: th
 writes (app/api/auth.py), then the body guard (413 over 1 MiB, 422 for invalid or non-finite
 JSON; app/api/problems.py). Every error is problem+json. The OpenAPI document
 (/api/v1/openapi.json, browsable at /api/v1/docs) marks each route's bearer security and the
-role it needs, and gives every 4xx/5xx response as application/problem+json.
+role it needs, and gives every 4xx/5xx response as application/problem+json. Shutting the app down
+aborts a run still active and closes the run manager (app/runtime/manager.py).
 """
 
 import importlib
 from contextlib import asynccontextmanager
 
+import anyio
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
@@ -20,7 +22,7 @@ from app.api.context import AppContext
 from app.api.problems import PROBLEM_MEDIA_TYPE, BodyGuard, install_problem_handlers
 
 API_PREFIX = "/api/v1"
-ROUTE_MODULES = ("system", "tokens", "protocols", "preflight")
+ROUTE_MODULES = ("system", "tokens", "protocols", "preflight", "runs", "streams")
 """Modules of app.api.routes, each with an APIRouter `router` mounted under API_PREFIX."""
 
 DESCRIPTION = """REST API of hmcl, the hybrid mock circulatory loop dashboard.
@@ -77,6 +79,8 @@ def create_app(context: AppContext) -> FastAPI:
         context.preflight.start()
         yield
         context.preflight.close()
+        if context.run_manager is not None:  # here, not after uvicorn.run: uvicorn re-raises SIGTERM once shut down
+            await anyio.to_thread.run_sync(context.run_manager.close)
 
     app = FastAPI(title="hmcl", version=__version__, description=DESCRIPTION, lifespan=lifespan,
                   openapi_url=f"{API_PREFIX}/openapi.json", docs_url=f"{API_PREFIX}/docs", redoc_url=None)

@@ -1,9 +1,10 @@
 """What the API's routes share: the stores, the protocol library, the pre-flight worker, the run manager.
 
 `AppContext.open(data_dir)` is the embedded default: one SQLite file `hmcl.sqlite` in the data
-directory for runs (app/store/db.py) and the API's tables (app/store/api_db.py), recordings under
-`recordings/`. `create_app` puts the context on `app.state.context`. `run_manager` is None until the
-engine runtime provides one; routes that need it answer 503 without it.
+directory for runs (app/store/db.py) and the API's tables (app/store/api_db.py), recordings where
+the run manager puts them (`runs/<run id>/`, app/runtime/manager.py). `create_app` puts the context
+on `app.state.context`. With a run manager (app/runtime) the context uses its run store and closes it
+with the context; without one, routes that need the engine answer 503.
 """
 
 from dataclasses import dataclass, field
@@ -13,11 +14,11 @@ from typing import Any
 from app.api.library import LoadReport, ProtocolLibrary
 from app.api.preflight import PreflightWorker
 from app.api.problems import MAX_BODY_BYTES
+from app.runtime.manager import RECORDINGS_DIR
 from app.store.api_db import ApiStore
 from app.store.db import RunStore
 
 DATABASE_FILE = "hmcl.sqlite"
-RECORDINGS_DIR = "recordings"
 
 
 @dataclass
@@ -43,10 +44,15 @@ class AppContext:
     @classmethod
     def open(cls, data_dir: str | Path, *, driver: str = "sim", protocols_dir: str | Path | None = None,
              run_manager: Any = None) -> "AppContext":
-        """Open (creating if needed) the data directory's database and load the protocols directory."""
+        """Open (creating if needed) the data directory's database and load the protocols directory.
+
+        run_manager, when given, must work on the same data directory (its store is the context's).
+        """
         data_dir = Path(data_dir)
         (data_dir / RECORDINGS_DIR).mkdir(parents=True, exist_ok=True)
-        runs = RunStore(data_dir / DATABASE_FILE)
+        if run_manager is not None and Path(run_manager.store.path).resolve() != (data_dir / DATABASE_FILE).resolve():
+            raise ValueError(f"the run manager's database {run_manager.store.path} is not {data_dir / DATABASE_FILE}")
+        runs = run_manager.store if run_manager is not None else RunStore(data_dir / DATABASE_FILE)
         api = ApiStore(data_dir / DATABASE_FILE)
         library = ProtocolLibrary(api)
         report = library.load_directory(protocols_dir) if protocols_dir is not None else None
@@ -55,11 +61,18 @@ class AppContext:
 
     @property
     def recordings_dir(self) -> Path:
-        """Where runs' recordings live (one directory per run id)."""
+        """Where runs' recordings live (one directory per run id, as RunManager.recording_dir)."""
         return self.data_dir / RECORDINGS_DIR
 
+    def recording_dir(self, run_id: str) -> Path:
+        """Where one run's recording lives."""
+        return self.recordings_dir / run_id
+
     def close(self) -> None:
-        """Stop the pre-flight worker and close the databases."""
+        """Stop the pre-flight worker, abort and wait for a run still active, close the databases."""
         self.preflight.close()
-        self.runs.close()
+        if self.run_manager is not None:
+            self.run_manager.close()
+        else:
+            self.runs.close()
         self.api.close()

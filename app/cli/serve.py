@@ -1,7 +1,8 @@
 """`hmcl serve`: the REST API (app/api) under uvicorn, one worker, with the embedded default store.
 
-The data directory (default ./data) holds the SQLite database and the recordings; the protocol
-library (default ./protocols) is loaded at start. On the first start without any token an admin
+The data directory (default ./data) holds the SQLite database and the recordings; the run manager
+(app/runtime/manager.py) starts runs there with the chosen driver; the protocol library (default
+./protocols) is loaded at start. Stopping the server aborts a run still active and closes the store. On the first start without any token an admin
 token is created and printed once (or HMCL_ADMIN_TOKEN is stored as one).
 """
 
@@ -41,9 +42,11 @@ def run(args) -> int:
     from app.api.app import create_app
     from app.api.auth import ensure_admin_token
     from app.api.context import AppContext
+    from app.runtime.manager import RunManager
 
     try:
-        context = AppContext.open(args.data_dir, driver=driver, protocols_dir=protocols)
+        manager = RunManager(args.data_dir, driver=driver)
+        context = AppContext.open(args.data_dir, driver=driver, protocols_dir=protocols, run_manager=manager)
     except OSError as error:
         raise CliError(f"cannot open data directory '{args.data_dir}': {error.strerror}") from None
     try:

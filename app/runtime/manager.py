@@ -267,7 +267,9 @@ class RunManager:
         """Engine, driver, active run, its live timing health, and the latched fault (JSON values)."""
         run = self.active
         active = run is not None and not run.finished.is_set()
-        return {"engine": run.state.value if active else ("faulted" if self.latched_fault else "idle"),
+        engine = ("starting" if run.state is RunState.IDLE else run.state.value) if active else (
+            "faulted" if self.latched_fault else "idle")
+        return {"engine": engine,
                 "driver": self.driver, "run_id": run.run_id if active else None,
                 "live": self.live_state() if active else None, "latched_fault": self.latched_fault,
                 "estop": bool(self._estop.value)}
@@ -385,7 +387,7 @@ class RunManager:
         return tracker.windows
 
     def close(self) -> None:
-        """Abort a run still active, wait for it, close the store."""
+        """Abort a run still active, wait for it, close the store (again after a second call)."""
         run = self.active
         if run is not None and not run.finished.is_set():
             run.commands.put(Command("abort", "shutdown"))

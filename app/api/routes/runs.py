@@ -1,0 +1,295 @@
+"""Runs: start (202 + Location), list, get, stop, abort, live changes, E-stop, acknowledge, metrics, events, data.
+
+One run at a time (409 while another is active, 409 while a fault is latched until an operator
+acknowledges it). The engine applies stop, abort and live changes at a step boundary; `POST /estop`
+sets the shared flag the engine reads at the start of every step, from a plain async handler that
+waits for nothing (no thread pool, no database write, no lock): every authenticated role may press it.
+Exports stream from the recording (app/store/export.py), never the whole run in memory.
+"""
+
+from datetime import datetime, timezone
+from typing import Literal
+
+from fastapi import APIRouter, Query, Request, Response
+from fastapi.responses import StreamingResponse
+from starlette.concurrency import run_in_threadpool
+
+from app.api.auth import Operator, Principal, Viewer
+from app.api.models import FieldProblem
+from app.api.problems import ApiProblem, responses
+from app.api.routes.protocols import not_found
+from app.api.run_models import (
+    Acknowledged, EstopAccepted, EventOut, RunAccepted, RunChanges, RunCreate, RunDetail, RunPatch, RunStateName,
+    RunSummary, SegmentMetrics, finite,
+)
+from app.drivers.base import check_driver_spec
+from app.engine.limits import HEART_RATE_BPM, PRESSURE_POLE_RAD_S, PUMP_SPEED_RPM
+from app.engine.protocol import ProtocolError
+from app.runtime.manager import FaultLatched, RunActive
+from app.store.clinical import clinical_column
+from app.store.db import EVENT_KINDS, RunRecord
+from app.store.export import FORMATS, ExportError, prepare_export
+from app.store.recording import open_recording
+
+router = APIRouter(tags=["runs"])
+
+MAX_LISTED = 1000
+"""Most runs one GET /runs answers with."""
+LIVE_RANGES = {"hr_bpm": (HEART_RATE_BPM, "bpm"), "pump_speed_rpm": (PUMP_SPEED_RPM, "rpm"),
+               "pressure_pole_rad_s": (PRESSURE_POLE_RAD_S, "rad/s")}
+"""Numeric live parameters -> (allowed range, unit), from app/engine/limits.py."""
+
+
+def _invalid(field: str, message: str) -> ApiProblem:
+    return ApiProblem(422, "validation", "Invalid request", f"{field}: {message}",
+                      errors=[FieldProblem(field=field, message=message)])
+
+
+def _manager(request: Request):
+    manager = request.app.state.context.run_manager
+    if manager is None:
+        raise ApiProblem(503, "no-engine", "Service Unavailable", "this server runs without an engine")
+    return manager
+
+
+def _record(request: Request, run_id: str) -> RunRecord:
+    try:
+        return request.app.state.context.runs.run(run_id)
+    except KeyError as error:
+        raise not_found(error) from None
+
+
+def _summary(record: RunRecord) -> dict:
+    return {"id": record.id, "state": record.state.value, "protocol_name": record.protocol_name,
+            "protocol_revision": record.protocol_revision, "protocol_sha256": record.protocol_sha256,
+            "rig_design": record.rig_design, "driver": record.driver, "software_version": record.software_version,
+            "operator": record.operator, "created_utc": record.created_utc, "started_utc": record.started_utc,
+            "ended_utc": record.ended_utc, "fault_cause": record.fault_cause, "settings": finite(record.settings)}
+
+
+def _conflict(slug: str, detail: str) -> ApiProblem:
+    return ApiProblem(409, slug, "Conflict", detail)
+
+
+def _active_id(manager) -> str | None:
+    run = manager.active
+    return run.run_id if run is not None and not run.finished.is_set() else None
+
+
+@router.post("/runs", status_code=202, summary="Start a run of a stored protocol revision (202 + Location)",
+             responses=responses(401, 403, 413, 422, s404="No such protocol or revision",
+                                 s409="Another run is active, or a fault is latched (acknowledge it first)",
+                                 s503="No engine"))
+async def start_run(request: Request, body: RunCreate, principal: Operator, response: Response) -> RunAccepted:
+    manager = _manager(request)
+    if body.driver is not None:
+        try:
+            check_driver_spec(body.driver)
+        except ValueError as error:
+            raise _invalid("body.driver", str(error)) from None
+    if not body.paced and (body.driver or manager.driver) != "sim":
+        raise _invalid("body.paced", "an unpaced run needs the sim driver (allowed: true with a rig)")
+    try:
+        record, protocol = await run_in_threadpool(request.app.state.context.library.get, body.protocol,
+                                                   body.revision)
+    except KeyError as error:
+        raise not_found(error) from None
+    if protocol is None:
+        raise _conflict("conflict", f"revision {record.revision} of '{record.name}' no longer validates")
+    try:
+        run_id = await run_in_threadpool(
+            manager.start, record.text, protocol_name=record.name, revision=str(record.revision),
+            source=f"{record.name}@{record.revision}", design=body.design, controller=body.controller,
+            seed=body.seed, driver=body.driver, operator=principal.author, notes=body.notes, paced=body.paced)
+    except RunActive as error:
+        raise _conflict("run-active", str(error)) from None
+    except FaultLatched as error:
+        raise _conflict("fault-latched", str(error)) from None
+    except ProtocolError as error:
+        raise _invalid("body.protocol", str(error)) from None
+    location = f"{request.scope.get('root_path', '')}{request.url.path}/{run_id}"
+    response.headers["Location"] = location
+    response.headers["Retry-After"] = "1"
+    return RunAccepted(run_id=run_id, state="idle", location=location)
+
+
+@router.get("/runs", summary="Runs, newest first, filtered by state, protocol and creation time",
+            responses=responses(401, 422))
+async def list_runs(request: Request, _: Viewer, state: RunStateName | None = None,
+                    protocol: str | None = Query(default=None, max_length=64),
+                    created_from: datetime | None = Query(default=None, description="ISO 8601; naive means UTC"),
+                    created_to: datetime | None = Query(default=None, description="ISO 8601; naive means UTC"),
+                    limit: int = Query(default=100, ge=1, le=MAX_LISTED)) -> list[RunSummary]:
+    low, high = (None if t is None else (t if t.tzinfo else t.replace(tzinfo=timezone.utc))
+                 for t in (created_from, created_to))
+    if low is not None and high is not None and high < low:
+        raise _invalid("query.created_to", f"{high.isoformat()} is before created_from {low.isoformat()}")
+    records = await run_in_threadpool(request.app.state.context.runs.runs, state=state, limit=MAX_LISTED)
+    chosen = []
+    for record in records:
+        created = datetime.fromisoformat(record.created_utc)
+        if ((protocol is None or record.protocol_name == protocol) and (low is None or created >= low)
+                and (high is None or created <= high)):
+            chosen.append(RunSummary.model_validate(_summary(record)))
+    return chosen[:limit]
+
+
+@router.get("/runs/{run_id}", summary="One run: state, segment, elapsed time, timing health, safety state, "
+                                      "latest per-beat metrics", responses=responses(401, s404="No such run"))
+async def get_run(request: Request, run_id: str, _: Viewer) -> RunDetail:
+    record = await run_in_threadpool(_record, request, run_id)
+    manager = request.app.state.context.run_manager
+    detail = {**_summary(record), "active": False, "elapsed_s": None, "segment": None, "segment_index": None,
+              "timing": None, "latest_beat": None, "report": None,
+              "safety": {"tripped": None, "warn_mask": None,
+                         "latched_fault": None if manager is None else manager.latched_fault}}
+    run = None if manager is None else manager.active
+    if run is not None and run.run_id == run_id:
+        status = manager.status()
+        detail.update(active=not run.finished.is_set(), elapsed_s=status["t_s"], latest_beat=status["latest_beat"],
+                      report=status["report"], state=status["state"] if not record.state.terminal
+                      else record.state.value)
+        live = manager.live_state()
+        if live is not None:
+            detail.update(segment=live["segment"], segment_index=live["segment_index"], timing=live["timing"])
+            detail["safety"].update(live["safety"])
+    if detail["timing"] is None and record.state.terminal:  # the engine's final timing report, as logged
+        timing = await run_in_threadpool(request.app.state.context.runs.events, run_id, kind="timing")
+        detail["timing"] = timing[-1].data if timing else None
+    return RunDetail.model_validate(finite(detail))
+
+
+def _running(manager, run_id: str) -> None:
+    """409 unless run_id is the active run."""
+    active = _active_id(manager)
+    if active != run_id:
+        raise _conflict("run-not-active", f"run {run_id} is not active"
+                        + (f" (the active run is {active})" if active else " (no run is active)"))
+
+
+async def _command(request: Request, run_id: str, action: str, principal: Principal) -> RunSummary:
+    manager = _manager(request)
+    record = await run_in_threadpool(_record, request, run_id)
+    _running(manager, run_id)
+    try:
+        getattr(manager, action)(principal.author)
+    except LookupError as error:
+        raise _conflict("run-not-active", str(error)) from None
+    return RunSummary.model_validate(_summary(record))
+
+
+@router.post("/runs/{run_id}/stop", status_code=202, summary="Stop the active run at the next step boundary",
+             responses=responses(401, 403, s404="No such run", s409="The run is not active", s503="No engine"))
+async def stop_run(request: Request, run_id: str, principal: Operator) -> RunSummary:
+    return await _command(request, run_id, "stop", principal)
+
+
+@router.post("/runs/{run_id}/abort", status_code=202, summary="Abort the active run at once (rig to its safe state)",
+             responses=responses(401, 403, s404="No such run", s409="The run is not active", s503="No engine"))
+async def abort_run(request: Request, run_id: str, principal: Operator) -> RunSummary:
+    return await _command(request, run_id, "abort", principal)
+
+
+@router.patch("/runs/{run_id}", status_code=202, summary="Change live parameters of the active run "
+                                                         "(validated here, ramped and logged by the engine)",
+              responses=responses(401, 403, 413, 422, s404="No such run", s409="The run is not active",
+                                  s503="No engine"))
+async def change_run(request: Request, run_id: str, body: RunPatch, principal: Operator) -> RunChanges:
+    manager = _manager(request)
+    changes = body.model_dump(exclude_none=True)
+    if not changes:
+        raise _invalid("body", "name at least one of hr_bpm, pump_speed_rpm, condition, pressure_pole_rad_s")
+    for name, value in changes.items():
+        if name in LIVE_RANGES:
+            allowed, unit = LIVE_RANGES[name]
+            if not allowed.contains(value):
+                raise _invalid(f"body.{name}", f"{value:g} {unit} is outside the allowed range "
+                                               f"{allowed.low:g} to {allowed.high:g} {unit}")
+    await run_in_threadpool(_record, request, run_id)
+    _running(manager, run_id)
+    try:
+        for name, value in changes.items():
+            manager.change(name, value, principal.author)
+    except LookupError as error:
+        raise _conflict("run-not-active", str(error)) from None
+    return RunChanges(run_id=run_id, requested=changes)
+
+
+@router.post("/estop", summary="E-stop: the engine goes to its safe state at its next step (every role)",
+             responses=responses(401, s503="No engine"))
+async def estop(request: Request, principal: Viewer) -> EstopAccepted:
+    manager = _manager(request)
+    manager.estop(principal.author)
+    return EstopAccepted(run_id=_active_id(manager))
+
+
+@router.post("/faults/acknowledge", summary="Acknowledge the latched fault (and clear the E-stop) so runs may "
+                                            "start again", responses=responses(401, 403, s503="No engine"))
+async def acknowledge(request: Request, principal: Operator) -> Acknowledged:
+    manager = _manager(request)
+    cleared = await run_in_threadpool(manager.acknowledge, principal.author)
+    return Acknowledged(cleared=finite(cleared))
+
+
+@router.get("/runs/{run_id}/metrics", summary="Metrics of each segment's analysis window, from the recording",
+            responses=responses(401, s404="No such run, or no recording of it"))
+async def run_metrics(request: Request, run_id: str, _: Viewer) -> list[SegmentMetrics]:
+    manager = _manager(request)
+    await run_in_threadpool(_record, request, run_id)
+    try:
+        windows = await run_in_threadpool(manager.segment_metrics, run_id)
+    except FileNotFoundError as error:
+        raise ApiProblem(404, "not-found", "Not Found", str(error)) from None
+    return [SegmentMetrics.model_validate(finite(window)) for window in windows]
+
+
+@router.get("/runs/{run_id}/events", summary="The run's log: state changes, parameter changes, faults, operator "
+                                             "actions, timing", responses=responses(401, 422, s404="No such run"))
+async def run_events(request: Request, run_id: str, _: Viewer,
+                     kind: Literal[tuple(sorted(EVENT_KINDS))] | None = None) -> list[EventOut]:
+    context = request.app.state.context
+    await run_in_threadpool(_record, request, run_id)
+    events = await run_in_threadpool(context.runs.events, run_id, kind=kind)
+    return [EventOut.model_validate(finite(event.__dict__)) for event in events]
+
+
+def _recorded_name(recording, name: str) -> str:
+    """The recorded (SI) name of a signal given by its recorded or its clinical column name."""
+    for signal, unit in recording.signals:
+        if name in (signal, clinical_column(signal, unit).name):
+            return signal
+    return name
+
+
+@router.get("/runs/{run_id}/data", summary="Export the recording (CSV, Parquet, MAT v5 or HDF5) in clinical units, "
+                                           "with events and the parameter log",
+            response_class=StreamingResponse,
+            responses={**responses(401, 422, s404="No such run, or no recording of it"),
+                       200: {"description": "The export file", "content": {
+                           media: {"schema": {"type": "string", "format": "binary"}}
+                           for media, _ in FORMATS.values()}}})
+async def run_data(request: Request, run_id: str, _: Viewer,
+                   format: Literal[tuple(FORMATS)] = Query(default="csv", description="export file format"),
+                   signals: str | None = Query(default=None, max_length=4000, examples=["sensor_p_lv_mmHg,sensor_p_ao_Pa"],
+                                               description="comma-separated recorded or clinical names; all if empty"),
+                   t0: float | None = Query(default=None, description="window start, run time in s"),
+                   t1: float | None = Query(default=None, description="window end (exclusive), run time in s"),
+                   every: int = Query(default=1, ge=1, description="keep every n-th row")):
+    context = request.app.state.context
+    record = await run_in_threadpool(_record, request, run_id)
+    try:
+        recording = await run_in_threadpool(open_recording, context.recording_dir(run_id))
+    except FileNotFoundError as error:
+        raise ApiProblem(404, "not-found", "Not Found", str(error)) from None
+    names = [_recorded_name(recording, s.strip()) for s in signals.split(",") if s.strip()] if signals else None
+    events = await run_in_threadpool(context.runs.events, run_id)
+    metadata = {"run_id": run_id, "protocol": record.protocol_name, "protocol_revision": record.protocol_revision,
+                "protocol_sha256": record.protocol_sha256, "state": record.state.value, "operator": record.operator,
+                "created_utc": record.created_utc, "software_version": record.software_version}
+    try:
+        export = await run_in_threadpool(prepare_export, recording, format, signals=names, t0=t0, t1=t1, every=every,
+                                         events=events, metadata=metadata, name=run_id)
+    except ExportError as error:
+        raise _invalid(f"query.{error.field}", error.message) from None
+    return StreamingResponse(export.chunks, media_type=export.media_type,
+                             headers={"Content-Disposition": f'attachment; filename="{export.filename}"'})

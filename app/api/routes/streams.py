@@ -1,0 +1,163 @@
+"""Live streams: WebSocket `/stream` of decimated telemetry, SSE `/events` of run events, alarms and faults.
+
+WebSocket `/stream?signals=…&rate_hz=…&sample_hz=…` (viewer; token in the handshake, app/api/auth.py).
+JSON text messages, each with `type`:
+
+- `meta` when a run's telemetry starts: `run_id`, `units` {column: clinical unit}, `sample_hz`;
+- `data` every 1/rate_hz s while a run is active: `run_id`, `seq` (telemetry sequence number of the
+  first engine step the message covers), `next_seq` (of the next message: equal to the next
+  message's `seq`, so a client sees a gap), `missed` (steps overwritten before they could be sent),
+  `t_s` [...] and `signals` {column: [...]} in clinical units (app/store/clinical.py); the rows are
+  every k-th engine step (k = engine rate / sample_hz, counted on the sequence number, so the time
+  base stays uniform across messages); NaN (a sensor dropout) is null;
+- `idle` once a second between runs;
+- `error` (then close 1008) for a bad query: `field` and `message`.
+
+SSE `/events` (viewer, `?token=` allowed): one event per run event of the run manager's feed
+(app/runtime/feed.py): `event:` its kind (created, state, parameter, fault, alarm, rejected, operator,
+estop, acknowledged, report, finished, ...), `id:` its sequence number, `data:` the JSON event. The
+first event, `status`, is the manager's current status.
+"""
+
+import asyncio
+import math
+from typing import Annotated
+
+import numpy as np
+from fastapi import APIRouter, Depends, Request, WebSocket, WebSocketDisconnect
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+
+from app.api.auth import WS_SUBPROTOCOL, Principal, require_role
+from app.api.problems import ApiProblem, responses
+from app.api.run_models import finite
+from app.engine.limits import ENGINE_STEP_S, Range
+from app.store.clinical import clinical_column
+
+router = APIRouter(tags=["streams"])
+
+WsViewer = Annotated[Principal, Depends(require_role("viewer"))]
+"""A viewer (or higher) authenticated in the WebSocket handshake."""
+SseViewer = Annotated[Principal, Depends(require_role("viewer", query_token=True))]
+"""A viewer (or higher) with the bearer header or `?token=` (an EventSource cannot set headers)."""
+
+DEFAULT_SIGNALS = ("sensor_p_lv_Pa", "sensor_p_ao_Pa", "sensor_h_ao_m", "sensor_q_pump_m3_s", "hr_bpm")
+"""Telemetry columns streamed when the client names none."""
+RATE_HZ = Range(1.0, 50.0)
+"""Messages per second a client may ask for."""
+SAMPLE_HZ = Range(1.0, 1.0 / ENGINE_STEP_S)
+"""Samples per second per signal a client may ask for (up to every engine step)."""
+IDLE_PERIOD_S = 1.0
+"""Between runs, one idle message per this many seconds."""
+SSE_POLL_S = 0.1
+"""How often the SSE stream looks for new events, s."""
+
+
+def run_manager(request: Request):
+    """Dependency: the server's run manager; 503 without an engine."""
+    manager = request.app.state.context.run_manager
+    if manager is None:
+        raise ApiProblem(503, "no-engine", "Service Unavailable", "this server runs without an engine")
+    return manager
+
+
+def _values(column, rows: np.ndarray, index: int) -> list:
+    return [v if math.isfinite(v) else None for v in column.values(rows[:, index]).tolist()]
+
+
+async def _send_error(websocket: WebSocket, field: str, message: str) -> None:
+    await websocket.send_json({"type": "error", "field": field, "message": message})
+    await websocket.close(code=1008, reason=f"{field}: {message}"[:120])
+
+
+async def _watch_disconnect(websocket: WebSocket, gone: asyncio.Event) -> None:
+    """Read (and ignore) client messages until the client goes."""
+    try:
+        while (await websocket.receive())["type"] != "websocket.disconnect":
+            pass
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    gone.set()
+
+
+@router.websocket("/stream")
+async def stream(websocket: WebSocket, _: WsViewer, signals: str | None = None, rate_hz: float = 10.0,
+                 sample_hz: float = 200.0):
+    """Decimated live telemetry of the active run (module docstring)."""
+    offered = websocket.scope.get("subprotocols", ())
+    await websocket.accept(subprotocol=WS_SUBPROTOCOL if WS_SUBPROTOCOL in offered else None)
+    manager = websocket.app.state.context.run_manager
+    if manager is None:
+        await _send_error(websocket, "engine", "this server runs without an engine")
+        return
+    if not (math.isfinite(rate_hz) and RATE_HZ.contains(rate_hz)):
+        await _send_error(websocket, "query.rate_hz", f"{rate_hz:g} Hz is outside the allowed range "
+                                                      f"{RATE_HZ.low:g}-{RATE_HZ.high:g} Hz")
+        return
+    if not (math.isfinite(sample_hz) and SAMPLE_HZ.contains(sample_hz)):
+        await _send_error(websocket, "query.sample_hz", f"{sample_hz:g} Hz is outside the allowed range "
+                                                        f"{SAMPLE_HZ.low:g}-{SAMPLE_HZ.high:g} Hz")
+        return
+    wanted = [s.strip() for s in signals.split(",") if s.strip()] if signals else list(DEFAULT_SIGNALS)
+    stride = max(1, round(1.0 / (ENGINE_STEP_S * sample_hz)))
+    gone = asyncio.Event()
+    watcher = asyncio.create_task(_watch_disconnect(websocket, gone))
+    run_id, seq, columns, next_idle = None, None, None, 0.0
+    loop = asyncio.get_running_loop()
+    try:
+        while not gone.is_set():
+            view = manager.telemetry_since(seq)
+            if view is not None and view[0] != run_id:  # a new run: describe its columns, start from now
+                run_id, recorded = view[0], dict(view[1])
+                by_name = {clinical_column(s, u).name: s for s, u in recorded.items()}
+                names = [by_name.get(s, s) for s in wanted]
+                unknown = [s for s in names if s not in recorded]
+                if unknown:
+                    await _send_error(websocket, "query.signals", f"{', '.join(unknown)} not in the telemetry "
+                                      f"(allowed: {', '.join(recorded)})")
+                    return
+                columns = [(clinical_column(s, recorded[s]), [n for n, _ in view[1]].index(s)) for s in names]
+                time_index = [n for n, _ in view[1]].index("t_s")
+                seq = view[3]
+                await websocket.send_json({"type": "meta", "run_id": run_id, "sample_hz": 1.0 / (ENGINE_STEP_S * stride),
+                                           "units": {c.name: c.unit for c, _ in columns}})
+            elif view is not None:
+                _, _, rows, next_seq, missed = view
+                first = next_seq - len(rows)
+                keep = rows[(-first) % stride::stride]
+                await websocket.send_json({
+                    "type": "data", "run_id": run_id, "seq": seq, "next_seq": next_seq, "missed": missed,
+                    "t_s": keep[:, time_index].tolist(),
+                    "signals": {c.name: _values(c, keep, i) for c, i in columns}})
+                seq = next_seq
+            else:
+                run_id, seq = None, None
+                if loop.time() >= next_idle:
+                    await websocket.send_json({"type": "idle", "status": finite(manager.status())})
+                    next_idle = loop.time() + IDLE_PERIOD_S
+            try:
+                await asyncio.wait_for(gone.wait(), 1.0 / rate_hz)
+            except asyncio.TimeoutError:
+                pass
+    except (WebSocketDisconnect, RuntimeError, OSError):
+        pass
+    finally:
+        watcher.cancel()
+
+
+@router.get("/events", response_class=EventSourceResponse,
+            summary="Server-sent events: run state changes, parameter changes, alarms, faults (text/event-stream)",
+            responses={**responses(401, s503="No engine"), 200: {
+                "description": "An endless text/event-stream", "content": {"text/event-stream": {
+                    "schema": {"type": "string"},
+                    "example": 'event: state\nid: 7\ndata: {"kind": "state", "run_id": "20261213T151504Z-3fa2c1", '
+                               '"old": "running", "new": "faulted", "message": "E-stop", "seq": 7}\n\n'}}}})
+async def events(_: SseViewer, manager=Depends(run_manager)):
+    subscription = manager.subscribe()
+    try:
+        yield ServerSentEvent(data={"kind": "status", **finite(manager.status())}, event="status")
+        while True:
+            for event in subscription.drain():
+                yield ServerSentEvent(data=finite(event), event=event["kind"], id=str(event["seq"]))
+            await asyncio.sleep(SSE_POLL_S)
+    finally:
+        manager.unsubscribe(subscription)
