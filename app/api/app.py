@@ -17,9 +17,10 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
 from app import __version__
-from app.api.auth import AuditLog
+from app.api.auth import AuditLog, require_role
 from app.api.context import AppContext
 from app.api.problems import PROBLEM_MEDIA_TYPE, BodyGuard, install_problem_handlers
+from app.view.proxy import mount_view
 
 API_PREFIX = "/api/v1"
 ROUTE_MODULES = ("system", "tokens", "protocols", "preflight", "runs", "streams")
@@ -71,13 +72,36 @@ def _openapi(app: FastAPI, routers: list) -> dict:
     return app.openapi_schema
 
 
-def create_app(context: AppContext) -> FastAPI:
-    """The API application over `context` (which the caller opens and closes)."""
+def _live_view(run_manager):
+    """A LiveView that follows the run manager's active run (display only, viser bound to 127.0.0.1)."""
+    from app.view.live import LiveView
+
+    if run_manager is None:
+        raise ValueError("the live view needs a run manager")
+
+    def active_telemetry():
+        run = run_manager.active
+        return run.telemetry if run is not None and not run.finished.is_set() else None
+
+    return LiveView(active_telemetry)
+
+
+def create_app(context: AppContext, live_view: bool = False) -> FastAPI:
+    """The API application over `context` (which the caller opens and closes).
+
+    live_view: also serve the viser live view of the active run at /view/ (app/view), behind the viewer role;
+    needs context.run_manager.
+    """
+    view = _live_view(context.run_manager) if live_view else None
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         context.preflight.start()
+        if view is not None:
+            view.start()
         yield
+        if view is not None:
+            view.stop()
         context.preflight.close()
         if context.run_manager is not None:  # here, not after uvicorn.run: uvicorn re-raises SIGTERM once shut down
             await anyio.to_thread.run_sync(context.run_manager.close)
@@ -89,6 +113,8 @@ def create_app(context: AppContext) -> FastAPI:
     routers = [importlib.import_module(f"app.api.routes.{name}").router for name in ROUTE_MODULES]
     for router in routers:
         app.include_router(router, prefix=API_PREFIX)
+    if view is not None:
+        mount_view(app, view, require_role("viewer"))
     app.add_middleware(BodyGuard, max_bytes=context.max_body_bytes)
     app.add_middleware(AuditLog, store=context.api)
     app.openapi = lambda: _openapi(app, routers)

@@ -58,7 +58,7 @@ def run(args) -> int:
             print(f"hmcl: first start: admin token (shown once, store it now): {token}", flush=True)
         for path, problem in context.library_report.rejected:
             print(f"hmcl: protocol file skipped: {problem}", flush=True)
-        uvicorn.run(create_app(context), host=args.host, port=args.port, workers=1, log_level=args.log_level)
+        uvicorn.run(create_app(context, live_view=True), host=args.host, port=args.port, workers=1, log_level=args.log_level)
     finally:
         context.close()
     return 0
