@@ -1,11 +1,11 @@
 """`hmcl serve`'s app serves the live view at /view/ behind the viewer role (app/view wired to the run manager)."""
 
+from api_support import PROTOCOLS_DIR
 from fastapi.testclient import TestClient
 
 from app.api.app import create_app
 from app.api.context import AppContext
 from app.runtime.manager import RunManager
-from tests.api_support import PROTOCOLS_DIR
 
 
 def test_live_view_page_needs_a_token_and_opens_with_one(tmp_path):
