@@ -16,6 +16,9 @@ from app.engine.limits import Range
 PORTS = Range(1, 65535)
 
 
+SHIPPED_PROTOCOLS = Path(__file__).resolve().parents[2] / "protocols"
+"""The protocol library of the source tree (the thesis's experiments)."""
+
 def check_driver(spec: str) -> str:
     """spec if it names a driver (sim or udp://HOST:PORT); CliError naming it otherwise."""
     if spec == "sim":
@@ -73,7 +76,8 @@ def register(subparsers) -> None:
     parser.add_argument("--port", type=int, default=8000, help="TCP port (1-65535)")
     parser.add_argument("--driver", default="sim", help="rig driver: sim | udp://HOST:PORT")
     parser.add_argument("--data-dir", default="data", help="database and recordings directory")
-    parser.add_argument("--protocols-dir", default="protocols", help="protocol library loaded at start")
+    parser.add_argument("--protocols-dir", default=str(SHIPPED_PROTOCOLS),
+                        help="protocol library loaded at start (default: the protocols/ shipped with hmcl)")
     parser.add_argument("--log-level", default="info", choices=("critical", "error", "warning", "info", "debug"),
                         help="uvicorn log level")
     parser.set_defaults(func=run)
