@@ -118,6 +118,19 @@ def loop_step(kind, design, gains, rig_nominal, patient_on, patient_params, hr_b
 
 
 @njit(cache=True)
+def step_with_references(kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, explicit_refs, dt_s,
+                         sensors, arrays, actuators):
+    """loop_step on a LoopArrays, then the reference filters y_ref = G_c w of the characteristic error;
+    returns (y_ref LV, y_ref AO) in Pa absolute. What both the fast closed loop and the engine's program run."""
+    loop_step(kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, explicit_refs, dt_s, sensors,
+              arrays.patient, arrays.patient_out, arrays.refs, arrays.control, arrays.history, actuators)
+    refs = arrays.refs
+    yref_lv = filter_step(arrays.filter_ad, arrays.filter_bd, arrays.filter_lv, refs[C.R_W_LV])
+    yref_ao = filter_step(arrays.filter_ad, arrays.filter_bd, arrays.filter_ao, refs[C.R_W_AO])
+    return yref_lv, yref_ao
+
+
+@njit(cache=True)
 def simulate_chunk(n_steps, kind, design, gains, rig_nominal, plant_params, realism, patient_on, patient_params,
                    hr_bpm, speed_Hz, explicit_refs, in_window, dt_s, noise, arrays, record):
     """Run n_steps of the closed loop (module docstring); record[i] gets step i's signals (REC_*)."""
@@ -132,11 +145,9 @@ def simulate_chunk(n_steps, kind, design, gains, rig_nominal, plant_params, real
         fresh[F.S_X_HV] = acts[F.A_X_HV]
         fresh[F.S_SPEED] = speed_Hz
         seen = ring[(k - realism.delay_steps) % n_ring] if k >= realism.delay_steps else fresh
-        loop_step(kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, explicit_refs, dt_s, seen,
-                  arrays.patient, arrays.patient_out, arrays.refs, arrays.control, arrays.history, acts)
+        yref_lv, yref_ao = step_with_references(kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm,
+                                                explicit_refs, dt_s, seen, arrays, acts)
         refs = arrays.refs
-        yref_lv = filter_step(arrays.filter_ad, arrays.filter_bd, arrays.filter_lv, refs[C.R_W_LV])
-        yref_ao = filter_step(arrays.filter_ad, arrays.filter_bd, arrays.filter_ao, refs[C.R_W_AO])
         ctl = arrays.control
         x_hv = acts[F.A_X_HV] if design == rig.DESIGN_ATRAUMATIC else 0.0
         if in_window:

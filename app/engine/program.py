@@ -22,7 +22,7 @@ from app.engine import closed_loop as CL
 from app.engine import frames as F
 from app.engine import patient
 from app.engine.control import controller as C
-from app.engine.control.reference import ReferencePoles, filter_step
+from app.engine.control.reference import ReferencePoles
 from app.engine.limits import ENGINE_STEP_S, HEART_RATE_BPM, PUMP_SPEED_RPM
 from app.engine.patient_params import PATIENT_SET_NAMES, load_patient_set
 from app.engine.protocol import Schedule
@@ -47,17 +47,16 @@ CONDITION_RAMP_S = 5.0
 @njit(cache=True)
 def program_step(kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, speed_Hz, explicit_refs,
                  dt_s, sensors, arrays, actuators, row):
-    """One engine step of the program: loop_step, the reference filters, pump speed and safety valves open, the row."""
-    CL.loop_step(kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, explicit_refs, dt_s, sensors,
-                 arrays.patient, arrays.patient_out, arrays.refs, arrays.control, arrays.history, actuators)
+    """One engine step of the program: loop_step with the reference filters, pump speed and safety valves open, the row."""
+    row[P_YREF_LV], row[P_YREF_AO] = CL.step_with_references(kind, design, gains, rig_nominal, patient_on,
+                                                             patient_params, hr_bpm, explicit_refs, dt_s, sensors,
+                                                             arrays, actuators)
     actuators[F.A_SPEED] = speed_Hz
     actuators[F.A_SAFETY_OPEN] = 1.0
     refs, ctl = arrays.refs, arrays.control
     row[P_W_LV] = refs[C.R_W_LV]
     row[P_W_AO] = refs[C.R_W_AO]
     row[P_W_H] = refs[C.R_W_H]
-    row[P_YREF_LV] = filter_step(arrays.filter_ad, arrays.filter_bd, arrays.filter_lv, refs[C.R_W_LV])
-    row[P_YREF_AO] = filter_step(arrays.filter_ad, arrays.filter_bd, arrays.filter_ao, refs[C.R_W_AO])
     row[P_HR] = hr_bpm
     row[P_NEW_BEAT] = refs[C.R_NEW_BEAT]
     row[P_MDOT_LV] = ctl[C.C_MDOT_LV]
