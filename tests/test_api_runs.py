@@ -26,6 +26,7 @@ from app.api.auth import WS_SUBPROTOCOL
 from app.api.context import AppContext
 from app.client import ApiError, HmclClient
 from app.engine.loop import WARMUP_STEPS
+from app.engine.timing import OverrunPolicy
 from app.runtime.manager import RunManager
 from app.store.clinical import clinical_column
 from app.store.recording import open_recording
@@ -48,7 +49,7 @@ RANK = {role: i for i, role in enumerate(ROLES)}
 
 
 def open_server_context(data_dir):
-    manager = RunManager(data_dir)
+    manager = RunManager(data_dir, policy=OverrunPolicy(max_missed_cycles=10**6))  # timing is test_engine_loop's
     return AppContext.open(data_dir, protocols_dir=PROTOCOLS_DIR, run_manager=manager)
 
 

@@ -9,6 +9,7 @@ import pytest
 
 from app.engine.run_state import RunState
 from app.engine.safety import SafetyLimits
+from app.engine.timing import OverrunPolicy
 from app.runtime.manager import FaultLatched, RunActive, RunManager
 from app.store.recording import open_recording
 
@@ -31,9 +32,13 @@ def protocol(seconds=3, rig="atraumatic"):
     return PROTOCOL.format(seconds=seconds, rig=rig)
 
 
+TOLERANT = OverrunPolicy(max_missed_cycles=10**6)
+"""These tests are about the life cycle; a loaded test machine must not fault them on timing (test_engine_loop does)."""
+
+
 @pytest.fixture()
 def manager(tmp_path):
-    manager = RunManager(tmp_path)
+    manager = RunManager(tmp_path, policy=TOLERANT)
     yield manager
     manager.close()
 
@@ -96,7 +101,7 @@ def test_nan_pressure_trips_in_one_step_keeps_the_data_and_latches(manager):
 
 
 def test_level_beyond_its_trip_limit_faults(tmp_path):
-    manager = RunManager(tmp_path, safety=SafetyLimits(level_trip_mm=(30.0, 36.5)))
+    manager = RunManager(tmp_path, safety=SafetyLimits(level_trip_mm=(30.0, 36.5)), policy=TOLERANT)
     try:
         run_id = manager.start(protocol(4, rig="sota"), paced=False, faults=("h_ao_m:offset@2.0:0.0019",))
         assert manager.wait(run_id, 120)
@@ -135,9 +140,10 @@ def test_engine_killed_mid_run_is_aborted_and_its_data_kept_to_within_a_second(m
 
 HOST_SCRIPT = """
 import sys, time
+from app.engine.timing import OverrunPolicy
 from app.runtime.manager import RunManager
 if __name__ == "__main__":
-    manager = RunManager(sys.argv[1])
+    manager = RunManager(sys.argv[1], policy=OverrunPolicy(max_missed_cycles=10**6))
     run_id = manager.start(open(sys.argv[2]).read(), paced=True)
     while manager.status()["t_s"] < 2.0:
         time.sleep(0.02)
