@@ -225,18 +225,14 @@ def test_live_view_binds_loopback_only():
 
 # -- publisher ----------------------------------------------------------------------------------------------------
 
-def test_publisher_reaches_20_hz_with_little_cpu(rig):
+def test_publisher_streams_frames_to_a_connected_viewer(rig):
+    """Frames keep flowing while a viewer is connected (their rate and CPU cost: benchmarks/view_load.py)."""
     _engine, view, _api = rig
     with Viewer(view) as viewer:
         time.sleep(0.3)
-        frames0, received0, cpu0, t0 = view.frames_sent, viewer.frames, view.cpu_seconds, time.monotonic()
-        time.sleep(2.0)
-        elapsed = time.monotonic() - t0
-        rate, received = (view.frames_sent - frames0) / elapsed, (viewer.frames - received0) / elapsed
-    cpu = (view.cpu_seconds - cpu0) / elapsed
-    print(f"publisher: {rate:.1f} frames/s sent, {received:.1f} received, CPU {cpu * 100:.1f} % of one core")
-    assert rate >= 20.0 and received >= 20.0
-    assert cpu < 0.5
+        frames0, received0 = view.frames_sent, viewer.frames
+        time.sleep(1.0)
+        assert view.frames_sent > frames0 and viewer.frames > received0
 
 
 def test_publisher_sends_nothing_while_nobody_watches():

@@ -1,0 +1,41 @@
+"""Pre-flight speed: wall time to simulate and evaluate a 60 s protocol (the API's POST /preflight work).
+
+Prints, best of 5 after a warm-up that compiles, the time of `app.api.preflight.evaluate` on `full-60`
+and `partial-91` stretched to 60 s, and its ratio to the 1 s the issue allows.
+
+    python3 benchmarks/preflight_speed.py
+"""
+
+import time
+from pathlib import Path
+
+from app.api.preflight import evaluate
+from app.engine.protocol import parse_protocol
+
+PROTOCOLS = Path(__file__).resolve().parents[1] / "protocols"
+ALLOWED_S = 1.0
+
+
+def sixty_seconds(name: str):
+    """The shipped protocol with its one 20 s segment stretched to 60 s (analysis window to its end)."""
+    text = (PROTOCOLS / f"{name}.yaml").read_text()
+    text = text.replace("duration_s: 20", "duration_s: 60").replace("end_s: 20", "end_s: 60")
+    return parse_protocol(text, f"{name} (60 s)")
+
+
+def main() -> None:
+    for name in ("full-60", "partial-91"):
+        protocol = sixty_seconds(name)
+        evaluate(protocol, revision=None, sha256="")
+        times = []
+        for _ in range(5):
+            started = time.perf_counter()
+            report = evaluate(protocol, revision=None, sha256="")
+            times.append(time.perf_counter() - started)
+        best = min(times)
+        print(f"{name:12s} 60 s protocol: best {best:.3f} s, median {sorted(times)[2]:.3f} s "
+              f"({best / ALLOWED_S:.2f} of the {ALLOWED_S:g} s allowed), verdict {report['verdict']}")
+
+
+if __name__ == "__main__":
+    main()
