@@ -71,6 +71,10 @@ def test_unpaced_run_completes_with_its_record_events_recording_and_metrics(mana
     live = [e.data for e in manager.store.events(run_id, kind="recording") if e.message.startswith("metrics")]
     assert live[0]["metrics"]["p_lv"]["e_rmse_mmHg"] == pytest.approx(windows[0]["metrics"]["p_lv"]["e_rmse_mmHg"])
     assert manager.status()["latest_beat"]["metrics"]["q_pump"]["mean_L_min"] > 1.0
+    beats = manager.beat_metrics(run_id)
+    assert len(beats) == int(3.0 * 91 / 60) - 1  # complete beats after the first beat start (91 bpm, 3 s)
+    assert [b["beat"] for b in beats] == list(range(1, len(beats) + 1))
+    assert all(0.62 < b["metrics"]["duration_s"] < 0.7 for b in beats)  # 60/91 s each
 
 
 def test_second_start_while_active_is_refused(manager):

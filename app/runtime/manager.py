@@ -374,17 +374,25 @@ class RunManager:
                 return
             time.sleep(MONITOR_POLL_S)
 
-    def segment_metrics(self, run_id: str) -> list[dict]:
-        """Per-segment metrics of a finished run, from its recording (streamed, O(1) memory)."""
+    def _metrics_from_recording(self, run_id: str, max_beats_kept: int) -> RunMetrics:
+        """A finished run's metrics recomputed from its recording (streamed chunk by chunk)."""
         record = self.store.run(run_id)
         recording = open_recording(self.recording_dir(run_id))
         protocol = parse_protocol(record.protocol_text, record.protocol_name)
         tracker = RunMetrics(record.rig_design, ENGINE_STEP_S, [s.name for s in protocol.segments],
-                             NOMINAL_RIG.level_target_m)
+                             NOMINAL_RIG.level_target_m, max_beats_kept)
         for chunk in recording.iter_chunks():
             tracker.feed(chunk)
         tracker.close()
-        return tracker.windows
+        return tracker
+
+    def segment_metrics(self, run_id: str) -> list[dict]:
+        """Per-segment (analysis window) metrics of a finished run, from its recording (O(1) memory)."""
+        return self._metrics_from_recording(run_id, max_beats_kept=1).windows
+
+    def beat_metrics(self, run_id: str, last: int = 100_000) -> list[dict]:
+        """Per-beat metrics of a finished run, from its recording: the last `last` beats, oldest first."""
+        return self._metrics_from_recording(run_id, max_beats_kept=last).beats
 
     def close(self) -> None:
         """Abort a run still active, wait for it, close the store (again after a second call)."""
