@@ -34,7 +34,7 @@ from app.api.models import (
     ValidationResult, Version, Whoami,
 )
 from app.api.run_models import (
-    Acknowledged, EstopAccepted, EventOut, RunAccepted, RunChanges, RunDetail, RunSummary, SegmentMetrics,
+    Acknowledged, BeatMetrics, EstopAccepted, EventOut, RunAccepted, RunChanges, RunDetail, RunSummary, SegmentMetrics,
 )
 from app.engine.run_state import TERMINAL_STATES
 
@@ -209,6 +209,11 @@ class HmclClient:
 
     def metrics(self, run_id: str) -> list[SegmentMetrics]:
         return [SegmentMetrics.model_validate(m) for m in self._request("GET", f"/runs/{run_id}/metrics")]
+
+    def beats(self, run_id: str, last: int = 1000) -> list[BeatMetrics]:
+        """Per-beat metrics of a finished run (the last `last` beats), from its recording."""
+        return [BeatMetrics.model_validate(b) for b in self._request("GET", f"/runs/{run_id}/beats",
+                                                                     params={"last": last})]
 
     def events(self, run_id: str, kind: str | None = None) -> list[EventOut]:
         params = {"kind": kind} if kind else {}

@@ -99,6 +99,7 @@ ENDPOINTS = [
     ("POST", "/api/v1/runs/no-such/abort", "operator", {}),
     ("PATCH", "/api/v1/runs/no-such", "operator", {"json": {"hr_bpm": 100}}),
     ("GET", "/api/v1/runs/no-such/metrics", "viewer", {}),
+    ("GET", "/api/v1/runs/no-such/beats", "viewer", {}),
     ("GET", "/api/v1/runs/no-such/events", "viewer", {}),
     ("GET", "/api/v1/runs/no-such/data", "viewer", {}),
     ("POST", "/api/v1/faults/acknowledge", "operator", {}),
@@ -253,6 +254,9 @@ def test_unpaced_lifecycle_metrics_events_and_every_export_format(server, client
     assert {r.protocol_name for r in viewer.runs()} == {SHORT, LONG}
     metrics = viewer.metrics(run_id)
     assert [m.name for m in metrics] == ["steady"] and metrics[0].metrics["p_lv"]["e_star_rmse_mmHg"] < 10
+    beats = viewer.beats(run_id)
+    assert len(beats) >= 2 and all(0.62 < b.metrics["duration_s"] < 0.7 for b in beats)  # 60/91 s per beat
+    assert [b.beat for b in viewer.beats(run_id, last=1)] == [beats[-1].beat]
 
     names = ["t_s", "sensor_p_lv_Pa", "sensor_h_ao_m"]
     expected = recorded_clinical(context, run_id, names)

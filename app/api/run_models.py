@@ -176,6 +176,14 @@ class SegmentMetrics(BaseModel):
     metrics: dict | None
 
 
+class BeatMetrics(BaseModel):
+    """Metrics of one complete beat (clinical units; MODEL.md §9), from the recording."""
+
+    beat: int
+    start_s: float
+    metrics: dict | None
+
+
 class Acknowledged(BaseModel):
     """The fault an acknowledgement cleared (None if none was latched)."""
 

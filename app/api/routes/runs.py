@@ -8,7 +8,7 @@ Exports stream from the recording (app/store/export.py), never the whole run in 
 """
 
 from datetime import datetime, timezone
-from typing import Literal
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import StreamingResponse
@@ -20,7 +20,7 @@ from app.api.problems import ApiProblem, responses
 from app.api.routes.protocols import not_found
 from app.api.run_models import (
     Acknowledged, EstopAccepted, EventOut, RunAccepted, RunChanges, RunCreate, RunDetail, RunPatch, RunStateName,
-    RunSummary, SegmentMetrics, finite,
+    BeatMetrics, RunSummary, SegmentMetrics, finite,
 )
 from app.drivers.base import check_driver_spec
 from app.engine.limits import HEART_RATE_BPM, PRESSURE_POLE_RAD_S, PUMP_SPEED_RPM
@@ -241,6 +241,19 @@ async def run_metrics(request: Request, run_id: str, _: Viewer) -> list[SegmentM
     except FileNotFoundError as error:
         raise ApiProblem(404, "not-found", "Not Found", str(error)) from None
     return [SegmentMetrics.model_validate(finite(window)) for window in windows]
+
+
+@router.get("/runs/{run_id}/beats", summary="Metrics of each complete beat (the last `last`), from the recording",
+            responses=responses(401, 422, s404="No such run, or no recording of it"))
+async def run_beats(request: Request, run_id: str, _: Viewer,
+                    last: Annotated[int, Query(ge=1, le=1_000_000)] = 1000) -> list[BeatMetrics]:
+    manager = _manager(request)
+    await run_in_threadpool(_record, request, run_id)
+    try:
+        beats = await run_in_threadpool(manager.beat_metrics, run_id, last)
+    except FileNotFoundError as error:
+        raise ApiProblem(404, "not-found", "Not Found", str(error)) from None
+    return [BeatMetrics.model_validate(finite(beat)) for beat in beats]
 
 
 @router.get("/runs/{run_id}/events", summary="The run's log: state changes, parameter changes, faults, operator "
