@@ -180,3 +180,12 @@ def test_host_killed_mid_run_leaves_an_aborted_run_its_data_and_no_engine_behind
         assert t[-1] >= float(t_seen) + 0.5 - 1.0
     finally:
         restarted.close()
+
+
+def test_estop_between_runs_blocks_the_next_start_until_acknowledged(manager):
+    manager.estop("viewer dan")
+    with pytest.raises(FaultLatched, match="E-stop from viewer dan between runs"):
+        manager.start(protocol(2), paced=False)
+    manager.acknowledge("operator erin")
+    run_id = manager.start(protocol(2), paced=False)
+    assert manager.wait(run_id, 120) and manager.store.run(run_id).state is RunState.STOPPED

@@ -172,6 +172,9 @@ class RunManager:
         run = self.active
         if run is not None and not run.finished.is_set():
             run.notes.put(("operator", {"source": source, "message": "E-stop requested"}))
+        elif self.latched_fault is None:  # pressed between runs: no run starts until someone acknowledges it
+            self.latched_fault = {"run_id": None, "t_s": 0.0, "cause": f"E-stop from {source} between runs",
+                                  "signal": None}
         self._feed.publish({"kind": "estop", "run_id": None if run is None else run.run_id, "source": source})
 
     def _send(self, kind: str, source: str, name: str | None = None, value=None) -> None:
