@@ -20,6 +20,7 @@ from app import __version__
 from app.api.auth import AuditLog, require_role
 from app.api.context import AppContext
 from app.api.problems import PROBLEM_MEDIA_TYPE, BodyGuard, install_problem_handlers
+from app.api.web import mount_web
 from app.view.proxy import mount_view
 
 API_PREFIX = "/api/v1"
@@ -115,6 +116,7 @@ def create_app(context: AppContext, live_view: bool = False) -> FastAPI:
         app.include_router(router, prefix=API_PREFIX)
     if view is not None:
         mount_view(app, view, require_role("viewer"))
+    mount_web(app)
     app.add_middleware(BodyGuard, max_bytes=context.max_body_bytes)
     app.add_middleware(AuditLog, store=context.api)
     app.openapi = lambda: _openapi(app, routers)

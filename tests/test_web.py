@@ -1,0 +1,173 @@
+"""The browser dashboard (web/, served at / by app/api/web.py) in headless Chromium against a real uvicorn.
+
+One server with the engine behind it and the live view mounted; the tests run in file order in one
+browser: a wrong token refused in words; an operator starts a paced run, watches its state and
+per-beat numbers change, presses E-stop (well before the 20 s protocol ends) and sees the faulted
+state with its cause, acknowledges it, starts again and stops; a viewer sees only the E-stop among
+the controls, and pressing it between runs latches a fault. Screenshots go to test-artifacts/.
+"""
+
+import tempfile
+from functools import partial
+from pathlib import Path
+
+import httpx
+import pytest
+
+import api_support
+from api_support import PROTOCOLS_DIR, ROLES, LiveServer
+from app.api.app import create_app
+from app.api.context import AppContext
+from app.engine.timing import OverrunPolicy
+from app.runtime.manager import RunManager
+
+ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--no-first-run"]
+PROTOCOL = """
+name: web-live
+description: partial support, 91 bpm, for the dashboard test
+rig: atraumatic
+controller: {kind: mimo}
+realism: {profile: default, seed: 3}
+segments:
+  - name: steady
+    duration_s: 20
+    condition: partial
+    hr_bpm: 91
+    analysis: {start_s: 1, end_s: 20}
+"""
+TIMEOUT_MS = 20_000
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    data_dir = tmp_path_factory.mktemp("web")
+    manager = RunManager(data_dir, policy=OverrunPolicy(max_missed_cycles=10**6))  # timing is test_engine_loop's
+    context = AppContext.open(data_dir, protocols_dir=PROTOCOLS_DIR, run_manager=manager)
+    tokens = {role: context.api.create_token(role, label=f"web {role}")[0] for role in ROLES}
+    context.library.create(PROTOCOL, author="test")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(api_support, "create_app", partial(create_app, live_view=True))
+        live = LiveServer(context)
+    with live:
+        yield live, tokens
+    context.close()
+
+
+@pytest.fixture(scope="module")
+def browser(server):
+    from playwright.sync_api import sync_playwright
+
+    assert Path(CHROMIUM).exists(), "Debian's chromium is missing: run scripts/test.sh (it installs it)"
+    ARTIFACTS.mkdir(exist_ok=True)
+    with tempfile.TemporaryDirectory() as profile, sync_playwright() as p:
+        context = p.chromium.launch_persistent_context(profile, executable_path=CHROMIUM, headless=True,
+                                                       args=CHROMIUM_ARGS, viewport={"width": 1200, "height": 1100})
+        external = []
+        context.on("request", lambda r: None if r.url.startswith(("http://127.0.0.1", "ws://127.0.0.1", "blob:",
+                                                                  "data:")) else external.append(r.url))
+        yield context
+        context.close()
+        assert external == [], f"the dashboard loaded from the network: {external}"
+
+
+def signed_in(browser, server, token):
+    live, _ = server
+    page = browser.new_page()
+    page.goto(live.url + "/")
+    page.fill("#token", token)
+    page.click("#signin-form button[type=submit]")
+    return page
+
+
+def text(page, selector):
+    return page.locator(selector).inner_text()
+
+
+def test_api_and_view_still_answer_beside_the_dashboard(server):
+    live, tokens = server
+    with httpx.Client(base_url=live.url, timeout=10) as http:
+        assert http.get("/api/v1/health").status_code == 200
+        assert http.get("/api/v1/no-such").headers["content-type"].startswith("application/problem+json")
+        assert http.get("/view/").status_code == 401
+        page = http.get("/")
+        assert page.status_code == 200 and "E-STOP" in page.text
+
+
+def test_wrong_token_is_refused_in_words(browser, server):
+    page = signed_in(browser, server, "not-a-token")
+    page.wait_for_function("() => document.getElementById('message').textContent.includes('not accepted')",
+                           timeout=TIMEOUT_MS)
+    assert page.locator("#signin").is_visible() and not page.locator("#live").is_visible()
+    assert page.evaluate("() => sessionStorage.getItem('hmcl_token')") is None
+    page.screenshot(path=str(ARTIFACTS / "web_bad_token.png"))
+    page.close()
+
+
+def test_operator_runs_watches_estops_and_acknowledges(browser, server):
+    _, tokens = server
+    page = signed_in(browser, server, tokens["operator"])
+    page.wait_for_selector("#protocol option[value=web-live]", state="attached", timeout=TIMEOUT_MS)
+    assert "(operator)" in text(page, "#who")
+    assert page.evaluate("() => sessionStorage.getItem('hmcl_token')") == tokens["operator"]
+    page.select_option("#protocol", "web-live")
+    page.select_option("#controller", "mimo")
+    page.click("#start")
+    page.wait_for_function("() => document.getElementById('run-state').textContent === 'running'",
+                           timeout=TIMEOUT_MS)
+    # the per-beat numbers appear with their units and move on from beat to beat
+    page.wait_for_function("() => /^#\\d+/.test(document.getElementById('m-beat').textContent)", timeout=TIMEOUT_MS)
+    first = text(page, "#m-beat")
+    elapsed = float(text(page, "#run-elapsed").removesuffix(" s"))
+    page.wait_for_function("b => document.getElementById('m-beat').textContent !== b", arg=first, timeout=TIMEOUT_MS)
+    assert float(text(page, "#run-elapsed").removesuffix(" s")) > elapsed
+    page.wait_for_function("() => document.getElementById('m-pao').textContent.endsWith('mmHg')", timeout=TIMEOUT_MS)
+    mean_ao = float(text(page, "#m-pao").removesuffix(" mmHg"))
+    lv_max, lv_min = (float(v.removesuffix(" mmHg")) for v in text(page, "#m-plv").split(" / "))
+    assert 30 < mean_ao < 150 and lv_max > lv_min
+    assert text(page, "#m-qp").endswith("L/min") and text(page, "#m-hao").endswith("mm")
+    assert text(page, "#m-xhv").endswith("steps") and text(page, "#m-erms").count("mmHg") == 2
+    assert text(page, "#m-hr") == "91 bpm"
+    page.screenshot(path=str(ARTIFACTS / "web_live_running.png"))
+
+    page.click("#estop")
+    page.wait_for_function("() => document.getElementById('run-state').textContent === 'faulted'",
+                           timeout=TIMEOUT_MS)
+    page.wait_for_function("() => document.getElementById('fault-cause').textContent.includes('E-stop')",
+                           timeout=TIMEOUT_MS)
+    assert "FAULT LATCHED" in text(page, "#safety-state") and "safe state" in text(page, "#message")
+    assert page.locator("#start").is_disabled() and page.locator("#stop").is_disabled()
+    page.screenshot(path=str(ARTIFACTS / "web_live_faulted.png"))
+    page.click("#ack")
+    page.wait_for_function("() => document.getElementById('fault-cause').textContent === 'none'",
+                           timeout=TIMEOUT_MS)
+    assert text(page, "#safety-state") == "normal"
+
+    page.click("#start")
+    page.wait_for_function("() => document.getElementById('run-state').textContent === 'running'",
+                           timeout=TIMEOUT_MS)
+    page.click("#stop")
+    page.wait_for_function("() => ['stopping', 'stopped'].includes(document.getElementById('run-state').textContent)",
+                           timeout=TIMEOUT_MS)
+    page.close()
+
+
+def test_viewer_sees_only_the_estop(browser, server):
+    _, tokens = server
+    page = signed_in(browser, server, tokens["viewer"])
+    page.wait_for_function("() => document.getElementById('who').textContent.includes('(viewer)')",
+                           timeout=TIMEOUT_MS)
+    assert page.locator("#estop").is_visible()
+    for control in ("#start", "#stop", "#ack", "#start-form"):
+        assert not page.locator(control).is_visible(), control
+    assert page.locator("#view").get_attribute("src").startswith("/view/?token=")
+    page.wait_for_function("() => document.getElementById('run-state').textContent === 'stopped'",
+                           timeout=TIMEOUT_MS)  # a page opened between runs shows the latest run
+    page.click("#estop")  # between runs: latches a fault that only an operator can acknowledge
+    page.wait_for_function("() => document.getElementById('fault-cause').textContent.includes('between runs')",
+                           timeout=TIMEOUT_MS)
+    assert not page.locator("#ack").is_visible()
+    page.screenshot(path=str(ARTIFACTS / "web_viewer.png"))
+    page.close()
