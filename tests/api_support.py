@@ -26,14 +26,14 @@ def bearer(token: str | None) -> dict:
 
 
 class LiveServer:
-    """uvicorn serving create_app(context) on 127.0.0.1 at a port the OS chose, in a thread."""
+    """uvicorn serving create_app(context, live_view) on 127.0.0.1 at a port the OS chose, in a thread."""
 
-    def __init__(self, context: AppContext) -> None:
+    def __init__(self, context: AppContext, live_view: bool = False) -> None:
         self.socket = socket.socket()
         self.socket.bind(("127.0.0.1", 0))
         self.port = self.socket.getsockname()[1]
         self.url = f"http://127.0.0.1:{self.port}"
-        config = uvicorn.Config(create_app(context), log_level="warning", lifespan="on")
+        config = uvicorn.Config(create_app(context, live_view=live_view), log_level="warning", lifespan="on")
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.socket]}, daemon=True)
 

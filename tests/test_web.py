@@ -8,15 +8,12 @@ the controls, and pressing it between runs latches a fault. Screenshots go to te
 """
 
 import tempfile
-from functools import partial
 from pathlib import Path
 
 import httpx
 import pytest
 
-import api_support
 from api_support import PROTOCOLS_DIR, ROLES, LiveServer
-from app.api.app import create_app
 from app.api.context import AppContext
 from app.engine.timing import OverrunPolicy
 from app.runtime.manager import RunManager
@@ -48,10 +45,7 @@ def server(tmp_path_factory):
     context = AppContext.open(data_dir, protocols_dir=PROTOCOLS_DIR, run_manager=manager)
     tokens = {role: context.api.create_token(role, label=f"web {role}")[0] for role in ROLES}
     context.library.create(PROTOCOL, author="test")
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(api_support, "create_app", partial(create_app, live_view=True))
-        live = LiveServer(context)
-    with live:
+    with LiveServer(context, live_view=True) as live:
         yield live, tokens
     context.close()
 
