@@ -125,7 +125,8 @@ def test_a_reader_hammering_a_writer_of_a_million_rows_never_sees_a_torn_row():
     assert not thread.is_alive()
     assert stats["torn"] == 0 and stats["out_of_order"] == 0, stats
     assert stats["rows"] + stats["missed"] == n_rows
-    assert stats["rows"] > n_rows // 10 and stats["missed"] > 0 and stats["snapshots"] > 1000, stats
+    # whether the reader also fell a lap behind depends on scheduling; the overrun path has its own test
+    assert stats["rows"] > n_rows // 10 and stats["snapshots"] > 1000, stats
 
 
 _CHILD = """
