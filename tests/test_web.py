@@ -116,7 +116,8 @@ def test_operator_runs_watches_estops_and_acknowledges(browser, server):
     first = text(page, "#m-beat")
     elapsed = float(text(page, "#run-elapsed").removesuffix(" s"))
     page.wait_for_function("b => document.getElementById('m-beat').textContent !== b", arg=first, timeout=TIMEOUT_MS)
-    assert float(text(page, "#run-elapsed").removesuffix(" s")) > elapsed
+    page.wait_for_function("e => parseFloat(document.getElementById('run-elapsed').textContent) > e", arg=elapsed,
+                           timeout=TIMEOUT_MS)
     page.wait_for_function("() => document.getElementById('m-pao').textContent.endsWith('mmHg')", timeout=TIMEOUT_MS)
     mean_ao = float(text(page, "#m-pao").removesuffix(" mmHg"))
     lv_max, lv_min = (float(v.removesuffix(" mmHg")) for v in text(page, "#m-plv").split(" / "))

@@ -20,6 +20,7 @@ at 2 kHz on absolute deadlines t0 + k dt (sleep, then spin for the last SPIN_S).
 Before the first actuator frame (and without a fixed peer) nothing is sent and the rig is safe.
 """
 
+import gc
 import heapq
 import math
 import socket
@@ -130,6 +131,8 @@ class Emulator:
         """Run the paced loop; returns the counters and the actuator-stream LinkStats."""
         n_steps = math.inf if duration_s is None else round(duration_s / self.dt_s)
         counts, sim = self.counts, self.sim
+        gc.collect()
+        gc.freeze()  # a full collection over every loaded module would stall the 0.5 ms loop for milliseconds
         last_rx = -WATCHDOG_PERIODS
         watchdog = True
         t0 = time.monotonic()
