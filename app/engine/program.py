@@ -24,7 +24,7 @@ from app.engine import patient
 from app.engine.control import controller as C
 from app.engine.control.reference import ReferencePoles
 from app.engine.limits import ENGINE_STEP_S, HEART_RATE_BPM, PUMP_SPEED_RPM
-from app.engine.patient_params import PATIENT_SET_NAMES, load_patient_set
+from app.engine.patient_params import load_patient_set
 from app.engine.protocol import Schedule
 from app.units import rpm_to_hz
 
@@ -40,6 +40,8 @@ PROGRAM_SIGNALS = (
 
 LIVE_RATES = {"hr_bpm": 20.0, "pump_speed_rpm": 1000.0}
 """Largest rate of a live change, per s (bpm/s, rpm/s): a 60 -> 120 bpm change takes 3 s."""
+LIVE_CONDITIONS = ("partial", "full")
+"""Conditions an operator may switch to during a run (the calibrated sets of app/engine/data/patients)."""
 CONDITION_RAMP_S = 5.0
 """A live change of condition moves every patient parameter linearly over this time, s."""
 
@@ -111,6 +113,8 @@ class ProtocolProgram:
         self._type_params = next((s.kernel_params() for s in (self.schedule.at(t).patient_set
                                                               for t in self._breakpoints) if s is not None),
                                  None) or load_patient_set("partial").kernel_params()
+        self._conditions = {name: load_patient_set(name).kernel_params() for name in LIVE_CONDITIONS}
+        """Kernel parameters of the conditions a live change may select, read now: no file I/O during the run."""
         self._overrides: dict[str, _Ramp] = {}
         self._condition_ramp: tuple | None = None
         self._condition: str | None = None
@@ -187,11 +191,11 @@ class ProtocolProgram:
             old = self.hr_bpm if name == "hr_bpm" else self.speed_rpm
             self._overrides[name] = _Ramp(old, value, LIVE_RATES[name], t_s)
         elif name == "condition":
-            if value not in PATIENT_SET_NAMES or value == "simaan2009":
-                raise ValueError(f"condition {value!r} is not one of partial, full")
+            if value not in self._conditions:
+                raise ValueError(f"condition {value!r} is not one of {', '.join(self._conditions)}")
             if not self._patient_on:
                 raise ValueError("condition cannot change in a segment without a virtual patient")
-            old, new = self._params, load_patient_set(value).kernel_params()
+            old, new = self._params, self._conditions[value]
             if type(old) is not type(new):
                 raise ValueError(f"condition {value!r} uses another patient model than the running one")
             self._condition_ramp = (old, new, t_s)
