@@ -1,4 +1,6 @@
-// hmcl dashboard, Live page: sign-in with a token, run and safety state, E-stop, start/stop, last-beat numbers.
+// hmcl dashboard: sign-in with a token, page switching, and the Live page (run and safety state, E-stop,
+// start/stop, last-beat numbers). Other pages (protocols.js, runs.js) register in `hmcl.pages` and use the
+// helpers exported on `window.hmcl`.
 "use strict";
 
 const API = "/api/v1";
@@ -51,14 +53,27 @@ async function signIn(token) {
   document.body.classList.toggle("viewer", role === "viewer");
   $("who").textContent = `Signed in as ${who.label || "token " + who.token_id} (${role})`;
   $("signin").hidden = true;
-  $("live").hidden = false;
+  $("pages").hidden = false;
   $("signout").hidden = false;
+  showPage("live");
   say("");
   $("view").src = `/view/?token=${encodeURIComponent(token)}`;
   if (role !== "viewer") loadProtocols();
   openStream(token);
   poll();
   pollTimer = setInterval(poll, POLL_MS);
+}
+
+// Pages: each is a <main class="page" id=NAME>; a page script registers {show()} in hmcl.pages[NAME],
+// called each time its page is opened.
+const pages = {};
+
+function showPage(name) {
+  for (const main of document.querySelectorAll("main.page")) main.hidden = main.id !== name;
+  for (const button of document.querySelectorAll("#pages button")) {
+    button.classList.toggle("current", button.dataset.page === name);
+  }
+  if (pages[name]) pages[name].show();
 }
 
 function signOut() {
@@ -195,5 +210,10 @@ $("start-form").addEventListener("submit", async (event) => {
   const answer = await action("Start", `Run of ${body.protocol} started.`, "POST", "/runs", body);
   if (answer) runId = answer.run_id;
 });
+
+for (const button of document.querySelectorAll("#pages button")) {
+  button.addEventListener("click", () => showPage(button.dataset.page));
+}
+window.hmcl = { api, say, fmt, $, pages, showPage, role: () => role, token: () => sessionStorage.getItem(TOKEN_KEY) };
 
 if (sessionStorage.getItem(TOKEN_KEY)) signIn(sessionStorage.getItem(TOKEN_KEY));

@@ -1,0 +1,2 @@
+// hmcl dashboard, Protocols page (registers hmcl.pages.protocols).
+"use strict";

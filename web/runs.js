@@ -1,0 +1,2 @@
+// hmcl dashboard, Runs page (registers hmcl.pages.runs).
+"use strict";
