@@ -37,6 +37,24 @@ def test_a_run_records_its_provenance(tmp_path):
     assert run.started_utc is None and run.ended_utc is None and run.fault_cause is None
 
 
+def test_run_list_filters_by_state_protocol_and_time_in_the_database(tmp_path):
+    """Filters apply before the limit: the one matching run is found behind many newer ones."""
+    with RunStore(tmp_path / "runs.sqlite") as store:
+        old = store.create_run(protocol_name="full-91", protocol_revision="1", protocol_text=PROTOCOL, settings={},
+                               rig_design="sota", driver="sim", operator="ada")
+        newer = [_create(store) for _ in range(5)]
+        store.set_state(newer[0], RunState.RUNNING, source="test")
+        assert [r.id for r in store.runs(protocol="full-91", limit=2)] == [old]
+        assert [r.id for r in store.runs(state="running")] == [newer[0]]
+        created = datetime.fromisoformat(store.run(old).created_utc)
+        in_new_york = timezone(timedelta(hours=-5))
+        everything = store.runs()
+        up_to_old = [r.id for r in everything if datetime.fromisoformat(r.created_utc) <= created]
+        assert old in up_to_old and [r.id for r in store.runs(created_to=created.astimezone(in_new_york))] == up_to_old
+        assert [r.id for r in store.runs(created_from=created)] == [r.id for r in everything]
+        assert store.runs(created_from=created + timedelta(days=1)) == []
+
+
 def test_state_changes_follow_the_state_machine_and_are_logged(tmp_path):
     with RunStore(tmp_path / "runs.sqlite") as store:
         run_id = _create(store)

@@ -120,7 +120,12 @@ class Event:
 
 def utc_now() -> str:
     """Current UTC time, ISO 8601 with milliseconds and offset (2026-12-13T14:15:04.123+00:00)."""
-    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+    return _utc_text(datetime.now(timezone.utc))
+
+
+def _utc_text(moment: datetime) -> str:
+    """An aware datetime as the stored UTC text (2026-12-13T14:15:04.123+00:00), which sorts as time does."""
+    return moment.astimezone(timezone.utc).isoformat(timespec="milliseconds")
 
 
 def _boot_id() -> str:
@@ -231,7 +236,7 @@ class RunStore(SqliteFile):
         values = (run_id, RunState.IDLE.value, protocol_name, protocol_revision,
                   hashlib.sha256(protocol_text.encode()).hexdigest(), protocol_text,
                   json.dumps(settings, sort_keys=True), rig_design, driver, __version__, operator,
-                  now.isoformat(timespec="milliseconds"), None, None, None, *_this_process())
+                  _utc_text(now), None, None, None, *_this_process())
         self._conn().execute(f"INSERT INTO runs ({', '.join(_RUN_COLUMNS)}, owner_pid, owner_token) VALUES "
                              f"({', '.join('?' * len(values))})", values)
         return run_id
@@ -279,9 +284,20 @@ class RunStore(SqliteFile):
             raise KeyError(f"no run {run_id!r}")
         return _run_record(row)
 
-    def runs(self, *, state: RunState | str | None = None, limit: int = 100) -> list[RunRecord]:
-        """The newest runs first, optionally only those in one state."""
-        where, args = ("WHERE state=?", (RunState(state).value,)) if state is not None else ("", ())
+    def runs(self, *, state: RunState | str | None = None, protocol: str | None = None,
+             created_from: datetime | None = None, created_to: datetime | None = None,
+             limit: int = 100) -> list[RunRecord]:
+        """The newest runs first, optionally only those in one state, of one protocol (by name), or created
+        within [created_from, created_to] (aware datetimes; compared in UTC)."""
+        conditions, args = [], []
+        for clause, value in (("state=?", None if state is None else RunState(state).value),
+                              ("protocol_name=?", protocol),
+                              ("created_utc>=?", None if created_from is None else _utc_text(created_from)),
+                              ("created_utc<=?", None if created_to is None else _utc_text(created_to))):
+            if value is not None:
+                conditions.append(clause)
+                args.append(value)
+        where = f"WHERE {' AND '.join(conditions)}" if conditions else ""
         rows = self._conn().execute(f"SELECT {', '.join(_RUN_COLUMNS)} FROM runs {where} "
                                     "ORDER BY created_utc DESC, id DESC LIMIT ?", (*args, limit))
         return [_run_record(row) for row in rows.fetchall()]

@@ -113,6 +113,16 @@ async def start_run(request: Request, body: RunCreate, principal: Operator, resp
     return RunAccepted(run_id=run_id, state="idle", location=location)
 
 
+def _as_utc(field: str, moment: datetime | None) -> datetime | None:
+    """A query time in UTC (naive means UTC), or 422 naming the field when it lies beyond the calendar in UTC."""
+    if moment is None:
+        return None
+    try:
+        return (moment if moment.tzinfo else moment.replace(tzinfo=timezone.utc)).astimezone(timezone.utc)
+    except OverflowError:
+        raise _invalid(field, f"{moment.isoformat()} is outside the years 1-9999 in UTC") from None
+
+
 @router.get("/runs", summary="Runs, newest first, filtered by state, protocol and creation time",
             responses=responses(401, 422))
 async def list_runs(request: Request, _: Viewer, state: RunStateName | None = None,
@@ -120,18 +130,13 @@ async def list_runs(request: Request, _: Viewer, state: RunStateName | None = No
                     created_from: datetime | None = Query(default=None, description="ISO 8601; naive means UTC"),
                     created_to: datetime | None = Query(default=None, description="ISO 8601; naive means UTC"),
                     limit: int = Query(default=100, ge=1, le=MAX_LISTED)) -> list[RunSummary]:
-    low, high = (None if t is None else (t if t.tzinfo else t.replace(tzinfo=timezone.utc))
-                 for t in (created_from, created_to))
+    low, high = (_as_utc(f"query.{name}", t) for name, t in (("created_from", created_from),
+                                                                ("created_to", created_to)))
     if low is not None and high is not None and high < low:
         raise _invalid("query.created_to", f"{high.isoformat()} is before created_from {low.isoformat()}")
-    records = await run_in_threadpool(request.app.state.context.runs.runs, state=state, limit=MAX_LISTED)
-    chosen = []
-    for record in records:
-        created = datetime.fromisoformat(record.created_utc)
-        if ((protocol is None or record.protocol_name == protocol) and (low is None or created >= low)
-                and (high is None or created <= high)):
-            chosen.append(RunSummary.model_validate(_summary(record)))
-    return chosen[:limit]
+    records = await run_in_threadpool(request.app.state.context.runs.runs, state=state, protocol=protocol,
+                                      created_from=low, created_to=high, limit=limit)
+    return [RunSummary.model_validate(_summary(record)) for record in records]
 
 
 @router.get("/runs/{run_id}", summary="One run: state, segment, elapsed time, timing health, safety state, "
