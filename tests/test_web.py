@@ -7,21 +7,12 @@ state with its cause, acknowledges it, starts again and stops; a viewer sees onl
 the controls, and pressing it between runs latches a fault. Screenshots go to test-artifacts/.
 """
 
-import tempfile
-from pathlib import Path
-
 import httpx
 import pytest
 
-from api_support import PROTOCOLS_DIR, ROLES, LiveServer
-from app.api.context import AppContext
-from app.engine.timing import OverrunPolicy
-from app.runtime.manager import RunManager
+from web_support import ARTIFACTS, TIMEOUT_MS, chromium, engine_server, text
+from web_support import signed_in as signed_in_at
 
-ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync", "--no-first-run"]
 PROTOCOL = """
 name: web-live
 description: partial support, 91 bpm, for the dashboard test
@@ -35,49 +26,23 @@ segments:
     hr_bpm: 91
     analysis: {start_s: 1, end_s: 20}
 """
-TIMEOUT_MS = 20_000
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    data_dir = tmp_path_factory.mktemp("web")
-    manager = RunManager(data_dir, policy=OverrunPolicy(max_missed_cycles=10**6))  # timing is test_engine_loop's
-    context = AppContext.open(data_dir, protocols_dir=PROTOCOLS_DIR, run_manager=manager)
-    tokens = {role: context.api.create_token(role, label=f"web {role}")[0] for role in ROLES}
-    context.library.create(PROTOCOL, author="test")
-    with LiveServer(context, live_view=True) as live:
-        yield live, tokens
-    context.close()
+    with engine_server(tmp_path_factory.mktemp("web"), PROTOCOL, live_view=True) as served:
+        yield served
 
 
 @pytest.fixture(scope="module")
 def browser(server):
-    from playwright.sync_api import sync_playwright
-
-    assert Path(CHROMIUM).exists(), "Debian's chromium is missing: run scripts/test.sh (it installs it)"
-    ARTIFACTS.mkdir(exist_ok=True)
-    with tempfile.TemporaryDirectory() as profile, sync_playwright() as p:
-        context = p.chromium.launch_persistent_context(profile, executable_path=CHROMIUM, headless=True,
-                                                       args=CHROMIUM_ARGS, viewport={"width": 1200, "height": 1100})
-        external = []
-        context.on("request", lambda r: None if r.url.startswith(("http://127.0.0.1", "ws://127.0.0.1", "blob:",
-                                                                  "data:")) else external.append(r.url))
+    with chromium() as context:
         yield context
-        context.close()
-        assert external == [], f"the dashboard loaded from the network: {external}"
 
 
 def signed_in(browser, server, token):
-    live, _ = server
-    page = browser.new_page()
-    page.goto(live.url + "/")
-    page.fill("#token", token)
-    page.click("#signin-form button[type=submit]")
-    return page
-
-
-def text(page, selector):
-    return page.locator(selector).inner_text()
+    """A new page of the server's dashboard with token submitted (not waiting for the answer)."""
+    return signed_in_at(browser, server[0].url, token)
 
 
 def test_api_and_view_still_answer_beside_the_dashboard(server):

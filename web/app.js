@@ -1,6 +1,6 @@
 // hmcl dashboard: sign-in with a token, page switching, and the Live page (run and safety state, E-stop,
-// start/stop, last-beat numbers). Other pages (protocols.js, runs.js) register in `hmcl.pages` and use the
-// helpers exported on `window.hmcl`.
+// start/stop, last-beat numbers, live changes of the active run). Other pages (protocols.js, runs.js) register
+// in `hmcl.pages` and use the helpers exported on `window.hmcl`.
 "use strict";
 
 const API = "/api/v1";
@@ -8,7 +8,7 @@ const TOKEN_KEY = "hmcl_token";
 const POLL_MS = 500;
 const $ = (id) => document.getElementById(id);
 let role = null, runId = null, pollTimer = null, socket = null;
-let samples = { t: [], plv: [], pao: [], hr: [] };
+let samples = { t: [], plv: [], pao: [], hr: [], speed: [] };
 
 function say(text, ok) {
   $("message").textContent = text || "";
@@ -19,7 +19,9 @@ function fmt(value, digits, unit) {
   return value === null || value === undefined || !Number.isFinite(value) ? "—" : `${value.toFixed(digits)} ${unit}`;
 }
 
-async function api(method, path, body) {
+// JSON of an API call with the signed-in token, or an Error in words from its problem+json; raw: the Response
+// itself when it is OK (a file such as GET /runs/{id}/data, whose body the caller reads).
+async function api(method, path, body, raw) {
   const headers = { Authorization: `Bearer ${sessionStorage.getItem(TOKEN_KEY)}` };
   if (body !== undefined) headers["Content-Type"] = "application/json";
   let response;
@@ -28,11 +30,13 @@ async function api(method, path, body) {
   } catch (error) {
     throw new Error(`The server did not answer (${error.message}).`);
   }
+  if (raw && response.ok) return response;
   const data = await response.json().catch(() => null);
   if (!response.ok) {
     const fields = (data && data.errors || []).map((e) => `${e.field}: ${e.message}`).join("; ");
     const error = new Error(data ? `${data.title}: ${data.detail || fields}` : `HTTP ${response.status}`);
     error.status = response.status;
+    error.errors = (data && data.errors) || [];  // problem+json field problems: {field, message, line}
     throw error;
   }
   return data;
@@ -58,7 +62,7 @@ async function signIn(token) {
   showPage("live");
   say("");
   $("view").src = `/view/?token=${encodeURIComponent(token)}`;
-  if (role !== "viewer") loadProtocols();
+  if (role !== "viewer") { loadProtocols(); loadLiveRanges(); }
   openStream(token);
   poll();
   pollTimer = setInterval(poll, POLL_MS);
@@ -117,6 +121,7 @@ function showRun(detail) {
   $("run-elapsed").textContent = detail ? fmt(detail.elapsed_s, 1, "s") : "—";
   const active = !!(detail && detail.active);
   $("stop").disabled = !active;
+  showChangeControls(detail);
   const beat = detail && detail.latest_beat;
   const m = beat && beat.metrics;
   if (!m) return;
@@ -144,23 +149,27 @@ async function poll() {
   }
 }
 
-// Pressures of the last beat, from the telemetry stream: mean p_AO and p_LV max/min over the last 60/HR seconds.
+// Pressures of the last beat, from the telemetry stream: mean p_AO and p_LV max/min over the last 60/HR seconds;
+// the newest heart rate and pump-speed set-point are the "now" values of the live changes.
 function openStream(token) {
   const url = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}${API}/stream?token=`
-              + `${encodeURIComponent(token)}&signals=sensor_p_lv_Pa,sensor_p_ao_Pa,hr_bpm&rate_hz=5&sample_hz=200`;
+              + `${encodeURIComponent(token)}&signals=sensor_p_lv_Pa,sensor_p_ao_Pa,hr_bpm,command_pump_speed_Hz`
+              + "&rate_hz=5&sample_hz=200";
   socket = new WebSocket(url);
   socket.onmessage = (event) => {
     const message = JSON.parse(event.data);
-    if (message.type === "meta") samples = { t: [], plv: [], pao: [], hr: [] };
+    if (message.type === "meta") samples = { t: [], plv: [], pao: [], hr: [], speed: [] };
     if (message.type !== "data") return;
     const s = message.signals;
     samples.t.push(...message.t_s);
     samples.plv.push(...s.sensor_p_lv_mmHg);
     samples.pao.push(...s.sensor_p_ao_mmHg);
     samples.hr.push(...s.hr_bpm);
+    samples.speed.push(...s.command_pump_speed_rpm);
     const keep = samples.t.length - 600;
     if (keep > 0) for (const key in samples) samples[key].splice(0, keep);
     showPressures();
+    showChangeNow();
   };
   socket.onclose = () => { if (sessionStorage.getItem(TOKEN_KEY)) setTimeout(() => openStream(token), 2000); };
 }
@@ -180,6 +189,196 @@ function showPressures() {
   $("m-pao").textContent = fmt(pao.reduce((a, b) => a + b, 0) / pao.length, 1, "mmHg");
   $("m-plv").textContent = `${fmt(Math.max(...plv), 1, "mmHg")} / ${fmt(Math.min(...plv), 1, "mmHg")}`;
   $("m-hr").textContent = fmt(hr, 0, "bpm");
+}
+
+// Live changes (operators and admins): heart rate, pump speed and condition of the active run, sent with
+// PATCH /runs/{id}. The engine ramps every change (heart rate and speed at a limited rate, a condition
+// blended over seconds) and logs it as a parameter event, or a rejection, at a step boundary. A step larger
+// than `largeStep` (any condition change) asks first in the in-page dialog #change-confirm, which is not
+// modal so that the E-stop stays pressable.
+const LIVE_PARAMETERS = {
+  hr_bpm: { label: "Heart rate", unit: "bpm", digits: 0, input: "change-hr", largeStep: 20 },
+  pump_speed_rpm: { label: "Pump speed", unit: "rpm", digits: 0, input: "change-speed", largeStep: 1000 },
+  condition: { label: "Condition", unit: "", input: "change-condition", largeStep: 0 },
+  pressure_pole_rad_s: { label: "Pressure pole", unit: "rad/s", digits: 0 },  // changed through the API only
+};
+const OUTCOME_WAIT_MS = 4000;
+let liveRanges = {}, liveDetail = null, conditionNow = { runId: null, segment: null, value: null };
+
+function showParameter(name, value) {
+  const p = LIVE_PARAMETERS[name];
+  if (!p || typeof value !== "number") return value === null || value === undefined ? "—" : String(value);
+  return p.unit ? fmt(value, p.digits, p.unit) : String(value);
+}
+
+// Ranges and ramp rates of the live parameters: the RunPatch schema of the API (app/engine/limits.py).
+async function loadLiveRanges() {
+  try {
+    const openapi = await api("GET", "/openapi.json");
+    const fields = openapi.components.schemas.RunPatch.properties;
+    for (const name of ["hr_bpm", "pump_speed_rpm", "condition"]) {
+      const field = fields[name] || {};
+      if (Number.isFinite(field.minimum) && Number.isFinite(field.maximum)) {
+        liveRanges[name] = { low: field.minimum, high: field.maximum, ratePerS: field["x-ramp-rate-per-s"] };
+      } else if (Number.isFinite(field["x-ramp-s"])) {
+        liveRanges[name] = { rampS: field["x-ramp-s"] };
+      }
+    }
+    for (const name of ["hr_bpm", "pump_speed_rpm"]) {
+      const range = liveRanges[name], unit = LIVE_PARAMETERS[name].unit;
+      $(`${LIVE_PARAMETERS[name].input}-range`).textContent = range
+        ? `allowed ${range.low}–${range.high} ${unit}` : "range checked by the server";
+    }
+  } catch (error) {
+    say(`Could not load the allowed ranges of the live changes: ${error.message}`);
+  }
+}
+
+function changeRunActive() {
+  return !!(liveDetail && liveDetail.active && liveDetail.id === runId);
+}
+
+function showChangeControls(detail) {
+  liveDetail = detail;
+  const asking = $("change-confirm").open;
+  for (const button of document.querySelectorAll("#changes button.change-apply")) {
+    button.disabled = !changeRunActive() || asking;
+  }
+  $("change-state").textContent = changeRunActive() ? `Changes apply to run ${detail.id} and are logged.`
+                                                    : "No run is active: changes need a running run.";
+  if (changeRunActive() && (conditionNow.runId !== detail.id || conditionNow.segment !== detail.segment_index)) {
+    refreshCondition();
+  }
+  showChangeNow();
+}
+
+function showChangeNow() {
+  const active = changeRunActive(), n = samples.t.length;
+  $("change-hr-now").textContent = active && n ? `now ${showParameter("hr_bpm", samples.hr[n - 1])}` : "";
+  $("change-speed-now").textContent = active && n ? `now ${showParameter("pump_speed_rpm", samples.speed[n - 1])}`
+                                                  : "";
+  $("change-condition-now").textContent = active && conditionNow.value ? `now ${conditionNow.value}` : "";
+}
+
+// The condition in force: the newest live change of it, else the current protocol segment's own.
+async function refreshCondition(events) {
+  const detail = liveDetail;
+  conditionNow = { runId: detail.id, segment: detail.segment_index, value: null };
+  try {
+    const log = events || await api("GET", `/runs/${detail.id}/events?kind=parameter`);
+    const changed = log.filter((e) => e.kind === "parameter" && e.message === "condition").pop();
+    let value = changed ? changed.new : null;
+    if (value === null) {
+      const stored = await api("GET", `/protocols/${encodeURIComponent(detail.protocol_name)}`
+                                      + `?revision=${encodeURIComponent(detail.protocol_revision)}`);
+      const segment = stored.protocol && stored.protocol.segments[detail.segment_index || 0];
+      value = segment ? segment.condition.base : null;
+    }
+    if (conditionNow.runId === detail.id) conditionNow.value = value;
+  } catch (error) {
+    say(`Could not read the run's condition: ${error.message}`);
+  }
+  showChangeNow();
+}
+
+function currentValue(name) {
+  const n = samples.t.length;
+  if (name === "condition") return conditionNow.value;
+  return n ? (name === "hr_bpm" ? samples.hr : samples.speed)[n - 1] : null;
+}
+
+function isLargeStep(name, old, value) {
+  if (typeof old !== "number" || typeof value !== "number") return true;  // a condition, or the value now unknown
+  return Math.abs(value - old) > LIVE_PARAMETERS[name].largeStep;
+}
+
+function confirmationText(name, old, value) {
+  const p = LIVE_PARAMETERS[name];
+  const from = old === null || old === undefined ? "its current value (not known yet)" : showParameter(name, old);
+  const step = typeof old === "number" ? `, a step of ${showParameter(name, Math.abs(value - old))}` : "";
+  const range = liveRanges[name] || {};
+  const ramp = name === "condition"
+    ? `The engine blends the patient's parameters over ${range.rampS ? fmt(range.rampS, 0, "s") : "a few seconds"}, `
+      + "not at once."
+    : `The engine ramps it at ${range.ratePerS ? fmt(range.ratePerS, 0, `${p.unit}/s`) : "a limited rate"}, not as a step.`;
+  return `Change ${p.label.toLowerCase()} of run ${runId} from ${from} to ${showParameter(name, value)}${step}? `
+         + ramp;
+}
+
+// Resolves true when the operator presses "Apply change", false on "Cancel" or Escape.
+function askToConfirm(text) {
+  const dialog = $("change-confirm");
+  $("change-confirm-text").textContent = text;
+  dialog.returnValue = "";
+  dialog.show();
+  showChangeControls(liveDetail);
+  $("change-cancel").focus();
+  return new Promise((resolve) => dialog.addEventListener("close", () => {
+    showChangeControls(liveDetail);
+    resolve(dialog.returnValue === "apply");
+  }, { once: true }));
+}
+
+// After a 202: the engine's parameter event (or its rejection) for this change, in words when it comes.
+async function showOutcome(name, run, afterId) {
+  const p = LIVE_PARAMETERS[name];
+  const deadline = Date.now() + OUTCOME_WAIT_MS;
+  while (Date.now() < deadline) {
+    await new Promise((resolve) => setTimeout(resolve, 500));
+    const events = await api("GET", `/runs/${run}/events`).catch(() => []);
+    const outcome = events.find((e) => e.id > afterId && ((e.kind === "parameter" && e.message === name)
+                                                         || (e.kind === "operator" && e.message.includes(name))));
+    if (!outcome) continue;
+    if (outcome.kind === "operator") {
+      say(`${p.label} not changed: the engine refused it (${outcome.message}).`);
+    } else {
+      say(`${p.label} ${showParameter(name, outcome.old)} → ${showParameter(name, outcome.new)} applied at `
+          + `${fmt(outcome.t_s, 2, "s")} of the run; the engine ramps it.`, true);
+      if (name === "condition") refreshCondition(events);
+    }
+    return;
+  }
+}
+
+async function requestChange(name) {
+  const p = LIVE_PARAMETERS[name];
+  if (!changeRunActive()) {
+    say(`${p.label} not changed: no run is active.`);
+    return;
+  }
+  const run = runId, raw = $(p.input).value.trim();
+  const value = name === "condition" ? raw : Number(raw);
+  if (name !== "condition" && (raw === "" || !Number.isFinite(value))) {
+    say(`${p.label} not changed: enter a number in ${p.unit}.`);
+    return;
+  }
+  let events;
+  try {
+    events = await api("GET", `/runs/${run}/events`);
+    if (name === "condition") await refreshCondition(events);
+  } catch (error) {
+    say(`${p.label} not changed: ${error.message}`);
+    return;
+  }
+  const old = currentValue(name), range = liveRanges[name];
+  if (old === value || (typeof old === "number" && Math.abs(old - value) < 1e-9)) {
+    say(`${p.label} is already ${showParameter(name, value)}: nothing to change.`, true);
+    return;
+  }
+  const inRange = !range || (value >= range.low && value <= range.high);  // out of range: the server says why
+  if (inRange && isLargeStep(name, old, value) && !(await askToConfirm(confirmationText(name, old, value)))) {
+    say(`${p.label} change cancelled: still ${showParameter(name, old)}.`, true);
+    return;
+  }
+  try {
+    await api("PATCH", `/runs/${run}`, { [name]: value });
+  } catch (error) {
+    const problem = (error.errors || [])[0];
+    say(`${p.label} not changed: ${problem ? problem.message : error.message}.`);
+    return;
+  }
+  say(`${p.label} change to ${showParameter(name, value)} sent; waiting for the engine to apply it.`, true);
+  showOutcome(name, run, Math.max(0, ...events.map((e) => e.id)));
 }
 
 async function action(what, done, method, path, body) {
@@ -211,9 +410,16 @@ $("start-form").addEventListener("submit", async (event) => {
   if (answer) runId = answer.run_id;
 });
 
+for (const name of ["hr_bpm", "pump_speed_rpm", "condition"]) {
+  $(`${LIVE_PARAMETERS[name].input}-form`).addEventListener("submit", (event) => {
+    event.preventDefault();
+    requestChange(name);
+  });
+}
 for (const button of document.querySelectorAll("#pages button")) {
   button.addEventListener("click", () => showPage(button.dataset.page));
 }
-window.hmcl = { api, say, fmt, $, pages, showPage, role: () => role, token: () => sessionStorage.getItem(TOKEN_KEY) };
+window.hmcl = { api, say, fmt, $, pages, showPage, role: () => role, token: () => sessionStorage.getItem(TOKEN_KEY),
+                showParameter, LIVE_PARAMETERS };
 
 if (sessionStorage.getItem(TOKEN_KEY)) signIn(sessionStorage.getItem(TOKEN_KEY));

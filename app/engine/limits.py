@@ -25,6 +25,12 @@ HEART_RATE_BPM = Range(30.0, 220.0)
 PUMP_SPEED_RPM = Range(0.0, 9000.0)
 """Blood-pump speeds accepted, rpm (the HeartMate 3 HQ data reach 9000 rpm, notes/models.md §3.4)."""
 
+LIVE_RATES = {"hr_bpm": 20.0, "pump_speed_rpm": 1000.0}
+"""Largest rate of a live change during a run, per s (bpm/s, rpm/s): a 60 -> 120 bpm change takes 3 s."""
+
+CONDITION_RAMP_S = 5.0
+"""A live change of condition moves every patient parameter linearly over this time, s."""
+
 VALVE_AIR_FLOW_M3_S = Range(-34.8 * M3S_PER_LMIN, 72.0 * M3S_PER_LMIN)
 """Pneumatic valve air flow at ISO 6358 reference conditions, m³/s (Table 3.1: −34.8 / 72.0 L/min)."""
 

@@ -23,7 +23,7 @@ from app.engine import frames as F
 from app.engine import patient
 from app.engine.control import controller as C
 from app.engine.control.reference import ReferencePoles
-from app.engine.limits import ENGINE_STEP_S, HEART_RATE_BPM, PUMP_SPEED_RPM
+from app.engine.limits import CONDITION_RAMP_S, ENGINE_STEP_S, HEART_RATE_BPM, LIVE_RATES, PUMP_SPEED_RPM
 from app.engine.patient_params import load_patient_set
 from app.engine.protocol import Schedule
 from app.units import rpm_to_hz
@@ -38,12 +38,8 @@ PROGRAM_SIGNALS = (
 (P_W_LV, P_W_AO, P_W_H, P_YREF_LV, P_YREF_AO, P_HR, P_NEW_BEAT, P_SEGMENT, P_IN_ANALYSIS, P_MDOT_LV, P_MDOT_AO,
  P_SAT_LV, P_SAT_AO, P_SAT_BACK, P_BACK_TARGET, P_V_LV) = range(len(PROGRAM_SIGNALS))
 
-LIVE_RATES = {"hr_bpm": 20.0, "pump_speed_rpm": 1000.0}
-"""Largest rate of a live change, per s (bpm/s, rpm/s): a 60 -> 120 bpm change takes 3 s."""
 LIVE_CONDITIONS = ("partial", "full")
 """Conditions an operator may switch to during a run (the calibrated sets of app/engine/data/patients)."""
-CONDITION_RAMP_S = 5.0
-"""A live change of condition moves every patient parameter linearly over this time, s."""
 
 
 @njit(cache=True)

@@ -20,6 +20,7 @@ a protocol once; `Schedule.at(t)` is a bisection plus, during a ramp, a linear i
 import bisect
 import math
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal, NamedTuple
 
@@ -47,13 +48,23 @@ TIME_TOLERANCE_S = 1e-9
 """A change at time T applies from a step starting at t ≥ T − this (absorbs rounding of t = k·dt), s."""
 
 
+@dataclass(frozen=True)
+class _RangeValidator(AfterValidator):
+    """AfterValidator that also states its range as JSON Schema minimum/maximum (for generated forms)."""
+
+    allowed: Range
+
+    def __get_pydantic_json_schema__(self, schema, handler):
+        return {**handler(schema), "minimum": self.allowed.low, "maximum": self.allowed.high}
+
+
 def _in_range(allowed: Range, unit: str):
     """Validator: the value, or ValueError naming it and the allowed range with its unit."""
     def check(value: float) -> float:
         if not allowed.contains(value):
             raise ValueError(f"{value:g} {unit} is outside the allowed range {allowed.low:g}-{allowed.high:g} {unit}")
         return value
-    return AfterValidator(check)
+    return _RangeValidator(check, allowed)
 
 
 HeartRate = Annotated[float, _in_range(HEART_RATE_BPM, "bpm")]
@@ -124,7 +135,7 @@ class RealismSettings(_Strict):
 class Condition(_Strict):
     """A shipped patient set (PATIENT_SET_NAMES) with optional overrides of its fields (clinical units)."""
 
-    base: str
+    base: Annotated[str, Field(json_schema_extra={"enum": list(PATIENT_SET_NAMES)})]
     """Name of the shipped set: partial, full (MODEL.md §4) or simaan2009 (PATIENT.md §3)."""
     overrides: dict[str, float] = {}
     """Field -> value, e.g. {p_peak_mmHg: 60}; ranges from patient_params."""

@@ -1,0 +1,206 @@
+"""The dashboard's live changes (web/app.js) and Runs page (web/runs.js) in headless Chromium against a real uvicorn.
+
+One server with the engine and a 15 s two-segment protocol; the tests run in file order in one browser:
+an operator starts a paced run, raises the heart rate by a large step and confirms it in the in-page
+dialog, makes a small step without a dialog, cancels another large one and sees 500 bpm refused with the
+allowed range; once the run has stopped, the Runs page filters the history by state and date, opens the
+run and shows its Table 3.4-shaped metrics, its event log with the changes, plots of its recorded signals
+and downloads in every format (each read back with its own library); a viewer sees no live-change
+controls. Screenshots go to test-artifacts/web_runs_*.png.
+"""
+
+import datetime
+import json
+import re
+
+import h5py
+import pyarrow.parquet as pq
+import pytest
+import scipy.io
+
+from web_support import ARTIFACTS, TIMEOUT_MS, chromium, engine_server, signed_in, text
+
+PROTOCOL = """
+name: web-runs
+description: partial then full support, 91 bpm, for the Runs page test
+rig: atraumatic
+controller: {kind: mimo}
+realism: {profile: default, seed: 5}
+segments:
+  - name: partial
+    duration_s: 8
+    condition: partial
+    hr_bpm: 91
+    analysis: {start_s: 2, end_s: 8}
+  - name: full
+    duration_s: 7
+    condition: full
+    hr_bpm: 91
+    analysis: {start_s: 2, end_s: 7}
+"""
+RUN_TIMEOUT_MS = 60_000
+CLINICAL_COLUMNS = ("t_s", "sensor_p_lv_mmHg", "sensor_p_ao_mmHg", "sensor_h_ao_mm", "sensor_q_pump_L_min",
+                    "w_lv_mmHg", "command_pump_speed_rpm", "hr_bpm")
+SI_SUFFIXES = ("_Pa", "_m", "_m3_s", "_m3", "_Hz")
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    with engine_server(tmp_path_factory.mktemp("web-runs"), PROTOCOL) as served:
+        yield served
+
+
+@pytest.fixture(scope="module")
+def browser(server):
+    with chromium() as context:
+        yield context
+
+
+def page_of(browser, server, role):
+    live, tokens = server
+    return signed_in(browser, live.url, tokens[role], role)
+
+
+def wait_text(page, selector, contains, timeout=TIMEOUT_MS):
+    page.wait_for_function("([s, c]) => document.querySelector(s).textContent.includes(c)", arg=[selector, contains],
+                           timeout=timeout)
+    return text(page, selector)
+
+
+def apply_heart_rate(page, bpm):
+    page.fill("#change-hr", str(bpm))
+    page.click("#change-hr-form button[type=submit]")
+
+
+def test_operator_changes_the_heart_rate_of_the_running_run(browser, server):
+    page = page_of(browser, server, "operator")
+    assert page.locator("#changes").is_visible()
+    assert wait_text(page, "#change-hr-range", "allowed") == "allowed 30–220 bpm"
+    assert text(page, "#change-speed-range") == "allowed 0–9000 rpm"
+    assert page.locator("#change-hr-form button").is_disabled()  # no run yet
+    page.wait_for_selector("#protocol option[value=web-runs]", state="attached", timeout=TIMEOUT_MS)
+    page.select_option("#protocol", "web-runs")
+    page.click("#start")
+    page.wait_for_function("() => document.getElementById('run-state').textContent === 'running'",
+                           timeout=RUN_TIMEOUT_MS)
+    wait_text(page, "#change-hr-now", "now 91 bpm")
+    wait_text(page, "#change-condition-now", "now partial")
+    assert re.fullmatch(r"now \d+ rpm", text(page, "#change-speed-now"))
+
+    apply_heart_rate(page, 130)  # +39 bpm: asks first, in the page
+    page.wait_for_selector("#change-confirm[open]", timeout=TIMEOUT_MS)
+    question = text(page, "#change-confirm-text")
+    assert "from 91 bpm to 130 bpm" in question and "a step of 39 bpm" in question and "ramps" in question
+    assert page.locator("#estop").is_enabled() and page.locator("#change-hr-form button").is_disabled()
+    page.screenshot(path=str(ARTIFACTS / "web_runs_confirm.png"))
+    page.click("#change-apply")
+    assert "applied at" in wait_text(page, "#message", "Heart rate 91 bpm → 130 bpm")
+
+    wait_text(page, "#change-hr-now", "now 130 bpm")  # after the ramp (20 bpm/s)
+    apply_heart_rate(page, 140)  # +10 bpm: sent without a question
+    wait_text(page, "#message", "Heart rate 130 bpm → 140 bpm applied")
+    assert not page.locator("#change-confirm").is_visible()
+
+    apply_heart_rate(page, 60)  # a large step, cancelled
+    page.wait_for_selector("#change-confirm[open]", timeout=TIMEOUT_MS)
+    page.click("#change-cancel")
+    wait_text(page, "#message", "change cancelled")
+
+    apply_heart_rate(page, 500)  # out of range: no question, the server's reason in words
+    message = wait_text(page, "#message", "not changed")
+    assert message == "Heart rate not changed: 500 bpm is outside the allowed range 30 to 220 bpm."
+    assert not page.locator("#change-confirm").is_visible()
+    page.screenshot(path=str(ARTIFACTS / "web_runs_live_change.png"))
+    page.wait_for_function("() => document.getElementById('run-state').textContent === 'stopped'",
+                           timeout=RUN_TIMEOUT_MS)
+    page.wait_for_function("() => document.querySelector('#change-hr-form button').disabled", timeout=TIMEOUT_MS)
+    page.close()
+
+
+def test_runs_page_filters_opens_the_run_and_downloads_every_format(browser, server, tmp_path):
+    page = page_of(browser, server, "operator")
+    page.click("#pages button[data-page=runs]")
+    page.wait_for_selector("#rn-list button.rn-open", timeout=TIMEOUT_MS)
+    page.select_option("#rn-state", "faulted")  # each filter goes to the API's query
+    wait_text(page, "#rn-count", "No run matches")
+    page.select_option("#rn-state", "stopped")
+    wait_text(page, "#rn-count", "1 matching run")
+    tomorrow = datetime.date.today() + datetime.timedelta(days=1)
+    page.fill("#rn-from", tomorrow.isoformat())
+    wait_text(page, "#rn-count", "No run matches")
+    page.fill("#rn-from", datetime.date.today().isoformat())
+    wait_text(page, "#rn-count", "1 matching run")
+    page.fill("#rn-protocol", "web-runs")
+    page.click("#rn-filters button[type=submit]")
+    row = page.locator("#rn-list tbody tr")
+    assert row.count() == 1 and "web-runs rev 1" in row.inner_text() and "stopped" in row.inner_text()
+    page.click("#rn-list button.rn-open")
+
+    # metrics: one row per analysis window, the columns of Table 3.4 plus level and pinch valve
+    page.wait_for_selector("table.rn-metrics tbody tr", timeout=TIMEOUT_MS)
+    heads = page.locator("table.rn-metrics th").all_inner_texts()
+    assert heads[1:5] == ["e LV RMSE / max (mmHg)", "e AO RMSE / max (mmHg)", "e* LV RMSE / max (mmHg)",
+                          "e* AO RMSE / max (mmHg)"]
+    assert heads[5:] == ["AO level mean ± std (mm)", "AO level max deviation (%)", "Pinch valve mean ± std (steps)"]
+    rows = page.locator("table.rn-metrics tbody tr")
+    assert rows.count() == 2
+    for i, window in enumerate(("partial", "full")):
+        cells = rows.nth(i).locator("td").all_inner_texts()
+        assert cells[0].startswith(window) and cells[0].endswith(" s")
+        errors = [tuple(map(float, cell.split(" / "))) for cell in cells[1:5]]
+        assert all(0 < rmse <= peak < 100 for rmse, peak in errors), errors
+        mean_mm, std_mm = map(float, cells[5].split(" ± "))
+        assert 20 < mean_mm < 50 and 0 <= std_mm < 10 and 0 <= float(cells[6]) < 100
+        assert 0 < float(cells[7].split(" ± ")[0]) <= 1300
+    summary = text(page, "#rn-summary")
+    for shown in ("web-runs rev 1", "atraumatic (pinch valve)", "mimo", "sim", "stopped", "Fault cause\nnone"):
+        assert shown in summary, shown
+
+    # the event log holds the two changes with old → new, and the rejected 500 bpm never reached it
+    events = page.locator("#rn-events tbody tr.rn-parameter").all_inner_texts()
+    assert len(events) == 2 and "Heart rate changed" in events[0]
+    assert "91 bpm → 130 bpm" in events[0] and "130 bpm → 140 bpm" in events[1]
+    assert re.match(r"\d+\.\d{3} s\tparameter\ttoken:\d+:web operator", events[0])
+    assert page.locator("#rn-events tbody tr.rn-operator").count() == 0  # no rejection either
+
+    # plots of the recorded signals with data
+    wait_text(page, "#rn-plot-status", "samples per signal")
+    assert page.locator("#rn-plots .chart").count() == 4
+    for title in ("LV pressure", "Aortic pressure", "Reservoir levels", "Flows"):
+        figure = page.locator(f"#rn-plots .chart[data-title='{title}']")
+        assert figure.locator("polyline").count() == 2, title
+        assert len(figure.locator("polyline").first.get_attribute("points").split()) > 500
+    page.screenshot(path=str(ARTIFACTS / "web_runs_run.png"), full_page=True)
+
+    saved = {}
+    for fmt in ("csv", "parquet", "mat", "h5"):
+        with page.expect_download(timeout=TIMEOUT_MS) as download:
+            page.click(f"#rn-downloads button[data-format={fmt}]")
+        assert download.value.suggested_filename.endswith(f".{fmt}")
+        saved[fmt] = tmp_path / download.value.suggested_filename
+        download.value.save_as(saved[fmt])
+        wait_text(page, "#rn-download-status", f"Saved {download.value.suggested_filename}")
+
+    lines = saved["csv"].read_text().splitlines()
+    units = json.loads(next(line for line in lines if line.startswith("# units "))[len("# units "):])
+    header = next(line for line in lines if not line.startswith("#")).replace('"', "").split(",")
+    assert header[0] == "t_s" and set(CLINICAL_COLUMNS) <= set(header) and set(header) == set(units)
+    assert not [name for name in header if name.endswith(SI_SUFFIXES)]
+    assert sum('"kind": "parameter"' in line for line in lines if line.startswith("# event ")) == 2
+    rows = len(lines) - lines.index(next(line for line in lines if not line.startswith("#"))) - 1
+    assert pq.read_table(saved["parquet"]).num_rows == rows
+    with h5py.File(saved["h5"]) as h5:
+        assert h5["signals/sensor_p_lv_mmHg"].shape == (rows,)
+    assert scipy.io.loadmat(saved["mat"])["sensor_p_lv_mmHg"].shape == (rows, 1)
+    page.close()
+
+
+def test_viewer_sees_no_live_change_controls(browser, server):
+    page = page_of(browser, server, "viewer")
+    for control in ("#changes", "#change-hr", "#change-speed-form", "#change-condition", "#change-confirm"):
+        assert not page.locator(control).is_visible(), control
+    page.click("#pages button[data-page=runs]")
+    page.click("#rn-list button.rn-open", timeout=TIMEOUT_MS)  # a viewer reads the history and may download
+    page.wait_for_selector("#rn-downloads button[data-format=csv]", timeout=TIMEOUT_MS)
+    page.screenshot(path=str(ARTIFACTS / "web_runs_viewer.png"))
+    page.close()
