@@ -15,7 +15,7 @@ from app.drivers.sim import SimDriver, parse_fault
 from app.engine.control.controller import DESIGNS
 from app.engine.limits import ENGINE_STEP_S, Range
 from app.engine.protocol import REALISM_PROFILES
-from app.runtime.engine_process import request_realtime_priority
+from app.runtime.engine_process import REALTIME_PRIORITY, request_realtime_priority
 
 PORT = Range(0, 65535)
 """UDP port to listen on (0: the OS chooses one)."""
@@ -27,6 +27,9 @@ COPIES = Range(1, 4)
 """Datagrams per sensor frame the emulator may send."""
 DURATION_S = Range(ENGINE_STEP_S, 7 * 86400.0)
 """Run time, s: at least one step, at most a week."""
+TARGET_PRIORITY = REALTIME_PRIORITY + 1
+"""SCHED_FIFO priority of --realtime: above the engine's, on the engine's CPU, so the target's clock preempts an
+engine step still running at its deadline, as separate hardware would not wait for it."""
 
 
 def _number(name: str, text: str, kind=float):
@@ -79,7 +82,7 @@ def run(args) -> int:
         raise CliError(f"cannot listen on udp://{host}:{port}: {error.strerror}") from None
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: emulator.stop())
-    scheduling = request_realtime_priority() if args.realtime else "normal"
+    scheduling = request_realtime_priority(TARGET_PRIORITY, pin=True) if args.realtime else "normal"
     bound_host, bound_port = emulator.address
     print(f"hmcl emulator: {design} rig on udp://{bound_host}:{bound_port}, 2 kHz, latency {latency_ms:g} ms, "
           f"jitter {jitter_ms:g} ms, loss {loss:g}, {len(faults)} fault(s), scheduling {scheduling}", flush=True)
@@ -115,6 +118,7 @@ def register(subparsers) -> None:
     parser.add_argument("--seed", default="0", help="seed of plant mismatch, offsets, noise and impairments, 0 or more")
     parser.add_argument("--duration", default=None, help="run time, s (default: until SIGTERM or Ctrl-C)")
     parser.add_argument("--realtime", action="store_true",
-                        help="ask for SCHED_FIFO scheduling, as the paced engine does, so that the two keep their "
-                             "deadlines side by side (it spins 0.2 ms of every 0.5 ms period)")
+                        help=f"ask for SCHED_FIFO scheduling at {TARGET_PRIORITY}, one above the paced engine's, on the "
+                             "CPU an engine with a UDP driver pins itself to (the highest-numbered), so that a stall "
+                             "of that CPU stops both at once instead of silencing the target for the engine's watchdog")
     parser.set_defaults(func=run)

@@ -1,7 +1,10 @@
 """`hmcl emulator`: the simulated rig behind the UDP protocol, as the real-time target would run it.
 
 The rig is a `SimDriver` (same plant, realism and faults as the in-process driver). The loop is paced
-at 2 kHz on absolute deadlines t0 + k dt (sleep, then spin for the last SPIN_S). At deadline k it
+at 2 kHz on absolute deadlines t0 + k dt, sleeping until each one. It does not spin: run with
+`--realtime` it shares the engine's CPU (app/cli/emulator.py), where spinning would take the time the
+engine's step needs, and at SCHED_FIFO a sleep wakes late by p99 ≈ 30 µs, p99.9 ≈ 150 µs (2-core test
+VM, measured), far inside the engine's 1.5 ms watchdog. At deadline k it
 
     1. drains the socket: the newest valid actuator frame becomes the command (the engine's answer to
        frame k−1 arrives within period k−1, so the plant runs it for the step k−1 -> k, as the closed
@@ -35,8 +38,6 @@ from app.drivers.udp_frames import FLAG_SAFE_STATE, FLAG_WATCHDOG, ActuatorFrame
 from app.engine import frames as F
 from app.engine.limits import ENGINE_STEP_S
 
-SPIN_S = 200e-6
-"""The last part before a deadline or a release is spun on the clock instead of slept, s."""
 SENSOR_COPIES = 2
 """Datagrams sent per sensor frame (docs/udp-protocol.md §1): with independent losses p, a period loses its
 frame with p², so a 3-period watchdog trips with p⁶ per period (5 % loss: once in ~9 h instead of every ~4 s)."""
@@ -117,15 +118,14 @@ class Emulator:
         self._send_due(time.monotonic())
 
     def _wait(self, deadline: float) -> None:
-        """Until the deadline: sleep, spin the last SPIN_S, and release queued frames on time meanwhile."""
+        """Sleep until the deadline, waking to release queued frames on time meanwhile."""
         while True:
             now = time.monotonic()
             if now >= deadline:
                 return
             self._send_due(now)
             wake = min(deadline, self._queue[0][0]) if self._queue else deadline
-            if wake - now > SPIN_S:
-                time.sleep(wake - now - SPIN_S)
+            time.sleep(wake - now)
 
     def run(self, duration_s: float | None = None) -> dict:
         """Run the paced loop; returns the counters and the actuator-stream LinkStats."""

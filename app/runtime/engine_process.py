@@ -65,16 +65,34 @@ class _EstopFlag:
         return bool(self._shared.value)
 
 
-def request_realtime_priority() -> str:
-    """Ask for real-time (SCHED_FIFO) scheduling so other processes cannot delay a step; report what we got.
+def realtime_cpu() -> int | None:
+    """The CPU a real-time link is pinned to: the highest-numbered one this process may use (None where the OS has
+    no CPU affinity). The engine with a clocked driver and `hmcl emulator --realtime` choose the same one."""
+    try:
+        return max(os.sched_getaffinity(0))
+    except AttributeError:
+        return None
 
-    The loop sleeps most of each period, so it leaves the rest of the machine its time.
+
+def request_realtime_priority(priority: int = REALTIME_PRIORITY, pin: bool = False) -> str:
+    """Ask for real-time (SCHED_FIFO) scheduling of the calling thread at priority (1-99) so other processes cannot
+    delay a step, and once granted, with pin, pin it to realtime_cpu(); report what we got ('SCHED_FIFO 50 on CPU 1').
+
+    The loop sleeps most of each period, so it leaves the rest of the machine its time. Pinning is for the
+    two ends of a UDP link on one host (the engine and an emulated target): on one CPU, a stall of that CPU
+    (a hypervisor taking the virtual CPU away for 1-2 ms, about once a second per CPU on the 2-core test VM)
+    stops both at once; on two, it silences the target for the engine's 3-period watchdog. A thread is not
+    pinned without the priority: at normal priority it must be free to move away from a busy CPU.
     """
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
-        return f"SCHED_FIFO {REALTIME_PRIORITY}"
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (AttributeError, PermissionError, OSError):
         return "normal (real-time scheduling refused)"
+    cpu = realtime_cpu() if pin else None
+    if cpu is None:
+        return f"SCHED_FIFO {priority}"
+    os.sched_setaffinity(0, {cpu})
+    return f"SCHED_FIFO {priority} on CPU {cpu}"
 
 
 def _relay(engine: Engine, commands, parent_pid: int, done: threading.Event) -> None:
@@ -128,7 +146,7 @@ def engine_main(spec: RunSpec, commands, events, estop_flag, parent_pid: int) ->
     relay.start()
     gc.collect()
     gc.freeze()  # everything built so far is permanent: later collections skip it
-    scheduling = request_realtime_priority() if spec.paced else "normal (unpaced)"
+    scheduling = request_realtime_priority(pin=driver.clocked) if spec.paced else "normal (unpaced)"
     try:
         report = engine.run(paced=spec.paced)
         emit("report", state=report.state.value, steps=report.steps, t_s=report.t_s, timing=report.timing,
