@@ -105,6 +105,20 @@ def test_implausible_rate_of_change_trips():
     assert supervisor.check(5 * DT_S, frame, F.ALL_VALID).cause == "implausible rate of change"
 
 
+def test_rate_limit_scales_with_the_periods_since_the_last_frame():
+    """After two lost frames the same 20 mmHg change spans 3 periods (6.7 mmHg each): credible; 50 is not."""
+    supervisor = SafetySupervisor()
+    run_nominal(supervisor, 5)
+    for missing in (5, 6):
+        assert supervisor.check(missing * DT_S, None, F.ALL_VALID) is None
+    frame = nominal_frame(7)
+    frame[F.S_P_AO] = gauge_mmhg_to_abs_pa(80.0 + 20.0)
+    assert supervisor.check(7 * DT_S, frame, F.ALL_VALID) is None
+    frame = nominal_frame(8)
+    frame[F.S_P_AO] = gauge_mmhg_to_abs_pa(80.0 + 20.0 + 50.0)
+    assert supervisor.check(8 * DT_S, frame, F.ALL_VALID).cause == "implausible rate of change"
+
+
 def test_frozen_sensor_trips_after_its_window():
     limits = SafetyLimits(frozen_steps=50)
     supervisor = SafetySupervisor(limits)

@@ -21,7 +21,7 @@ from numba import njit
 
 from app.engine import frames as F
 from app.engine.rig_params import RESERVOIR_HEIGHT_M
-from app.engine.limits import GEAR_PUMP_VOLTAGE_V, LEVEL_WARN_MM, PINCH_VALVE_STEPS, PUMP_SPEED_RPM
+from app.engine.limits import ENGINE_STEP_S, GEAR_PUMP_VOLTAGE_V, LEVEL_WARN_MM, PINCH_VALVE_STEPS, PUMP_SPEED_RPM
 from app.units import (
     abs_pa_to_gauge_mmhg, celsius_to_kelvin, gauge_mmhg_to_abs_pa, kelvin_to_celsius, lmin_to_m3s, m3s_to_lmin, m_to_mm, mm_to_m, mmhg_to_pa, rpm_to_hz,
 )
@@ -113,8 +113,9 @@ def _limit_table(limits: SafetyLimits) -> np.ndarray:
 
 
 @njit(cache=True)
-def check_sensors(sensors, validity, previous, frozen_count, table, required_mask):
-    """Check one sensor frame against the limit table.
+def check_sensors(sensors, validity, previous, frozen_count, table, required_mask, periods):
+    """Check one sensor frame against the limit table; `periods` (≥ 1) engine periods passed since the frame
+    that set `previous`, so the largest credible change is L_MAX_STEP per period (lost frames, a stall).
 
     Returns (code, signal index, warn bit field). The first failing signal decides the code; later
     signals still update their frozen counters. `required_mask` marks the signals this rig uses.
@@ -142,7 +143,7 @@ def check_sensors(sensors, validity, previous, frozen_count, table, required_mas
                     frozen_count[i] = 0
                 if frozen_count[i] >= frozen_limit:
                     result = FROZEN
-            if result == OK and math.isfinite(previous[i]) and abs(value - previous[i]) > table[i, L_MAX_STEP]:
+            if result == OK and math.isfinite(previous[i]) and abs(value - previous[i]) > table[i, L_MAX_STEP] * periods:
                 result = RATE
             if result == OK and (value < table[i, L_TRIP_LO] or value > table[i, L_TRIP_HI]):
                 result = TRIP_LIMIT
@@ -218,6 +219,8 @@ class SafetySupervisor:
         self.warn_mask = 0
         self.trip: Trip | None = None
         self._missing_periods = 0
+        self._t_previous_frame_s = math.nan
+        """Engine time of the last sensor frame checked, s (the rate check scales with the periods since)."""
         self._estop_source: str | None = None
         self._held_x_hv = math.nan
         self._last_good = np.zeros(F.N_ACTUATORS)
@@ -239,6 +242,7 @@ class SafetySupervisor:
         self._missing_periods = 0
         self._frozen[:] = 0
         self._previous[:] = np.nan
+        self._t_previous_frame_s = math.nan
         return cleared
 
     def trip_external(self, t_s: float, cause: str, detail: str) -> None:
@@ -261,8 +265,11 @@ class SafetySupervisor:
                 self._latch(t_s, "watchdog", None,
                             f"no valid frame for {self._missing_periods} periods", None)
         else:
+            elapsed = t_s - self._t_previous_frame_s
+            periods = max(1.0, round(elapsed / ENGINE_STEP_S)) if math.isfinite(elapsed) else 1.0
+            self._t_previous_frame_s = t_s
             code, culprit, self.warn_mask = check_sensors(
-                sensors, validity, self._previous, self._frozen, self._table, self._required)
+                sensors, validity, self._previous, self._frozen, self._table, self._required, periods)
             self._missing_periods = self._missing_periods + 1 if code == INVALID else 0
             if sensors[F.S_ESTOP] >= 0.5:
                 self._latch(t_s, "E-stop", "estop_in", "hardware E-stop input", sensors)
