@@ -9,9 +9,13 @@ import uvicorn
 
 from app.api.app import create_app
 from app.api.context import AppContext
+from app.engine.timing import OverrunPolicy
 
 PROTOCOLS_DIR = Path(__file__).resolve().parent.parent / "protocols"
 ROLES = ("viewer", "operator", "admin")
+TOLERANT = OverrunPolicy(max_missed_cycles=10**6)
+"""Overrun policy of engines in tests about life cycles, links and pages: a loaded test machine must not fault
+them on timing (test_engine_loop tests the policy itself)."""
 
 
 def open_context(data_dir: Path) -> tuple[AppContext, dict]:

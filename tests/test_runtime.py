@@ -9,7 +9,7 @@ import pytest
 
 from app.engine.run_state import RunState
 from app.engine.safety import SafetyLimits
-from app.engine.timing import OverrunPolicy
+from api_support import TOLERANT
 from app.runtime.manager import FaultLatched, RunActive, RunManager
 from app.store.recording import open_recording
 
@@ -30,17 +30,6 @@ segments:
 
 def protocol(seconds=3, rig="atraumatic"):
     return PROTOCOL.format(seconds=seconds, rig=rig)
-
-
-TOLERANT = OverrunPolicy(max_missed_cycles=10**6)
-"""These tests are about the life cycle; a loaded test machine must not fault them on timing (test_engine_loop does)."""
-
-
-@pytest.fixture()
-def manager(tmp_path):
-    manager = RunManager(tmp_path, policy=TOLERANT)
-    yield manager
-    manager.close()
 
 
 def recorded(manager, run_id, *signals):

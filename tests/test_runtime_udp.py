@@ -18,9 +18,7 @@ import numpy as np
 import pytest
 
 from app.engine.run_state import RunState
-from app.engine.timing import OverrunPolicy
 from app.runtime.engine_process import REALTIME_PRIORITY, realtime_cpu, request_realtime_priority
-from app.runtime.manager import RunManager
 from app.store.recording import open_recording
 
 PROTOCOL = """
@@ -42,17 +40,6 @@ STARTUP_TIMEOUT_S = 120.0
 EMULATOR_LIFETIME_S = "300"
 """--duration of a test's emulator: it outlives a slow engine start-up on a loaded machine (seen: 25 s before
 the first frame), and ends by itself should the test process die before its fixture kills it."""
-
-TOLERANT = OverrunPolicy(max_missed_cycles=10**6)
-"""These tests are about the link; a loaded test machine must not fault them on timing (test_engine_loop does)."""
-
-
-@pytest.fixture()
-def manager(tmp_path):
-    manager = RunManager(tmp_path, policy=TOLERANT)
-    yield manager
-    manager.close()
-
 
 @pytest.fixture()
 def emulators():

@@ -10,7 +10,7 @@ the controls, and pressing it between runs latches a fault. Screenshots go to te
 import httpx
 import pytest
 
-from web_support import ARTIFACTS, TIMEOUT_MS, chromium, engine_server, text
+from web_support import ARTIFACTS, TIMEOUT_MS, engine_server, text
 from web_support import signed_in as signed_in_at
 
 PROTOCOL = """
@@ -32,12 +32,6 @@ segments:
 def server(tmp_path_factory):
     with engine_server(tmp_path_factory.mktemp("web"), PROTOCOL, live_view=True) as served:
         yield served
-
-
-@pytest.fixture(scope="module")
-def browser(server):
-    with chromium() as context:
-        yield context
 
 
 def signed_in(browser, server, token):

@@ -12,7 +12,7 @@ import httpx
 import pytest
 
 from api_support import bearer, open_context, LiveServer
-from web_support import ARTIFACTS, TIMEOUT_MS, chromium, signed_in
+from web_support import ARTIFACTS, TIMEOUT_MS, signed_in
 from app.engine.protocol import Protocol
 
 PREFLIGHT_TIMEOUT_MS = 60_000
@@ -28,12 +28,6 @@ def server(tmp_path_factory):
     with LiveServer(context) as live:
         yield live, tokens
     context.close()
-
-
-@pytest.fixture(scope="module")
-def browser(server):
-    with chromium() as context:
-        yield context
 
 
 def protocols_page(browser, server, role):

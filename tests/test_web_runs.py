@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 import pytest
 import scipy.io
 
-from web_support import ARTIFACTS, TIMEOUT_MS, chromium, engine_server, signed_in, text
+from web_support import ARTIFACTS, TIMEOUT_MS, engine_server, signed_in, text
 
 PROTOCOL = """
 name: web-runs
@@ -48,12 +48,6 @@ SI_SUFFIXES = ("_Pa", "_m", "_m3_s", "_m3", "_Hz")
 def server(tmp_path_factory):
     with engine_server(tmp_path_factory.mktemp("web-runs"), PROTOCOL) as served:
         yield served
-
-
-@pytest.fixture(scope="module")
-def browser(server):
-    with chromium() as context:
-        yield context
 
 
 def page_of(browser, server, role):

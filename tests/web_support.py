@@ -5,9 +5,8 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-from api_support import PROTOCOLS_DIR, ROLES, LiveServer
+from api_support import PROTOCOLS_DIR, ROLES, TOLERANT, LiveServer
 from app.api.context import AppContext
-from app.engine.timing import OverrunPolicy
 from app.runtime.manager import RunManager
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
@@ -21,7 +20,7 @@ TIMEOUT_MS = 20_000
 @contextmanager
 def engine_server(data_dir: Path, protocol_yaml: str, live_view: bool = False):
     """(LiveServer, {role: token}) over data_dir with the engine, the shipped library and protocol_yaml stored."""
-    manager = RunManager(data_dir, policy=OverrunPolicy(max_missed_cycles=10**6))  # timing is test_engine_loop's
+    manager = RunManager(data_dir, policy=TOLERANT)
     context = AppContext.open(data_dir, protocols_dir=PROTOCOLS_DIR, run_manager=manager)
     try:
         tokens = {role: context.api.create_token(role, label=f"web {role}")[0] for role in ROLES}
