@@ -8,7 +8,8 @@ Starts `hmcl serve` (sim driver) in a child process on a temporary data director
 3. the same paced run while GET /api/v1/runs/{id} is requested at `--rate` requests/s: latency and the
    engine's statistics side by side;
 4. an unpaced run of `--export-s` s of run time, exported in each format (CSV, Parquet, MAT, HDF5);
-   for each: wall time, bytes, and the server process's peak resident memory (VmHWM) so far.
+   for each: wall time, bytes, and the server process's peak resident memory (VmHWM) so far, next to its
+   resident memory after the export (VmRSS); the same pair is printed at start and before the exports.
 
     python3 benchmarks/api_load.py [--seconds 20] [--rate 100] [--export-s 3600]
 """
@@ -46,12 +47,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def peak_rss_mb(pid: int) -> float:
-    """VmHWM of a process, MB."""
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) / 1024
-    raise RuntimeError("no VmHWM in /proc status")
+def memory_line(pid: int) -> str:
+    """A process's peak resident memory (VmHWM) and its resident memory now (VmRSS), MB."""
+    status = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines())
+    peak_mb, now_mb = (int(status[key].split()[0]) / 1024 for key in ("VmHWM", "VmRSS"))
+    return f"server peak RSS {peak_mb:.0f} MB (now {now_mb:.0f} MB)"
 
 
 def hammer(http: httpx.Client, path: str, rate_hz: float, seconds: float, until=None) -> np.ndarray:
@@ -132,7 +132,8 @@ def main() -> int:
             for name, seconds in (("load-paced", args.seconds), ("load-export", args.export_s)):
                 http.post("/protocols", content=PROTOCOL.format(name=name, seconds=f"{seconds:g}"),
                           headers={"Content-Type": "text/yaml"}).raise_for_status()
-            print(f"hmcl serve pid {server.pid}, {args.rate:g} requests/s, {args.seconds:g} s phases")
+            print(f"hmcl serve pid {server.pid}, {args.rate:g} requests/s, {args.seconds:g} s phases; at start "
+                  f"{memory_line(server.pid)}")
 
             idle = hammer(http, "/system", args.rate, args.seconds)
             print(latency_line("GET /system, idle", idle, args.seconds))
@@ -153,16 +154,16 @@ def main() -> int:
             t0 = time.perf_counter()
             export_id = start(http, "load-export", paced=False)
             wait_finished(http, export_id, args.export_s * 5 + 120)
-            print(f"unpaced run of {args.export_s:g} s recorded in {time.perf_counter() - t0:.1f} s; server peak RSS "
-                  f"{peak_rss_mb(server.pid):.0f} MB before the exports")
+            print(f"unpaced run of {args.export_s:g} s recorded in {time.perf_counter() - t0:.1f} s; before the exports "
+                  f"{memory_line(server.pid)}")
             for fmt in ("csv", "parquet", "mat", "h5"):
                 t0, size = time.perf_counter(), 0
                 with http.stream("GET", f"/runs/{export_id}/data", params={"format": fmt}) as response:
                     response.raise_for_status()
                     for chunk in response.iter_bytes():
                         size += len(chunk)
-                print(f"export {fmt:<8} {size / 1e6:9.1f} MB in {time.perf_counter() - t0:6.1f} s; server peak RSS "
-                      f"{peak_rss_mb(server.pid):.0f} MB")
+                print(f"export {fmt:<8} {size / 1e6:9.1f} MB in {time.perf_counter() - t0:6.1f} s; "
+                      f"{memory_line(server.pid)}")
         finally:
             server.terminate()
             server.wait(60)

@@ -40,6 +40,7 @@ def run(args) -> int:
     protocols = Path(args.protocols_dir)
     if not protocols.is_dir():
         raise CliError(f"protocols directory '{protocols}' does not exist (allowed: an existing directory)")
+    import pyarrow as pa
     import uvicorn
 
     from app.api.app import create_app
@@ -47,6 +48,9 @@ def run(args) -> int:
     from app.api.context import AppContext
     from app.runtime.manager import RunManager
 
+    # Arrow on the system allocator here: pyarrow's default, mimalloc, keeps a heap per thread, and the server's
+    # worker threads each kept tens of MB of an export's buffers (benchmarks/api_load.py, 300 MB budget).
+    pa.set_memory_pool(pa.system_memory_pool())
     try:
         manager = RunManager(args.data_dir, driver=driver)
         context = AppContext.open(args.data_dir, driver=driver, protocols_dir=protocols, run_manager=manager)

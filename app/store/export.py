@@ -11,19 +11,23 @@ the decimation), the run's events (`app.store.db.Event`) and its parameter log (
 - csv: `#` comment lines first (format, metadata JSON, units JSON, one `# event {json}` per event;
   `pandas.read_csv(comment="#")` skips them), then a header row and the rows (pyarrow.csv).
 - parquet: one table; each field's unit in its metadata; metadata, units, events and parameters as
-  JSON in the file's key-value metadata (a Parquet file holds one table). Row groups of BLOCK_ROWS.
+  JSON in the file's key-value metadata (a Parquet file holds one table). Row groups of ROW_GROUP_ROWS.
 - mat: MATLAB v5 (scipy.io.loadmat reads it): each signal a column vector named as its column,
   structs `hmcl` (metadata, JSON text), `units`, `events` and `parameters` (struct of columns).
   scipy.io.savemat writes the header and the small variables; the signal vectors are miMATRIX
-  elements of the MAT-file v5 format (a v5 variable must stay below 2 GiB), filled in one pass.
+  elements of the MAT-file v5 format (a v5 variable must stay below 2 GiB), filled in one pass
+  (savemat writes each variable from one array in memory: it cannot take a vector in pieces).
 - h5: HDF5 (h5py): `/signals/<column>` chunked float64 datasets with attribute `unit`, groups
   `/events` and `/parameters` of columns, root attributes `metadata` and `units` (JSON). HDF5 files
   are not written front to back, so the file is built in a temporary file on disk and then streamed.
 
-Memory: one block of at most BLOCK_ROWS rows at a time (recording.iter_chunks reads one batch at a
-time). MAT and HDF5 count the rows in a pass over the time column alone, fill a temporary file on
-disk (MAT: each signal vector is contiguous, so all are filled by seeking, in one pass over the
-recording) and stream it: their first byte leaves only when the file is complete.
+Memory: one block of BLOCK_ROWS rows (Parquet: ROW_GROUP_ROWS), one buffer refilled column by column
+from the recording (Recording.iter_columns reads one batch at a time), and the bytes of one block's
+output; Parquet adds its footer's index of the row groups written so far. CSV and Parquet stream as
+they are written, in pieces of about STREAM_BYTES. MAT and HDF5 count the rows in a pass over the time
+column alone, fill a temporary file on disk (MAT: each signal vector is contiguous, so all are filled
+by seeking, in one pass over the recording) and stream it: their first byte leaves only when the file
+is complete. After an export the freed memory is handed back to the OS (`_released`).
 """
 
 import io
@@ -51,7 +55,13 @@ FORMATS = {
 """Format -> (media type, file extension)."""
 
 BLOCK_ROWS = 16384
-"""Rows gathered before a block is written (a Parquet row group, an HDF5 chunk): 5 MB at 40 signals."""
+"""Rows gathered before a block is written (an HDF5 chunk, a MAT or CSV write): 5 MB at 40 signals."""
+ROW_GROUP_ROWS = 32768
+"""Rows of a Parquet row group (one block of the Parquet export): 20 MB at 40 signals. Larger than BLOCK_ROWS
+because the Parquet writer keeps the footer's index of every row group until the file ends, about 0.85 kB
+per column per row group: 4 MB per hour of 2 kHz recording at 40 signals (16 MB at BLOCK_ROWS)."""
+CSV_ROWS = 2048
+"""Rows of a block formatted as CSV text at a time: about 1.6 MB of text at 40 signals."""
 STREAM_BYTES = 1 << 20
 """Size of the pieces a file built on disk is streamed in, bytes."""
 MAX_EVERY = 1_000_000
@@ -94,27 +104,39 @@ class _Plan(NamedTuple):
     def units(self) -> dict:
         return {c.name: c.unit for c in self.columns}
 
-    def blocks(self) -> Iterator[np.ndarray]:
-        """The selected rows in clinical units, float64 [rows, columns], in blocks of exactly BLOCK_ROWS rows
-        (the last one shorter), so that blocks fill whole HDF5 chunks and Parquet row groups."""
-        pending, count = [], 0
-        for chunk in self.recording.iter_chunks(self.names, self.t0, self.t1, self.every):
-            pending.append(chunk)
-            count += len(chunk)
-            while count >= BLOCK_ROWS:
-                rows = np.concatenate(pending) if len(pending) > 1 else pending[0]
-                yield self._clinical(rows[:BLOCK_ROWS])
-                pending, count = [rows[BLOCK_ROWS:]], count - BLOCK_ROWS
-        if count:
-            yield self._clinical(np.concatenate(pending))
+    def blocks(self, block_rows: int = BLOCK_ROWS) -> Iterator[list[np.ndarray]]:
+        """The selected rows in clinical units, one contiguous float64 array per column, in blocks of exactly
+        block_rows rows (the last one shorter), so that blocks fill whole HDF5 chunks and Parquet row groups.
 
-    def _clinical(self, rows: np.ndarray) -> np.ndarray:
-        return np.column_stack([c.values(rows[:, i]) for i, c in enumerate(self.columns)])
+        The arrays are one buffer filled again for every block: a block is valid until the next is asked for
+        (every writer here is done with it by then), so an export holds one block, never two.
+        """
+        block = [np.empty(block_rows) for _ in self.columns]
+        filled = 0
+        for chunk in self.recording.iter_columns(self.names, self.t0, self.t1, self.every):
+            used, rows = 0, len(chunk[0])
+            while used < rows:
+                take = min(rows - used, block_rows - filled)
+                for out, values in zip(block, chunk):
+                    out[filled:filled + take] = values[used:used + take]
+                used, filled = used + take, filled + take
+                if filled == block_rows:
+                    yield self._clinical(block, filled)
+                    filled = 0
+        if filled:
+            yield self._clinical(block, filled)
+
+    def _clinical(self, block: list[np.ndarray], rows: int) -> list[np.ndarray]:
+        """The first `rows` of the block's SI columns, converted in place to clinical units."""
+        for column, out in zip(self.columns, block):
+            if column.convert is not None:
+                out[:rows] = column.convert(out[:rows])
+        return [out[:rows] for out in block]
 
     def row_count(self) -> int:
         """Rows in the selection (a pass over the time column)."""
         time_signal = self.recording.time_signal
-        return sum(len(c) for c in self.recording.iter_chunks([time_signal], self.t0, self.t1, self.every))
+        return sum(len(c[0]) for c in self.recording.iter_columns([time_signal], self.t0, self.t1, self.every))
 
 
 def _event_dict(event) -> dict:
@@ -165,7 +187,16 @@ def prepare_export(recording: Recording, fmt: str, *, signals: Sequence[str] | N
         _check_mat(recording, columns, t0, t1, every)
     media_type, extension = FORMATS[fmt]
     writer = {"csv": _csv_chunks, "parquet": _parquet_chunks, "mat": _mat_chunks, "h5": _h5_chunks}[fmt]
-    return Export(media_type, f"{name}.{extension}", writer(plan))
+    return Export(media_type, f"{name}.{extension}", _released(writer(plan)))
+
+
+def _released(chunks: Iterator[bytes]) -> Iterator[bytes]:
+    """The chunks, then the memory the export freed handed back to the OS (Arrow's pool; with the system
+    allocator, glibc's malloc_trim of every arena): else each long export leaves tens of MB resident."""
+    try:
+        yield from chunks
+    finally:
+        pa.default_memory_pool().release_unused()
 
 
 def _check_mat(recording: Recording, columns: list[ClinicalColumn], t0: float | None, t1: float | None,
@@ -193,15 +224,17 @@ def _csv_chunks(plan: _Plan) -> Iterator[bytes]:
     schema = pa.schema([(c.name, pa.float64()) for c in plan.columns])
     sink = _Sink()
     with pa_csv.CSVWriter(sink, schema, write_options=pa_csv.WriteOptions(include_header=True)) as writer:
-        yield sink.take()
+        yield from sink.pieces()
         for block in plan.blocks():
-            writer.write_batch(pa.record_batch([pa.array(block[:, i]) for i in range(block.shape[1])], schema=schema))
-            yield sink.take()
-    yield sink.take()
+            batch = pa.record_batch(block, schema=schema)  # zero-copy: the block's arrays
+            for start in range(0, batch.num_rows, CSV_ROWS):
+                writer.write_batch(batch.slice(start, CSV_ROWS))
+                yield from sink.pieces()
+    yield from sink.pieces()
 
 
 class _Sink:
-    """A write-only file that hands out what was written since the last `take()` (for CSV and Parquet)."""
+    """A write-only file that hands out what was written since the last `pieces()` (for CSV and Parquet)."""
 
     def __init__(self) -> None:
         self._parts: list[bytes] = []
@@ -223,10 +256,17 @@ class _Sink:
     def close(self) -> None:
         self.closed = True
 
-    def take(self) -> bytes:
-        data = b"".join(self._parts)
-        self._parts.clear()
-        return data
+    def pieces(self) -> Iterator[bytes]:
+        """What was written since the last call, in pieces of about STREAM_BYTES (a part that large passes
+        uncopied); each part is let go as its piece leaves, so a row group is held once, not twice."""
+        parts, self._parts = self._parts[::-1], []
+        piece, size = [], 0
+        while parts:
+            piece.append(parts.pop())
+            size += len(piece[-1])
+            if size >= STREAM_BYTES or not parts:
+                yield b"".join(piece)
+                piece, size = [], 0
 
 
 def _parquet_chunks(plan: _Plan) -> Iterator[bytes]:
@@ -236,11 +276,11 @@ def _parquet_chunks(plan: _Plan) -> Iterator[bytes]:
                                  "events": json.dumps(plan.events), "parameters": json.dumps(plan.parameters)})
     sink = _Sink()
     writer = pq.ParquetWriter(sink, schema, compression="zstd", use_dictionary=False)
-    for block in plan.blocks():
-        writer.write_table(pa.table([pa.array(block[:, i]) for i in range(block.shape[1])], schema=schema))
-        yield sink.take()
+    for block in plan.blocks(ROW_GROUP_ROWS):
+        writer.write_table(pa.table(block, schema=schema))  # zero-copy: the block's arrays
+        yield from sink.pieces()
     writer.close()
-    yield sink.take()
+    yield from sink.pieces()
 
 
 def _mat_tag(data_type: int, n_bytes: int) -> bytes:
@@ -300,12 +340,12 @@ def _mat_chunks(plan: _Plan) -> Iterator[bytes]:
         file.truncate(file.tell())
         written = 0
         for block in plan.blocks():
-            if written + len(block) > rows:
+            if written + len(block[0]) > rows:
                 raise RuntimeError(f"recording changed while exporting: more than the {rows} rows counted")
-            for offset, values in zip(offsets, block.T):
+            for offset, values in zip(offsets, block):
                 file.seek(offset + 8 * written)
-                file.write(np.ascontiguousarray(values, dtype="<f8").tobytes())
-            written += len(block)
+                file.write(np.ascontiguousarray(values, dtype="<f8"))
+            written += len(block[0])
         yield from _stream(file)
 
 
@@ -329,11 +369,11 @@ def _h5_chunks(plan: _Plan) -> Iterator[bytes]:
                 datasets.append(dataset)
             start = 0
             for block in plan.blocks():
-                if start + len(block) > rows:
+                if start + len(block[0]) > rows:
                     raise RuntimeError(f"recording changed while exporting: more than the {rows} rows counted")
-                for i, dataset in enumerate(datasets):
-                    dataset[start:start + len(block)] = block[:, i]
-                start += len(block)
+                for dataset, values in zip(datasets, block):
+                    dataset[start:start + len(values)] = values
+                start += len(block[0])
             for table, event_rows in (("events", plan.events), ("parameters", plan.parameters)):
                 _h5_table(h5.create_group(table), event_rows)
         yield from _stream(file)

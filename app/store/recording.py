@@ -40,6 +40,9 @@ from app.engine.telemetry import TelemetryBuffer
 FORMAT = "hmcl-recording/1"
 """Value of the schema metadata key `format`."""
 
+CHASE_ROWS = 256
+"""Rows waiting after a batch that make the recorder write another at once rather than at the next flush."""
+
 _SEGMENT = "segment-{:06d}.arrows"
 _SEGMENT_GLOB = "segment-*.arrows"
 
@@ -111,12 +114,18 @@ class Recorder(threading.Thread):
         if self._fsync:
             os.fsync(self._raw.fileno())
 
-    def _drain(self) -> None:
-        """Append every row the buffer holds beyond the last one recorded, then flush."""
+    def _drain(self, chase_rows: int = CHASE_ROWS) -> None:
+        """Append the rows the buffer holds beyond the last one recorded, then flush.
+
+        After the first batch it goes on only while at least chase_rows more are waiting (a writer far
+        faster than real time); fewer wait for the next flush. Chasing every new row would cut them
+        into batches of a few rows, each with its own per-column headers (1 kB a row when paced)."""
         wrote = False
-        while self._seq < self._buffer.count:
+        waiting = 1
+        while self._buffer.count - self._seq >= waiting:
             room = self._segment_rows - self._rows_in_segment
             rows, self._seq, missed = self._buffer.read_since(self._seq, max_rows=min(room, self._batch_rows))
+            waiting = chase_rows
             self.rows_missed += missed
             if len(rows):
                 columns = np.ascontiguousarray(rows.T)
@@ -137,7 +146,7 @@ class Recorder(threading.Thread):
         try:
             while not self._stop_requested.wait(self._flush_interval_s):
                 self._drain()
-            self._drain()
+            self._drain(chase_rows=1)  # everything, at the end
             self._close_segment()
         except BaseException as error:  # kept for the engine to report; the thread must not die silently
             self.error = error
@@ -241,12 +250,14 @@ class Recording:
         first, last = self.t_first_s, self.t_last_s
         return 0.0 if first is None else last - first + self.sample_period_s
 
-    def iter_chunks(self, signals: Collection[str] | None = None, t0: float | None = None,
-                    t1: float | None = None, every: int = 1) -> Iterator[np.ndarray]:
-        """Yield float64 arrays [rows, len(signals)] of the rows with t0 <= t < t1, every `every`-th one.
+    def iter_columns(self, signals: Collection[str] | None = None, t0: float | None = None,
+                     t1: float | None = None, every: int = 1) -> Iterator[list[np.ndarray]]:
+        """Yield the rows with t0 <= t < t1, every `every`-th one, as one float64 array per signal.
 
         signals defaults to all, in recording order; the decimation counts rows from the first one in
-        the window across chunk boundaries. Only one batch is in memory at a time.
+        the window across chunk boundaries. Only one batch is in memory at a time; the arrays are
+        views of it where no conversion is needed (read-only). The time signal increases row by row
+        (the recorder writes rows in sequence), so a window is a slice of each batch.
         """
         names = list(self._names if signals is None else signals)
         missing = [name for name in names if name not in self._names]
@@ -267,21 +278,23 @@ class Recording:
             if t1 is not None and starts[i] is not None and starts[i] >= t1:
                 break
             for batch in self._batches(path, columns):
-                block = np.column_stack([batch.column(k).to_numpy().astype(np.float64)
-                                         for k in range(len(columns))])
-                t = block[:, time_pick]
-                inside = np.ones(len(t), bool)
-                if t0 is not None:
-                    inside &= t >= t0
-                if t1 is not None:
-                    inside &= t < t1
-                window = block[inside]
-                chosen = window[(-phase) % every::every, :][:, picks]
-                phase = (phase + len(window)) % every
-                if len(chosen):
-                    yield chosen
-                if t1 is not None and len(t) and t[-1] >= t1:
+                t = batch.column(time_pick).to_numpy()
+                low = 0 if t0 is None else int(np.searchsorted(t, t0, "left"))
+                high = len(t) if t1 is None else int(np.searchsorted(t, t1, "left"))
+                first = low + (-phase) % every
+                phase = (phase + max(0, high - low)) % every
+                if first < high:
+                    yield [batch.column(k).to_numpy()[first:high:every].astype(np.float64, copy=False)
+                           for k in picks]
+                if high < len(t):
                     return
+
+    def iter_chunks(self, signals: Collection[str] | None = None, t0: float | None = None,
+                    t1: float | None = None, every: int = 1) -> Iterator[np.ndarray]:
+        """Yield float64 arrays [rows, len(signals)] of the rows with t0 <= t < t1, every `every`-th one
+        (iter_columns, as rows)."""
+        for columns in self.iter_columns(signals, t0, t1, every):
+            yield np.column_stack(columns)
 
 
 def open_recording(directory: str | os.PathLike) -> Recording:

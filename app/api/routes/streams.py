@@ -144,11 +144,13 @@ async def stream(websocket: WebSocket, _: WsViewer, signals: str | None = None, 
         watcher.cancel()
 
 
+# FastAPI documents each event of an EventSourceResponse (`itemSchema`); a `schema` next to it would describe the
+# whole stream (OpenAPI 3.2), so the 200 answer gives only an example.
 @router.get("/events", response_class=EventSourceResponse,
             summary="Server-sent events: run state changes, parameter changes, alarms, faults (text/event-stream)",
             responses={**responses(401, s503="No engine"), 200: {
-                "description": "An endless text/event-stream", "content": {"text/event-stream": {
-                    "schema": {"type": "string"},
+                "description": "An endless text/event-stream, one event per run event",
+                "content": {"text/event-stream": {
                     "example": 'event: state\nid: 7\ndata: {"kind": "state", "run_id": "20261213T151504Z-3fa2c1", '
                                '"old": "running", "new": "faulted", "message": "E-stop", "seq": 7}\n\n'}}}})
 async def events(_: SseViewer, manager=Depends(run_manager)):

@@ -26,7 +26,6 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 from pydantic import BaseModel, ConfigDict, field_validator
-from scipy import linalg, optimize
 
 from app.engine.limits import ENGINE_STEP_S, LEVEL_POLE_RAD_S, PRESSURE_POLE_RAD_S, Range
 
@@ -107,6 +106,8 @@ class DiscreteFilter(NamedTuple):
 
 def discretise(poles_rad_s, dt_s: float = ENGINE_STEP_S) -> DiscreteFilter:
     """ZOH equivalent of Π (−pi)/(s − pi) for real negative poles in rad/s, at sample time dt_s."""
+    from scipy import linalg  # here, not at the top: the API process validates protocols without scipy (~40 MB)
+
     p = np.asarray(poles_rad_s, dtype=np.float64)
     a = np.diag(p) - np.diag(p[1:], -1)
     ad = np.ascontiguousarray(linalg.expm(a * dt_s))
@@ -196,6 +197,8 @@ def frequency_response(filt: DiscreteFilter, omega_rad_s: np.ndarray) -> np.ndar
 
 def _bandwidth_Hz(filt: DiscreteFilter) -> float:
     """−3 dB bandwidth of the discrete frequency response (unit DC gain), Hz; nan if never 3 dB down."""
+    from scipy import optimize  # here, not at the top: see discretise
+
     target = 1.0 / math.sqrt(2.0)
     grid = np.logspace(-4.0, math.log10(math.pi / filt.dt_s), 4000)
     below = np.nonzero(np.abs(frequency_response(filt, grid)) < target)[0]

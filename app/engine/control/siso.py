@@ -42,7 +42,6 @@ import math
 
 import numpy as np
 from numba import njit
-from scipy import optimize
 
 from app.engine.control.inputs import valve_mass_flow_limit_kg_s
 from app.engine.limits import VALVE_AIR_FLOW_M3_S
@@ -144,6 +143,8 @@ def _closed_loop_gain(omega, k_p, omega_z, plant):
 
 def _bandwidth_matched_kp(bandwidth_rad_s, omega_z, plant, k_guess):
     """k_p for which the closed loop falls to −3 dB exactly at bandwidth_rad_s."""
+    from scipy import optimize  # here, not at the top: the API process imports this module, never tunes (~40 MB)
+
     def excess(log_kp):
         return _closed_loop_gain(bandwidth_rad_s, math.exp(log_kp), omega_z, plant) - 1.0 / math.sqrt(2.0)
 
@@ -154,6 +155,8 @@ def _bandwidth_matched_kp(bandwidth_rad_s, omega_z, plant, k_guess):
 def pressure_pi_gains(rig, bandwidth_rad_s, dt_s, valve_lag_s=MPYE_LAG_S):
     """(k_p in 1/Pa, k_i in 1/(Pa·s)) of the pressure PI, error -> slide: −3 dB at bandwidth_rad_s in the sine
     test, started from the linearised plant's k_p (module docstring)."""
+    from scipy import optimize  # see _bandwidth_matched_kp
+
     b = rig.r_air_J_kg_K * rig.t_air_K * valve_slide_gain_kg_s(rig) / (rig.v0_m3 - rig.area_m2 * rig.level_target_m)
     delay = 1.5 * dt_s
 
