@@ -5,9 +5,11 @@ uvicorn on 127.0.0.1 with the engine behind it, authenticated as admin. Checks: 
 content type and body as the OpenAPI document says. So that every operation can be called:
 
 - the protocol library holds the protocols the examples name, each 2 s long, so a run or a pre-flight
-  they start ends quickly; the engine tolerates missed deadlines (timing is test_engine_loop's);
-- after each call a run that `POST /runs` started is aborted (later starts see 409 until it has ended,
-  then 202 again) and a fault that `POST /estop` latched is acknowledged;
+  they start ends quickly; the engine tolerates missed deadlines (api_support.TOLERANT);
+- after each call a run that `POST /runs` started is aborted, and for the first RUNS_WAITED of them
+  waited for, so that as many bodies are accepted (202) on a fresh engine; later starts see 409 while
+  an aborted run ends (each start spawns an engine process: ~2 s). A fault that `POST /estop` latched
+  is acknowledged;
 - every other call to an operation with `{run_id}` names a finished run with a recording (the others
   keep the generated id), so exports, metrics and live changes are fuzzed on real data too;
 - a `udp://` driver in a body is pointed at the loopback (no network beyond it);
@@ -29,9 +31,8 @@ from schemathesis.specs.openapi.checks import (
     content_type_conformance, response_schema_conformance, status_code_conformance,
 )
 
-from api_support import LiveServer
+from api_support import TOLERANT, LiveServer
 from app.api.context import AppContext
-from app.engine.timing import OverrunPolicy
 from app.runtime.manager import RunManager
 
 CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance]
@@ -49,7 +50,9 @@ LOOPBACK_RIG = "udp://127.0.0.1:9"
 SSE_TIMEOUT_S = 10.0
 """Longest wait for the first event of GET /events, s."""
 RUN_END_TIMEOUT_S = 60.0
-"""Longest wait for the finished run the fixture records, s."""
+"""Longest wait for a run to end, s."""
+RUNS_WAITED = 10
+"""Started runs whose end the test waits for (module docstring)."""
 
 
 class Served:
@@ -59,6 +62,7 @@ class Served:
         self.live, self.context, self.token = live, context, token
         self.token_id = context.api.token_for(token).id
         self.calls = defaultdict(itertools.count)
+        self.runs_waited = 0
         manager = context.run_manager
         self.finished_run = manager.start(PROTOCOL.format(name="finished", condition="partial"), paced=False)
         assert manager.wait(self.finished_run, RUN_END_TIMEOUT_S)
@@ -80,12 +84,17 @@ class Served:
             parameters["token_id"] = self.context.api.create_token("viewer", label="to revoke")[1].id
 
     def settle(self) -> None:
-        """After a call: abort a run it started, acknowledge a latched fault (module docstring)."""
+        """After a call: abort a run it started (and wait for the first RUNS_WAITED), acknowledge a latched fault."""
         manager = self.context.run_manager
-        try:
-            manager.abort("schemathesis")
-        except LookupError:  # no run is active
-            pass
+        run = manager.active
+        if run is not None and not run.finished.is_set():
+            try:
+                manager.abort("schemathesis")
+            except LookupError:  # it ended meanwhile
+                pass
+            if self.runs_waited < RUNS_WAITED:
+                self.runs_waited += 1
+                assert manager.wait(run.run_id, RUN_END_TIMEOUT_S), f"run {run.run_id} did not end"
         if manager.latched_fault is not None or manager.system_state()["estop"]:
             manager.acknowledge("schemathesis")
 
@@ -104,7 +113,7 @@ def served(tmp_path_factory):
     for name in EXAMPLE_PROTOCOLS:
         condition = "full" if name.startswith("full") else "partial"
         (protocols / f"{name}.yaml").write_text(PROTOCOL.format(name=name, condition=condition))
-    manager = RunManager(data_dir, policy=OverrunPolicy(max_missed_cycles=10**6))
+    manager = RunManager(data_dir, policy=TOLERANT)
     context = AppContext.open(data_dir, protocols_dir=protocols, run_manager=manager)
     assert not context.library_report.rejected
     token = context.api.create_token("admin", label="schemathesis")[0]

@@ -117,7 +117,7 @@ class PreflightRequest(ApiModel):
 
     name: str | None = Field(default=None, max_length=64)
     """Name of a stored protocol."""
-    revision: int | None = Field(default=None, ge=1)
+    revision: int | None = Field(default=None, ge=1, le=2**31 - 1)
     """Its revision (default: the latest)."""
     yaml: str | None = Field(default=None, max_length=1 << 20)
     """Inline protocol YAML instead of name and revision."""

@@ -37,7 +37,7 @@ class RunCreate(ApiModel):
 
     protocol: str = Field(min_length=1, max_length=64)
     """Name of a stored protocol."""
-    revision: int | None = Field(default=None, ge=1)
+    revision: int | None = Field(default=None, ge=1, le=2**31 - 1)
     """Its revision (default: the latest)."""
     design: Design | None = None
     """Rig design instead of the protocol's."""

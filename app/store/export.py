@@ -40,8 +40,6 @@ from typing import NamedTuple
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.csv as pa_csv
-import pyarrow.parquet as pq
 
 from app.store.clinical import ClinicalColumn, clinical_column
 from app.store.recording import Recording
@@ -57,13 +55,14 @@ FORMATS = {
 BLOCK_ROWS = 16384
 """Rows gathered before a block is written (an HDF5 chunk, a MAT or CSV write): 5 MB at 40 signals."""
 ROW_GROUP_ROWS = 32768
-"""Rows of a Parquet row group (one block of the Parquet export): 20 MB at 40 signals. Larger than BLOCK_ROWS
+"""Rows of a Parquet row group (one block of the Parquet export): 10 MB at 40 signals. Larger than BLOCK_ROWS
 because the Parquet writer keeps the footer's index of every row group until the file ends, about 0.85 kB
-per column per row group: 4 MB per hour of 2 kHz recording at 40 signals (16 MB at BLOCK_ROWS)."""
+per column per row group: 7.5 MB per hour of 2 kHz recording at 40 signals (twice that at BLOCK_ROWS);
+for exports of up to some hours, larger groups hold more in the block than they save in the footer."""
 CSV_ROWS = 2048
 """Rows of a block formatted as CSV text at a time: about 1.6 MB of text at 40 signals."""
 STREAM_BYTES = 1 << 20
-"""Size of the pieces a file built on disk is streamed in, bytes."""
+"""Size of the pieces an export is streamed in, bytes (CSV and Parquet: at least, up to a writer's next write)."""
 MAX_EVERY = 1_000_000
 """Largest decimation factor."""
 _MAT_MAX_BYTES = 2**31 - 1
@@ -217,6 +216,8 @@ def _check_mat(recording: Recording, columns: list[ClinicalColumn], t0: float | 
 
 
 def _csv_chunks(plan: _Plan) -> Iterator[bytes]:
+    import pyarrow.csv as pa_csv  # here: the format modules load with the first export in their format
+
     lines = ["# hmcl recording export (CSV); lines starting with # are metadata",
              f"# metadata {json.dumps(plan.metadata)}", f"# units {json.dumps(plan.units)}"]
     lines += [f"# event {json.dumps(e)}" for e in plan.events]
@@ -270,6 +271,8 @@ class _Sink:
 
 
 def _parquet_chunks(plan: _Plan) -> Iterator[bytes]:
+    import pyarrow.parquet as pq
+
     schema = pa.schema([pa.field(c.name, pa.float64(), metadata={"unit": c.unit, "source": c.source})
                         for c in plan.columns],
                        metadata={"hmcl": json.dumps(plan.metadata), "units": json.dumps(plan.units),
