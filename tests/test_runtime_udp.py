@@ -21,6 +21,10 @@ from app.engine.run_state import RunState
 from app.runtime.engine_process import REALTIME_PRIORITY, realtime_cpu, request_realtime_priority
 from app.store.recording import open_recording
 
+pytestmark = pytest.mark.realtime_link
+"""Not in the default run: on the 2-core CI VM the hypervisor takes a CPU away for 1-2 ms about once a second,
+which now and then still ends a run in a watchdog or rate trip (issue 4 note); run them on a quiet host."""
+
 PROTOCOL = """
 name: udp-test
 description: partial support, 91 bpm

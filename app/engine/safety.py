@@ -220,7 +220,8 @@ class SafetySupervisor:
         self.trip: Trip | None = None
         self._missing_periods = 0
         self._t_previous_frame_s = math.nan
-        """Engine time of the last sensor frame checked, s (the rate check scales with the periods since)."""
+        """Sensor time (the frame's own timestamp) of the last frame checked, s: the rate check allows its per-step
+        limit for every period of the target's clock since then (lost frames, or a stall the target ran through)."""
         self._estop_source: str | None = None
         self._held_x_hv = math.nan
         self._last_good = np.zeros(F.N_ACTUATORS)
@@ -265,9 +266,9 @@ class SafetySupervisor:
                 self._latch(t_s, "watchdog", None,
                             f"no valid frame for {self._missing_periods} periods", None)
         else:
-            elapsed = t_s - self._t_previous_frame_s
+            elapsed = sensors[F.S_T] - self._t_previous_frame_s  # the target's clock: what the plant lived through
             periods = max(1.0, round(elapsed / ENGINE_STEP_S)) if math.isfinite(elapsed) else 1.0
-            self._t_previous_frame_s = t_s
+            self._t_previous_frame_s = sensors[F.S_T]
             code, culprit, self.warn_mask = check_sensors(
                 sensors, validity, self._previous, self._frozen, self._table, self._required, periods)
             self._missing_periods = self._missing_periods + 1 if code == INVALID else 0
