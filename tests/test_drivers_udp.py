@@ -253,6 +253,10 @@ def test_corrupt_stale_and_foreign_datagrams_are_counted_and_ignored():
     started = time.monotonic()
     assert not driver.wait(0.02) and time.monotonic() - started >= 0.015
     assert driver.stats()["sensor"]["out_of_order"] == 1
+    target.send(target.frame(5))  # a redundant copy of a frame already read does not end the wait
+    started = time.monotonic()
+    assert not driver.wait(0.02) and time.monotonic() - started >= 0.015
+    assert driver.stats()["sensor"]["duplicate"] == 2 and driver.read() == (None, 0)
     command = _command(x_pv_lv=0.25)
     command[F.A_X_HV] = 1193.4
     driver.write(command)
@@ -291,3 +295,79 @@ def test_bad_emulator_options_exit_2_with_one_line(options, message, capsys):
     assert main(["emulator", "--port", "0", *options]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("hmcl: error: ") and message in err
+
+
+class FakeClock:
+    """time.monotonic / monotonic_ns / sleep of the emulator module on a clock the test moves: sleeping advances it."""
+
+    def __init__(self):
+        self.now = 1000.0
+
+    def monotonic(self):
+        return self.now
+
+    def monotonic_ns(self):
+        return int(self.now * 1e9)
+
+    def sleep(self, seconds):
+        self.now += seconds
+
+
+class StallingEmulator:
+    """An in-process Emulator on a FakeClock whose loop wakes STALL_S late once, at step STALL_STEP; a test socket plays
+    the engine, answering every deadline with x_pv_lv = 0.5 until the stall, and on through it if asked."""
+
+    STALL_STEP, STALL_S, STEPS = 10, 0.010, 40
+
+    def __init__(self, monkeypatch, answer_during_stall):
+        from app.drivers import emulator as emulator_module
+        from app.drivers.sim import SimDriver
+        from app.engine.realism import IDEAL
+        from app.engine.rig import I_P_LV
+
+        clock = FakeClock()
+        monkeypatch.setattr(emulator_module, "time", clock)
+        engine = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        engine.bind(("127.0.0.1", 0))
+        self.p_lv_Pa = []
+        test = self
+
+        class Stalling(emulator_module.Emulator):
+            def _wait(self, deadline):
+                super()._wait(deadline)
+                step = self.counts["steps"]
+                test.p_lv_Pa.append(self.sim.plant[I_P_LV])
+                if step < test.STALL_STEP or answer_during_stall:
+                    frame = ActuatorFrame(step, 0, 0, 0, 0, 0.5, 0.0, 0.0, 80.0, 1100, 0b11)
+                    engine.sendto(encode_actuator(frame), self.address)
+                if step == test.STALL_STEP:
+                    clock.now += test.STALL_S
+
+        self.emulator = Stalling("127.0.0.1", 0, SimDriver("sota", 0, IDEAL))
+        self.counts = self.emulator.run(self.STEPS * DT_S)
+        self.emulator.close()
+        engine.close()
+
+    def rise_mmHg(self, first, last):
+        """LV reservoir pressure rise between two deadlines, mmHg."""
+        return (self.p_lv_Pa[last] - self.p_lv_Pa[first]) / (P_ATM_PA / 760.0)
+
+
+def test_emulator_watchdog_counts_the_deadlines_a_stalled_loop_missed(monkeypatch):
+    """Both ends silent through a 10 ms stall: the rig runs the stale command for 3 periods, then is safe."""
+    stalled = StallingEmulator(monkeypatch, answer_during_stall=False)
+    missed = round(StallingEmulator.STALL_S / DT_S)
+    assert abs(stalled.counts["missed_cycles"] - missed) <= 1 and stalled.counts["watchdog_trips"] == 1
+    per_period = stalled.rise_mmHg(StallingEmulator.STALL_STEP - 1, StallingEmulator.STALL_STEP)
+    assert per_period > 0.5
+    after = StallingEmulator.STALL_STEP + 1  # the first deadline the loop reached after the stall
+    assert stalled.rise_mmHg(StallingEmulator.STALL_STEP, after) < 3.5 * per_period
+
+
+def test_emulator_runs_a_command_that_waited_through_its_stall(monkeypatch):
+    """The engine answered while the target's loop was late: the link is alive, no watchdog, the rig follows it."""
+    stalled = StallingEmulator(monkeypatch, answer_during_stall=True)
+    assert stalled.counts["watchdog_trips"] == 0
+    per_period = stalled.rise_mmHg(StallingEmulator.STALL_STEP - 1, StallingEmulator.STALL_STEP)
+    after = StallingEmulator.STALL_STEP + 1
+    assert stalled.rise_mmHg(StallingEmulator.STALL_STEP, after) > 10 * per_period

@@ -22,8 +22,6 @@ from app.runtime.engine_process import REALTIME_PRIORITY, realtime_cpu, request_
 from app.store.recording import open_recording
 
 pytestmark = pytest.mark.realtime_link
-"""Not in the default run: on the 2-core CI VM the hypervisor takes a CPU away for 1-2 ms about once a second,
-which now and then still ends a run in a watchdog or rate trip (issue 4 note); run them on a quiet host."""
 
 PROTOCOL = """
 name: udp-test
@@ -74,6 +72,17 @@ def stop_emulator(process) -> dict:
     return json.loads(process.communicate(timeout=10)[0].strip().splitlines()[-1])
 
 
+def fault_context(manager, run_id, counters) -> str:
+    """Why a run did not stop cleanly: its fault, the emulator's counters and the recorded rows before the trip."""
+    record = manager.store.run(run_id)
+    names = ["t_s", "sensor_t_s", "sensor_p_lv_Pa", "sensor_p_ao_Pa", "sensor_h_lv_m", "late_s", "tripped"]
+    rows = np.concatenate(list(open_recording(manager.recording_dir(run_id)).iter_chunks(names)))
+    tripped = np.flatnonzero(rows[:, -1] == 1.0)
+    end = tripped[0] + 1 if tripped.size else len(rows)
+    table = "\n".join(" ".join(f"{v:.6f}" for v in row) for row in rows[max(0, end - 12):end])
+    return f"{record.state} {record.fault_cause}; emulator {counters}\n{' '.join(names)}\n{table}"
+
+
 def steady_metrics(manager, run_id):
     (window,) = manager.segment_metrics(run_id)
     return window["metrics"]
@@ -108,7 +117,7 @@ def test_udp_run_against_the_emulator_agrees_with_the_sim_driver_within_ten_perc
     udp_id = manager.start(PROTOCOL, driver=f"udp://127.0.0.1:{port}", paced=True)
     assert manager.wait(udp_id, 120)
     counters = stop_emulator(process)
-    assert manager.store.run(udp_id).state is RunState.STOPPED, (manager.store.run(udp_id).fault_cause, counters)
+    assert manager.store.run(udp_id).state is RunState.STOPPED, fault_context(manager, udp_id, counters)
     engine_scheduling = manager.status()["report"]["scheduling"]
     if engine_scheduling.startswith("SCHED_FIFO"):  # both on the real-time CPU, the target above the engine
         assert emulator_scheduling == f"SCHED_FIFO {REALTIME_PRIORITY + 1} on CPU {realtime_cpu()}"
@@ -127,7 +136,7 @@ def test_five_percent_loss_is_counted_and_the_run_continues_without_a_trip(manag
     run_id = manager.start(PROTOCOL, driver=f"udp://127.0.0.1:{port}", paced=True)
     assert manager.wait(run_id, 120)
     counters = stop_emulator(process)
-    assert manager.store.run(run_id).state is RunState.STOPPED, (manager.store.run(run_id).fault_cause, counters)
+    assert manager.store.run(run_id).state is RunState.STOPPED, fault_context(manager, run_id, counters)
     link = manager.status()["report"]["link"]["sensor"]
     assert link["duplicate"] > 0.8 * link["received"]
     assert counters["dropped"] > 0.05 * link["received"]

@@ -10,11 +10,12 @@ VM, measured), far inside the engine's 1.5 ms watchdog. At deadline k it
        frame k−1 arrives within period k−1, so the plant runs it for the step k−1 -> k, as the closed
        loop does); its source address becomes the peer, unless a fixed peer was given;
     2. watchdog: no valid actuator frame for WATCHDOG_PERIODS periods -> the safe state of the last
-       command (sim.make_safe); an actuator frame with SAFE_STATE does the same; the next valid frame
-       without it leaves the safe state;
+       command (sim.make_safe), counted on deadlines, missed ones included; an actuator frame with
+       SAFE_STATE does the same; the next valid frame without it leaves the safe state;
     3. advances the plant one dt with the command (k > 0) and samples it (SimDriver.read);
        deadlines the loop woke too late for still advance the plant (the rig's physics does not wait),
-       but they make no sensor frame (counted as missed cycles);
+       with the command that was waiting, or in the watchdog's safe state if none was (the engine fell
+       silent too), but they make no sensor frame (counted as missed cycles);
     4. sends sensor frame k to the peer, `copies` times (docs/udp-protocol.md §1: redundant
        transmission), each copy through the impairments on its own: dropped with probability `loss`,
        else released latency + jitter·U(−1, 1) after it was sampled (not earlier than that; a jitter
@@ -143,16 +144,13 @@ class Emulator:
             now = time.monotonic()
             late = now - deadline
             counts["max_late_s"] = max(counts["max_late_s"], late)
-            for _ in range(min(int(late / self.dt_s), n_steps - k - 1)):
+            missed = min(int(late / self.dt_s), n_steps - k - 1)
+            last_rx = self._receive(k + missed, last_rx)  # a frame waiting now came while the loop was late
+            for _ in range(missed):
+                watchdog = self._watchdog(k, last_rx, watchdog)
                 self._missed_step(k)
                 k += 1
-            last_rx = self._receive(k, last_rx)
-            expired = k - last_rx >= WATCHDOG_PERIODS
-            if expired and not watchdog:
-                counts["watchdog_trips"] += 1
-            watchdog = expired
-            if watchdog:
-                make_safe(self._command)
+            watchdog = self._watchdog(k, last_rx, watchdog)
             if k > 0:
                 sim.write(self._command)
             safe = bool(sim.applied[F.A_SAFE] >= 0.5)
@@ -168,6 +166,17 @@ class Emulator:
             counts["steps"] += 1
             k += 1
         return {**counts, "t_s": sim.k * self.dt_s, "actuator": self.link.as_dict()}
+
+    def _watchdog(self, k: int, last_rx: int, engaged: bool) -> bool:
+        """Step 2 at deadline k: engage (the safe state of the last command) once the last valid actuator frame
+        is WATCHDOG_PERIODS old, on the target's clock: in deadlines the loop missed too, as a hardware watchdog
+        timer would, so a stalled loop never runs the rig on a stale command for longer. Returns the new state."""
+        expired = k - last_rx >= WATCHDOG_PERIODS
+        if expired and not engaged:
+            self.counts["watchdog_trips"] += 1
+        if expired:
+            make_safe(self._command)
+        return expired
 
     def _missed_step(self, k: int) -> None:
         """A deadline the loop woke too late for: the rig's physics goes on with the held command; no sensor

@@ -1,9 +1,10 @@
 """The engine's side of the UDP link to a real-time I/O target (docs/udp-protocol.md, app/drivers/udp_frames.py).
 
 `open()` starts the session: it sends safe-state actuator frames every 10 ms until the first valid
-sensor frame arrives (TimeoutError after `open_timeout_s`). Then per period `read()` drains the
-non-blocking socket, counts every datagram in `LinkStats` (lost, late, duplicate, out-of-order,
-corrupt) and returns the newest valid sensor frame that arrived since the last read, or None;
+sensor frame arrives (TimeoutError after `open_timeout_s`). Then per period `wait()` blocks until a
+new valid sensor frame is in (at most one period), and `read()` drains the non-blocking socket,
+counts every datagram in `LinkStats` (lost, late, duplicate, out-of-order, corrupt) and returns the
+newest valid sensor frame that arrived since the last read, or None;
 `write()` answers with an actuator frame that echoes that frame's sequence number and time. A command
 that cannot be encoded (non-finite, off Table 3.1) is never sent: a safe-state frame goes instead
 (counted as refused). The socket is connected, so datagrams from any other address are dropped by
@@ -151,6 +152,8 @@ class UdpDriver(Driver):
         self._sock: socket.socket | None = None
         self._frame = np.zeros(F.N_SENSORS)
         self._last: SensorFrame | None = None
+        self._fresh = False
+        """A sensor frame newer than the last one read() returned is in self._last."""
         self._seq = 0
         self._last_good = ActuatorFrame(0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0, 0)
         self._sent = self._send_errors = self._refused_commands = self._icmp_errors = 0
@@ -173,24 +176,32 @@ class UdpDriver(Driver):
         raise TimeoutError(f"no sensor frame from {self.name} within {self.open_timeout_s:g} s")
 
     def _receive(self) -> bool:
-        """Drain the socket; keep the newest valid sensor frame. True if one arrived."""
+        """Drain the socket; keep the newest valid sensor frame. True if a new one is waiting for read()."""
         newest, _, refused = drain(self._sock, self.link, SensorFrame)
         self._icmp_errors += refused
-        if newest is None:
-            return False
-        self._last = newest
-        return True
+        if newest is not None:
+            self._last = newest
+            self._fresh = True
+        return self._fresh
 
     def read(self) -> tuple[np.ndarray | None, int]:
         """The newest valid sensor frame that arrived since the last read, or (None, 0)."""
         if not self._receive():
             return None, 0
+        self._fresh = False
         return self._frame, sensor_to_engine(self._last, self._frame)
 
     def wait(self, timeout_s: float) -> bool:
-        """Block until a datagram is waiting (it may still prove stale or corrupt), at most timeout_s."""
-        readable, _, _ = select.select([self._sock], [], [], max(timeout_s, 0.0))
-        return bool(readable)
+        """Block until a new valid sensor frame is waiting, at most timeout_s; True if one is.
+
+        A datagram that proves a duplicate copy, stale or corrupt does not end the wait, so the engine
+        does not run an empty step for it (each redundant copy would otherwise count as a missing frame)."""
+        deadline = time.monotonic() + max(timeout_s, 0.0)
+        while not self._receive():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0 or not select.select([self._sock], [], [], remaining)[0]:
+                return self._receive()
+        return True
 
     def _command_frame(self, actuators: np.ndarray) -> ActuatorFrame:
         last = self._last
