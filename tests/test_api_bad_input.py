@@ -85,6 +85,12 @@ CASES = [
     ("revision negative", "GET", "/api/v1/protocols/full-60?revision=-1", "viewer", {}, 422, "query.revision"),
     ("revision float", "GET", "/api/v1/protocols/full-60?revision=1.5", "viewer", {}, 422, "query.revision"),
     ("revision huge", "GET", "/api/v1/protocols/full-60?revision=99999999999", "viewer", {}, 422, "query.revision"),
+    ("revision beyond sqlite", "POST", "/api/v1/preflight", "operator",
+     {"json": {"name": "full-60", "revision": 2**63}}, 422, "body.revision"),
+    ("date beyond the calendar", "GET", "/api/v1/runs?created_from=0001-01-01T00:00:00%2B23:59", "viewer", {}, 422,
+     "query.created_from"),
+    ("dates reversed", "GET", "/api/v1/runs?created_from=2026-12-02&created_to=2026-12-01", "viewer", {}, 422,
+     "query.created_to"),
     ("audit limit", "GET", "/api/v1/audit?limit=0", "admin", {}, 422, "query.limit"),
     ("unicode path", "GET", "/api/v1/protocols/%F0%9F%92%A9%00", "viewer", {}, 404, None),
 ]
