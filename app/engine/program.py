@@ -20,7 +20,7 @@ from numba import njit
 
 from app.engine import closed_loop as CL
 from app.engine import frames as F
-from app.engine import patient
+from app.engine import patient, rig
 from app.engine.control import controller as C
 from app.engine.control.reference import ReferencePoles
 from app.engine.limits import CONDITION_RAMP_S, ENGINE_STEP_S, HEART_RATE_BPM, LIVE_RATES, PUMP_SPEED_RPM
@@ -124,6 +124,20 @@ class ProtocolProgram:
         """The rig state the program's set-up assumes (patient-matched pressures, pump flow, levels): a sim
         driver starts its plant here; real hardware is brought there by the controller itself."""
         return self.loop.arrays.plant.copy()
+
+    def warm_up(self) -> None:
+        """Load the step kernel now (from numba's cache, or compiled on a cold one), so that a live link's first
+        step does not wait for it: one step from the set-up's rig state on scratch copies, thrown away."""
+        loop, plant = self.loop, self.loop.arrays.plant
+        sensors = np.zeros(F.N_SENSORS)
+        for sensor, state in ((F.S_P_LV, rig.I_P_LV), (F.S_P_AO, rig.I_P_AO), (F.S_H_LV, rig.I_H_LV),
+                              (F.S_H_AO, rig.I_H_AO), (F.S_Q_PUMP, rig.I_Q_P), (F.S_Q_BACK, rig.I_Q_BACK)):
+            sensors[sensor] = plant[state]
+        sensors[F.S_SPEED] = rpm_to_hz(self.speed_rpm)
+        scratch = CL.LoopArrays(*(np.copy(array) for array in loop.arrays))
+        program_step(loop.kind, loop.design_code, loop.gains, self.rig_nominal, self._patient_on, self._params,
+                     self.hr_bpm, rpm_to_hz(self.speed_rpm), self._refs, self.dt_s, sensors, scratch,
+                     np.zeros(F.N_ACTUATORS), np.zeros(len(self.signals)))
 
     def _refresh(self, t_s: float) -> None:
         """Re-read the schedule (plus live overrides) at t and cache the kernel arguments until the next change."""

@@ -227,6 +227,12 @@ class SafetySupervisor:
         self._last_good = np.zeros(F.N_ACTUATORS)
         """The last command that passed the clamp: the safe state holds its pinch valve and pump speed."""
 
+    def warm_up(self) -> None:
+        """Load the check and clamp kernels now, on scratch arrays (a live link's first step must not wait for them)."""
+        check_sensors(np.zeros(F.N_SENSORS), 0, np.full(F.N_SENSORS, np.nan), np.zeros(F.N_SENSORS, dtype=np.int64),
+                      self._table, self._required, 1.0)
+        clamp_commands(np.zeros(F.N_ACTUATORS), self._low, self._high, np.zeros(F.N_ACTUATORS, dtype=np.int64))
+
     @property
     def tripped(self) -> bool:
         """True while a trip is latched."""

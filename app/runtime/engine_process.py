@@ -109,8 +109,8 @@ def _relay(engine: Engine, commands, parent_pid: int, done: threading.Event) -> 
             engine.submit(command)
 
 
-def _open_driver(spec: RunSpec, program: ProtocolProgram):
-    """The run's driver; the simulated rig starts where the program's set-up assumes it is."""
+def _make_driver(spec: RunSpec, program: ProtocolProgram):
+    """The run's driver, not yet open; the simulated rig starts where the program's set-up assumes it is."""
     from app.drivers.base import open_driver
     from app.drivers.sim import parse_fault
 
@@ -130,8 +130,7 @@ def engine_main(spec: RunSpec, commands, events, estop_flag, parent_pid: int) ->
     try:
         protocol = parse_protocol(spec.protocol_text, spec.protocol_source)
         program = ProtocolProgram(protocol, spec.design, spec.controller, spec.seed, ENGINE_STEP_S)
-        driver = _open_driver(spec, program)
-        driver.open()
+        driver = _make_driver(spec, program)
         telemetry = TelemetryBuffer.attach(spec.telemetry_name)
     except Exception as error:
         emit("setup_failed", message=f"{type(error).__name__}: {error}")
@@ -143,10 +142,19 @@ def engine_main(spec: RunSpec, commands, events, estop_flag, parent_pid: int) ->
     done = threading.Event()
     relay = threading.Thread(target=_relay, args=(engine, commands, parent_pid, done), name="hmcl-relay",
                              daemon=True)
-    relay.start()
+    relay.start()  # before the real-time request: a thread inherits its creator's policy and CPU
+    program.warm_up()
+    supervisor.warm_up()
     gc.collect()
     gc.freeze()  # everything built so far is permanent: later collections skip it
     scheduling = request_realtime_priority(pin=driver.clocked) if spec.paced else "normal (unpaced)"
+    try:  # the link goes live only now, so a target does not wait out the set-up in its watchdog's safe state
+        driver.open()
+    except Exception as error:
+        done.set()
+        telemetry.close()
+        emit("setup_failed", message=f"{type(error).__name__}: {error}")
+        return
     try:
         report = engine.run(paced=spec.paced)
         emit("report", state=report.state.value, steps=report.steps, t_s=report.t_s, timing=report.timing,
