@@ -17,11 +17,12 @@ DT_S = 0.5e-3
 
 
 class ScriptedDriver:
-    """Plausible sensor frames; `nan_at` puts a NaN into p_lv at that step; records every command."""
+    """Plausible sensor frames; `nan_at` puts a NaN into p_lv at that step, `invalid_at` (steps) marks p_lv invalid
+    (a dropout: NaN with its validity bit cleared); records every command."""
 
-    def __init__(self, nan_at=None, silent_from=None):
+    def __init__(self, nan_at=None, silent_from=None, invalid_at=()):
         self.k = 0
-        self.nan_at, self.silent_from = nan_at, silent_from
+        self.nan_at, self.silent_from, self.invalid_at = nan_at, silent_from, invalid_at
         self.commands = []
         self.safe_calls = 0
 
@@ -39,6 +40,9 @@ class ScriptedDriver:
         frame[F.S_Q_PUMP] = lmin_to_m3s(2.3 + wiggle)
         if k == self.nan_at:
             frame[F.S_P_LV] = math.nan
+        if k in self.invalid_at:
+            frame[F.S_P_LV] = math.nan
+            return frame, F.ALL_VALID & ~(1 << F.S_P_LV)
         return frame, F.ALL_VALID
 
     def write(self, command):
@@ -53,16 +57,18 @@ class CountingProgram:
 
     signals = (("program_step", "1"),)
 
-    def __init__(self, length=100, slow_at=(), slow_s=0.0):
+    def __init__(self, length=100, slow_at=(), slow_s=0.0, nan_command_at=None):
         self.n = 0
-        self.length, self.slow_at, self.slow_s = length, slow_at, slow_s
+        self.length, self.slow_at, self.slow_s, self.nan_command_at = length, slow_at, slow_s, nan_command_at
         self.hr_bpm = 91.0
+        self.sensors_seen = []
 
     def step(self, t_s, sensors, command, row):
         if self.n in self.slow_at:
             time.sleep(self.slow_s)
+        self.sensors_seen.append(sensors[F.S_P_LV])
         command[:] = 0.0
-        command[F.A_X_PV_LV] = 0.3
+        command[F.A_X_PV_LV] = 0.3 if self.n != self.nan_command_at else math.nan
         command[F.A_SAFETY_OPEN] = 1.0
         row[0] = self.n
         self.n += 1
@@ -172,3 +178,51 @@ def test_overrun_policy_faults_the_run():
     assert report.state is RunState.FAULTED and report.timing["overrun_fault"]
     assert any(kind == "state" and "overrun" in f["message"] for kind, f in events)
     assert driver.commands[-1][F.A_SAFE] == 1.0
+
+
+def test_non_finite_command_faults_the_run_and_that_steps_write_is_the_safe_state():
+    driver, program = ScriptedDriver(), CountingProgram(length=1000, nan_command_at=30)
+    engine, buffer, events = make_engine(driver, program)
+    report = engine.run(paced=False)
+    assert report.state is RunState.FAULTED and report.steps == 31 and report.trip.cause == "controller fault"
+    assert driver.commands[29][F.A_SAFE] == 0.0 and driver.commands[30][F.A_SAFE] == 1.0
+    assert buffer.latest(1)[0, E_TRIPPED] == 1.0
+    assert [f["new"] for kind, f in events if kind == "state"][-1] == "faulted"
+    assert any(kind == "fault" and "non-finite command for x_pv_lv" in f["message"] for kind, f in events)
+
+
+def test_a_signal_invalid_for_fewer_periods_than_the_watchdog_holds_the_last_command():
+    driver, program = ScriptedDriver(invalid_at=(40, 41)), CountingProgram(length=100)
+    engine, _, _ = make_engine(driver, program)
+    report = engine.run(paced=False)
+    assert report.state is RunState.STOPPED and report.steps == 102  # two frames did not reach the program
+    assert all(math.isfinite(p) for p in program.sensors_seen)
+    np.testing.assert_array_equal(driver.commands[40], driver.commands[39])
+    np.testing.assert_array_equal(driver.commands[41], driver.commands[39])
+
+
+def test_an_acknowledge_without_a_latched_trip_resets_nothing():
+    driver, program = ScriptedDriver(silent_from=20), CountingProgram(length=1000)
+    engine, _, events = make_engine(driver, program)
+    original_read = driver.read
+
+    def read_and_acknowledge():
+        engine.submit(Command("ack", "operator eve"))  # applied before this step's read
+        return original_read()
+
+    driver.read = read_and_acknowledge
+    report = engine.run(paced=False)
+    assert report.state is RunState.FAULTED and report.steps == 23 and report.trip.cause == "watchdog"
+    assert sum(1 for kind, f in events if kind == "operator" and f["message"] == "nothing to acknowledge") >= 20
+
+
+def test_an_overrun_fault_is_the_next_steps_only_write_and_is_recorded():
+    driver = ScriptedDriver()
+    program = CountingProgram(length=2000, slow_at=tuple(range(100, 110)), slow_s=0.0012)
+    engine, buffer, events = make_engine(driver, program, OverrunPolicy(max_missed_cycles=5, window_steps=2000))
+    report = engine.run(paced=True)
+    assert report.state is RunState.FAULTED and report.trip.cause == "overrun policy"
+    assert len(driver.commands) == report.steps  # one actuator frame per period, the safe one included
+    last = buffer.latest(1)[0]
+    assert last[E_TRIPPED] == 1.0 and last[ACTUATOR_COLUMN0 + F.A_SAFE] == 1.0
+    assert "fell behind the clock" in report.trip.detail

@@ -1,5 +1,6 @@
 """The engine in its own process behind the run manager: lifecycle, faults, E-stop, crash, recording kept."""
 
+import errno
 import os
 import signal
 import time
@@ -11,7 +12,7 @@ from app.engine.run_state import RunState
 from app.engine.safety import SafetyLimits
 from api_support import TOLERANT
 from app.runtime.manager import FaultLatched, RunActive, RunManager
-from app.store.recording import open_recording
+from app.store.recording import Recorder, open_recording
 
 PROTOCOL = """
 name: runtime-test
@@ -173,8 +174,63 @@ def test_host_killed_mid_run_leaves_an_aborted_run_its_data_and_no_engine_behind
 
 def test_estop_between_runs_blocks_the_next_start_until_acknowledged(manager):
     manager.estop("viewer dan")
-    with pytest.raises(FaultLatched, match="E-stop from viewer dan between runs"):
+    with pytest.raises(FaultLatched, match="E-stop pressed by viewer dan while no run was active"):
         manager.start(protocol(2), paced=False)
     manager.acknowledge("operator erin")
     run_id = manager.start(protocol(2), paced=False)
     assert manager.wait(run_id, 120) and manager.store.run(run_id).state is RunState.STOPPED
+
+
+def test_estop_while_a_run_is_being_created_trips_its_first_step(manager, monkeypatch):
+    create_run = manager.store.create_run
+
+    def create_run_then_estop(**fields):
+        run_id = create_run(**fields)
+        manager.estop("viewer fay")  # after start() checked for a latched fault, before the engine exists
+        return run_id
+
+    monkeypatch.setattr(manager.store, "create_run", create_run_then_estop)
+    run_id = manager.start(protocol(2), paced=False)
+    assert manager.wait(run_id, 120)
+    record = manager.store.run(run_id)
+    assert record.state is RunState.FAULTED and record.fault_cause.startswith("E-stop")
+    assert any("viewer fay" in e.message for e in manager.store.events(run_id, kind="operator"))
+    t_tripped = recorded(manager, run_id, "t_s", "tripped")
+    assert t_tripped[0, 1] == 1.0  # the first step already in the safe state
+    with pytest.raises(FaultLatched):
+        manager.start(protocol(2), paced=False)
+
+
+def test_estop_as_a_run_ends_is_latched_for_the_next_start(manager, monkeypatch):
+    close_books = manager._close_books
+
+    def estop_then_close(run):
+        manager.estop("viewer gil")  # the engine has made its last step; the run is not finished yet
+        close_books(run)
+
+    monkeypatch.setattr(manager, "_close_books", estop_then_close)
+    run_id = manager.start(protocol(2), paced=False)
+    assert manager.wait(run_id, 120) and manager.store.run(run_id).state is RunState.STOPPED
+    with pytest.raises(FaultLatched, match="E-stop pressed by viewer gil"):
+        manager.start(protocol(2), paced=False)
+
+
+def test_a_recorder_failure_faults_the_run_and_the_manager_takes_the_next_one(manager, monkeypatch):
+    drain, calls = Recorder._drain, []
+
+    def drain_until_the_disk_fills(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) > 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return drain(self, *args, **kwargs)
+
+    monkeypatch.setattr(Recorder, "_drain", drain_until_the_disk_fills)
+    run_id = manager.start(protocol(30), paced=True)
+    assert manager.wait(run_id, 120)
+    record = manager.store.run(run_id)
+    assert record.state is RunState.FAULTED and "recording failed" in record.fault_cause
+    assert "No space left on device" in manager.latched_fault["cause"]
+    monkeypatch.setattr(Recorder, "_drain", drain)
+    manager.acknowledge("operator hal")
+    next_id = manager.start(protocol(2), paced=False)
+    assert manager.wait(next_id, 120) and manager.store.run(next_id).state is RunState.STOPPED

@@ -64,3 +64,19 @@ def test_garbage_collections_during_a_run_are_counted():
         timing.unwatch_gc()
     gc.collect()
     assert timing.gc_collections == 2
+
+
+def test_overrun_policy_window_slides_over_its_boundaries():
+    """40 missed cycles in 20 consecutive steps fault a 20-per-2000-steps policy wherever they fall."""
+    for first in (0, 1990, 3999):
+        timing = LoopTiming(DT_S, OverrunPolicy(max_missed_cycles=20, window_steps=2000))
+        for step in range(first + 40):
+            timing.record(1e-5, 2.2 * DT_S if step >= first and step < first + 20 else 0.0, step * DT_S)
+        assert timing.missed_cycles == 40 and timing.overrun_fault, first
+
+
+def test_overrun_policy_forgets_misses_older_than_its_window():
+    timing = LoopTiming(DT_S, OverrunPolicy(max_missed_cycles=20, window_steps=2000))
+    for step in range(10_000):
+        timing.record(1e-5, 4.5 * DT_S if step % 2001 == 0 else 0.0, step * DT_S)  # 4 cycles every 2001 steps
+    assert timing.missed_cycles == 20 and not timing.overrun_fault

@@ -82,7 +82,8 @@ class Driver(Protocol):
 
 @dataclass(frozen=True)
 class Command:
-    """A request to the engine: kind is stop | abort | ack | change; source names who asked."""
+    """A request to the engine: kind is stop | abort | ack | change | fault (name: its cause, value: the detail);
+    source names who asked."""
 
     kind: str
     source: str
@@ -117,6 +118,8 @@ class Engine:
         self.state = RunState.IDLE
         self._estop_source: str | None = None
         self._estop_flag = estop_flag
+        self._overrun_detail: str | None = None
+        """Set when the overrun policy asks for a fault: the next step latches it before it writes anything."""
         self._row = np.zeros(PROGRAM_COLUMN0 + len(program.signals))
         self._command = np.zeros(F.N_ACTUATORS)
 
@@ -144,9 +147,11 @@ class Engine:
             elif command.kind == "abort" and not self.state.terminal:
                 self._set_state(RunState.ABORTED, t_s, command.source, "abort requested")
             elif command.kind == "ack":
-                cleared = self.supervisor.acknowledge()
+                cleared = self.supervisor.acknowledge()  # None, and nothing reset, while no trip is latched
                 self._emit("operator", t_s=t_s, source=command.source,
                            message=f"fault acknowledged: {cleared.cause}" if cleared else "nothing to acknowledge")
+            elif command.kind == "fault":  # a fault found outside the engine (the recorder failed): latched now
+                self.supervisor.trip_external(t_s, command.name, f"{command.value} (from {command.source})")
             elif command.kind == "change":
                 try:
                     old, new = self.program.change(command.name, command.value)
@@ -156,26 +161,36 @@ class Engine:
                     self._emit("parameter", t_s=t_s, source=command.source, name=command.name, old=old, new=new)
 
     def _step(self, t_s: float, late_s: float) -> None:
-        """One period: E-stop flag, commands, read, program, safety, write, telemetry."""
+        """One period: E-stop flag, a pending overrun fault, commands, read, program, safety, write, telemetry.
+
+        A trip latched anywhere in the step (sensor checks, E-stop, the overrun policy, a non-finite command)
+        makes this step's one actuator frame the safe state and its telemetry row says so. A frame the
+        supervisor does not pass (a signal invalid for fewer periods than the watchdog allows) does not
+        reach the program: the last command holds, as for a lost frame."""
         started = time.perf_counter()
         supervisor, row, command = self.supervisor, self._row, self._command
+        trip_before = supervisor.trip
         if self._estop_source is not None:
             supervisor.estop(self._estop_source)
             self._estop_source = None
         if self._estop_flag is not None and self._estop_flag and not supervisor.tripped:
-            supervisor.estop("E-stop request")
+            supervisor.estop("an operator (see the event log for who)")
+        if self._overrun_detail is not None:
+            supervisor.trip_external(t_s, "overrun policy", self._overrun_detail)
+            self._overrun_detail = None
         self._apply_commands(t_s)
         sensors, validity = self.driver.read()
-        trip = supervisor.check(t_s, sensors, validity)
+        supervisor.check(t_s, sensors, validity)
         if sensors is not None:
             row[SENSOR_COLUMN0:ACTUATOR_COLUMN0] = sensors
-            if not self.program.step(t_s, sensors, command, row[PROGRAM_COLUMN0:]) and \
-                    self.state is RunState.RUNNING:
-                self._set_state(RunState.STOPPING, t_s, "engine", "protocol complete")
         else:
             row[SENSOR_COLUMN0:ACTUATOR_COLUMN0] = math.nan
+        if supervisor.frame_usable and not self.program.step(t_s, sensors, command, row[PROGRAM_COLUMN0:]) and \
+                self.state is RunState.RUNNING:
+            self._set_state(RunState.STOPPING, t_s, "engine", "protocol complete")
         supervisor.apply(t_s, command)
         self.driver.write(command)
+        trip = supervisor.trip if supervisor.trip is not trip_before else None
         if trip is not None:
             self._emit("fault", t_s=t_s, source="safety", message=f"{trip.cause}: {trip.detail}",
                        signal=trip.signal)
@@ -220,9 +235,10 @@ class Engine:
                 if steps >= WARMUP_STEPS:
                     self.timing.record(self._row[E_EXEC], late_s, t_s)
                 steps += 1
-                if self.timing.overrun_fault and not self.state.terminal:
-                    self._fault_now(t_s, "overrun policy",
-                                    f"{self.timing.missed_cycles} missed cycles of {self.dt_s * 1e3:g} ms")
+                if self.timing.overrun_fault and not self.state.terminal and not self.supervisor.tripped:
+                    self._overrun_detail = (f"the engine fell behind the clock (the computer is too busy): "
+                                            f"{self.timing.missed_cycles} steps of {self.dt_s * 1e3:g} ms missed; "
+                                            f"close other programs, then acknowledge and start again")
                 if self.state is RunState.STOPPING:
                     self._set_state(RunState.STOPPED, t_s, "engine", "stopped")
                 if not paced:

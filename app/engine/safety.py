@@ -219,6 +219,9 @@ class SafetySupervisor:
         self.warn_mask = 0
         self.trip: Trip | None = None
         self._missing_periods = 0
+        self.frame_usable = False
+        """Whether the frame of the last check() may reach the controller: it came and every signal passed. A
+        signal invalid for fewer periods than the watchdog allows holds the last command instead."""
         self._t_previous_frame_s = math.nan
         """Sensor time (the frame's own timestamp) of the last frame checked, s: the rate check allows its per-step
         limit for every period of the target's clock since then (lost frames, or a stall the target ran through)."""
@@ -243,7 +246,12 @@ class SafetySupervisor:
         self._estop_source = source
 
     def acknowledge(self) -> Trip | None:
-        """Clear the latched trip (an operator's acknowledgement); return the trip that was cleared."""
+        """Clear the latched trip (an operator's acknowledgement); return the trip that was cleared.
+
+        With no trip latched it does nothing and returns None: an acknowledgement must never reset the
+        watchdog, the frozen-sensor counters or an E-stop request that has not latched yet."""
+        if self.trip is None:
+            return None
         cleared, self.trip = self.trip, None
         self._estop_source = None
         self._missing_periods = 0
@@ -265,7 +273,8 @@ class SafetySupervisor:
         """Check this step's sensor frame (None: no frame arrived). Returns the trip latched by this step, if any."""
         before = self.trip
         if self._estop_source is not None:
-            self._latch(t_s, "E-stop", None, f"E-stop from {self._estop_source}", sensors)
+            self._latch(t_s, "E-stop", None, f"pressed by {self._estop_source}", sensors)
+        self.frame_usable = False
         if sensors is None:
             self._missing_periods += 1
             if self._missing_periods >= self.limits.watchdog_periods:
@@ -278,6 +287,7 @@ class SafetySupervisor:
             code, culprit, self.warn_mask = check_sensors(
                 sensors, validity, self._previous, self._frozen, self._table, self._required, periods)
             self._missing_periods = self._missing_periods + 1 if code == INVALID else 0
+            self.frame_usable = code == OK
             if sensors[F.S_ESTOP] >= 0.5:
                 self._latch(t_s, "E-stop", "estop_in", "hardware E-stop input", sensors)
             if code in (NOT_FINITE, SENSOR_RANGE, FROZEN, RATE, TRIP_LIMIT):

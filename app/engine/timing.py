@@ -10,6 +10,7 @@ happen during a run are counted through `gc.callbacks`.
 
 import gc
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,8 +100,9 @@ class LoopTiming:
         self.last_overrun_step = -1
         self.last_overrun_t_s = math.nan
         self.gc_collections = 0
-        self._window_missed = 0
-        self._window_start = 0
+        self._recent: deque = deque()
+        """(step, missed cycles) of the overruns in the last `window_steps` steps: a sliding window."""
+        self._recent_missed = 0
         self.overrun_fault = False
         """Set once the policy is violated; the engine faults the run on it."""
 
@@ -108,18 +110,19 @@ class LoopTiming:
         """Record one step: its execution time and how late it started, both in s, at run time t_s."""
         self.execution.add(execution_s)
         self.lateness.add(lateness_s)
-        if self.steps - self._window_start >= self.policy.window_steps:
-            self._window_start = self.steps
-            self._window_missed = 0
+        step = self.steps
         self.steps += 1
         if lateness_s >= self.dt_s:
             cycles = int(lateness_s / self.dt_s)
             self.missed_deadlines += 1
             self.missed_cycles += cycles
-            self._window_missed += cycles
-            self.last_overrun_step = self.steps - 1
+            self.last_overrun_step = step
             self.last_overrun_t_s = t_s
-            if self._window_missed > self.policy.max_missed_cycles:
+            self._recent.append((step, cycles))  # allocates only on an overrun
+            self._recent_missed += cycles
+            while self._recent[0][0] <= step - self.policy.window_steps:
+                self._recent_missed -= self._recent.popleft()[1]
+            if self._recent_missed > self.policy.max_missed_cycles:
                 self.overrun_fault = True
 
     def _on_gc(self, phase: str, info: dict) -> None:

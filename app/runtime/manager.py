@@ -81,6 +81,8 @@ class ActiveRun:
     """Events requested by callers that must not wait for the database (E-stop); the monitor logs them."""
     telemetry_lock: threading.Lock = field(default_factory=threading.Lock)
     """Held while live views read the telemetry and while the monitor closes it."""
+    recorder_fault_sent: bool = False
+    """The engine was told that the recorder failed (once)."""
 
 
 class RunManager:
@@ -94,6 +96,8 @@ class RunManager:
         self.driver, self.safety, self.policy = driver, safety, policy
         self._context = mp.get_context("spawn")
         self._estop = self._context.Value("b", 0, lock=False)
+        self._estop_source = "an operator"
+        """Who pressed the E-stop last (for a latched fault that names them)."""
         self._lock = threading.Lock()
         self.active: ActiveRun | None = None
         self.latched_fault: dict | None = None
@@ -125,6 +129,8 @@ class RunManager:
         with self._lock:
             if self.active is not None and not self.active.finished.is_set():
                 raise RunActive(f"run {self.active.run_id} is {self.active.state.value}")
+            if self.latched_fault is None and self._estop.value:
+                self._latch_estop()
             if self.latched_fault is not None:
                 raise FaultLatched(f"fault latched: {self.latched_fault['cause']} — acknowledge it first")
             settings = {"design": design, "controller": controller, "seed": seed, "paced": paced,
@@ -140,7 +146,6 @@ class RunManager:
             recorder = Recorder(telemetry, self.recording_dir(run_id), sample_period_s=ENGINE_STEP_S,
                                 float32_signals=RECORDING_FLOAT32,
                                 metadata={"run_id": run_id, "design": design, "controller": controller})
-            self._estop.value = 0
             spec = RunSpec(run_id, protocol_text, source, design, controller, seed, driver, paced, telemetry.name,
                            self.safety, self.policy, tuple(faults))
             commands, events = self._context.Queue(), self._context.Queue()
@@ -153,6 +158,9 @@ class RunManager:
             recorder.start()
             process.start()
             self.active = active
+            if self._estop.value:  # pressed while the run was being created: its first step trips on it
+                active.notes.put(("operator", {"source": self._estop_source,
+                                               "message": f"E-stop pressed by {self._estop_source}"}))
             active.follower = threading.Thread(target=self._follow_metrics, args=(active,), name="hmcl-metrics",
                                                daemon=True)
             active.follower.start()
@@ -168,14 +176,19 @@ class RunManager:
 
         Never blocks: no lock, no database write in the caller's thread.
         """
-        self._estop.value = 1
+        self._estop_source = source
+        self._estop.value = 1  # stays set until acknowledged: an engine starting later still reads it
         run = self.active
         if run is not None and not run.finished.is_set():
-            run.notes.put(("operator", {"source": source, "message": "E-stop requested"}))
+            run.notes.put(("operator", {"source": source, "message": f"E-stop pressed by {source}"}))
         elif self.latched_fault is None:  # pressed between runs: no run starts until someone acknowledges it
-            self.latched_fault = {"run_id": None, "t_s": 0.0, "cause": f"E-stop from {source} between runs",
-                                  "signal": None}
+            self._latch_estop()
         self._feed.publish({"kind": "estop", "run_id": None if run is None else run.run_id, "source": source})
+
+    def _latch_estop(self) -> None:
+        """Latch an E-stop that no engine took (pressed between runs, or as a run ended)."""
+        self.latched_fault = {"run_id": None, "t_s": 0.0, "cause": f"E-stop pressed by {self._estop_source} "
+                              "while no run was active", "signal": None}
 
     def _send(self, kind: str, source: str, name: str | None = None, value=None) -> None:
         run = self.active
@@ -323,6 +336,9 @@ class RunManager:
                     break
                 continue
             self._on_event(run, kind, fields)
+            if run.recorder.error is not None and not run.recorder_fault_sent:
+                run.recorder_fault_sent = True  # data that cannot be kept ends the run in the safe state
+                run.commands.put(Command("fault", "recorder", "recording failed", str(run.recorder.error)))
         self._log_notes(run)
         while True:  # events still in the pipe after the process ended
             try:
@@ -335,8 +351,25 @@ class RunManager:
             message = f"engine process ended with exit code {run.process.exitcode} during the run"
             run.state = RunState.ABORTED
             self.store.set_state(run.run_id, RunState.ABORTED, source="monitor", message=message)
+        try:
+            self._close_books(run)
+        finally:  # whatever failed there, the manager takes the next run and its E-stops
+            if self._estop.value and self.latched_fault is None:
+                self._latch_estop()
+            with run.telemetry_lock:
+                run.telemetry.close()
+            run.finished.set()
+            self._feed.publish({"kind": "finished", "run_id": run.run_id, "state": run.state.value})
+
+    def _close_books(self, run: ActiveRun) -> None:
+        """After the engine process ended: last rows, recording closed, metrics and recorder counts logged."""
         run.follower.join()  # it takes the last rows, then ends
-        run.recorder.stop()
+        try:
+            run.recorder.stop()
+        except RuntimeError:  # its cause is run.recorder.error, logged below
+            if self.latched_fault is None:
+                self.latched_fault = {"run_id": run.run_id, "t_s": run.t_s, "signal": None,
+                                      "cause": f"recording failed: {run.recorder.error}"}
         run.metrics.close()
         for window in run.metrics.windows:
             self.store.log_event(run.run_id, "recording", source="metrics", message=f"metrics {window['name']}",
@@ -345,10 +378,6 @@ class RunManager:
                              message=f"{run.recorder.rows_written} rows written, {run.recorder.rows_missed} missed",
                              data={"rows_written": run.recorder.rows_written, "rows_missed": run.recorder.rows_missed,
                                    "error": None if run.recorder.error is None else str(run.recorder.error)})
-        with run.telemetry_lock:
-            run.telemetry.close()
-        run.finished.set()
-        self._feed.publish({"kind": "finished", "run_id": run.run_id, "state": run.state.value})
 
     def _log_notes(self, run: ActiveRun) -> None:
         """Write the events callers queued on the run (ActiveRun.notes)."""
