@@ -125,3 +125,23 @@ def test_viewer_sees_only_the_estop(browser, server):
     assert not page.locator("#ack").is_visible()
     page.screenshot(path=str(ARTIFACTS / "web_viewer.png"))
     page.close()
+
+
+PAGE_WIDTH = "() => document.documentElement.scrollWidth - window.innerWidth"
+"""How far a page reaches beyond the window's width, px (0: it does not scroll sideways)."""
+
+
+@pytest.mark.parametrize("width, height", [(390, 844), (1280, 800)])
+def test_no_page_scrolls_sideways_and_the_estop_is_always_on_screen(server, width, height):
+    from web_support import chromium
+
+    with chromium({"width": width, "height": height}) as narrow:
+        page = signed_in_at(narrow, server[0].url, server[1]["operator"], "operator")
+        for name in ("live", "protocols", "runs"):
+            page.evaluate(f"window.hmcl.showPage({name!r})")
+            page.wait_for_timeout(300)  # the page's first load
+            page.screenshot(path=str(ARTIFACTS / f"web_{name}_{width}.png"))
+            assert page.evaluate(PAGE_WIDTH) <= 0, f"the {name} page scrolls sideways at {width} px"
+            box = page.locator("#estop").bounding_box()
+            assert box["x"] >= 0 and box["x"] + box["width"] <= width and box["y"] + box["height"] <= height, name
+        page.close()

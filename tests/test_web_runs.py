@@ -80,6 +80,7 @@ def test_operator_changes_the_heart_rate_of_the_running_run(browser, server):
     wait_text(page, "#change-hr-now", "now 91 bpm")
     wait_text(page, "#change-condition-now", "now partial")
     assert re.fullmatch(r"now \d+ rpm", text(page, "#change-speed-now"))
+    assert page.evaluate("() => document.documentElement.scrollWidth - window.innerWidth") <= 0  # fits while running
 
     apply_heart_rate(page, 130)  # +39 bpm: asks first, in the page
     page.wait_for_selector("#change-confirm[open]", timeout=TIMEOUT_MS)
@@ -105,8 +106,22 @@ def test_operator_changes_the_heart_rate_of_the_running_run(browser, server):
     assert message == "Heart rate not changed: 500 bpm is outside the allowed range 30 to 220 bpm."
     assert not page.locator("#change-confirm").is_visible()
     page.screenshot(path=str(ARTIFACTS / "web_runs_live_change.png"))
+
+    now = text(page, "#change-condition-now").removeprefix("now ")  # partial until 8 s, then full
+    other = {"partial": "full", "full": "partial"}[now]
+    page.select_option("#change-condition", other)  # a condition change always asks first
+    page.click("#change-condition-form button[type=submit]")
+    page.wait_for_selector("#change-confirm[open]", timeout=TIMEOUT_MS)
+    question = text(page, "#change-confirm-text")
+    assert f"to {other}" in question and "blends the patient's parameters over 5 s" in question
+    page.click("#change-cancel")
+    wait_text(page, "#message", "Condition change cancelled: still")
+
+    page.click("#change-condition-form button[type=submit]")  # asked again, and left open until the run ends
+    page.wait_for_selector("#change-confirm[open]", timeout=TIMEOUT_MS)
     page.wait_for_function("() => document.getElementById('run-state').textContent === 'stopped'",
                            timeout=RUN_TIMEOUT_MS)
+    page.wait_for_selector("#change-confirm", state="hidden", timeout=TIMEOUT_MS)  # no Apply on an ended run
     page.wait_for_function("() => document.querySelector('#change-hr-form button').disabled", timeout=TIMEOUT_MS)
     page.close()
 

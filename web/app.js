@@ -240,6 +240,7 @@ function changeRunActive() {
 
 function showChangeControls(detail) {
   liveDetail = detail;
+  if ($("change-confirm").open && !changeRunActive()) $("change-confirm").close("cancel");  // the run ended
   const asking = $("change-confirm").open;
   for (const button of document.querySelectorAll("#changes button.change-apply")) {
     button.disabled = !changeRunActive() || asking;
@@ -365,7 +366,9 @@ async function requestChange(name) {
     say(`${p.label} is already ${showParameter(name, value)}: nothing to change.`, true);
     return;
   }
-  const inRange = !range || (value >= range.low && value <= range.high);  // out of range: the server says why
+  // A number out of its range is not asked about: the server refuses it and says why. A condition has no range.
+  const inRange = typeof value !== "number" || !range || typeof range.low !== "number"
+    || (value >= range.low && value <= range.high);
   if (inRange && isLargeStep(name, old, value) && !(await askToConfirm(confirmationText(name, old, value)))) {
     say(`${p.label} change cancelled: still ${showParameter(name, old)}.`, true);
     return;
