@@ -43,7 +43,7 @@ def test_serve_prints_a_first_admin_token_once_and_cli_tokens_work(tmp_path, cap
     assert re.fullmatch(r"hmcl_[A-Za-z0-9_-]{43}", viewer)
     port = _free_port()
     command = [sys.executable, "-m", "app", "serve", "--port", str(port), "--data-dir", str(data),
-               "--protocols-dir", str(PROTOCOLS_DIR), "--log-level", "warning"]
+               "--protocols-dir", str(PROTOCOLS_DIR), "--log-level", "info"]
     env = {k: v for k, v in os.environ.items() if k != "HMCL_ADMIN_TOKEN"}
     server = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     try:
@@ -62,8 +62,10 @@ def test_serve_prints_a_first_admin_token_once_and_cli_tokens_work(tmp_path, cap
             assert http.get("/auth/whoami", headers={"Authorization": f"Bearer {viewer}"}).json()["role"] == "viewer"
             assert len(http.get("/protocols", headers={"Authorization": f"Bearer {viewer}"}).json()) == len(
                 list(PROTOCOLS_DIR.glob("*.yaml")))
+            assert http.get(f"/health?probe=1&token={viewer}").status_code == 200  # as the live view passes it
     finally:
         server.terminate()
         output = server.communicate(timeout=20)[0]
     assert admin not in output  # printed once, on the first line only
+    assert viewer not in output and "/api/v1/health?probe=1&token=*** " in output  # the access log redacts it
     assert server.returncode in (0, -signal.SIGTERM)  # uvicorn re-raises the signal after a graceful shutdown

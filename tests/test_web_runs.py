@@ -137,10 +137,18 @@ def test_runs_page_filters_opens_the_run_and_downloads_every_format(browser, ser
     tomorrow = datetime.date.today() + datetime.timedelta(days=1)
     page.fill("#rn-from", tomorrow.isoformat())
     wait_text(page, "#rn-count", "No run matches")
+    page.fill("#rn-to", datetime.date.today().isoformat())  # before 'from': said in words, nothing asked
+    wait_text(page, "#rn-count", "The 'to' date")
+    assert "is before the 'from' date" in text(page, "#rn-count")
+    page.fill("#rn-to", "")
     page.fill("#rn-from", datetime.date.today().isoformat())
     wait_text(page, "#rn-count", "1 matching run")
+    page.fill("#rn-protocol", "web")  # a part of a name matches nothing, and the page says why
+    page.click("#rn-filters button[type=submit]")
+    assert "takes a whole name, such as" in wait_text(page, "#rn-count", "No run matches")
     page.fill("#rn-protocol", "web-runs")
     page.click("#rn-filters button[type=submit]")
+    wait_text(page, "#rn-count", "1 matching run")
     row = page.locator("#rn-list tbody tr")
     assert row.count() == 1 and "web-runs rev 1" in row.inner_text() and "stopped" in row.inner_text()
     page.click("#rn-list button.rn-open")

@@ -44,6 +44,11 @@ function filterQuery() {
 }
 
 async function listRuns() {
+  if ($("rn-from").value && $("rn-to").value && $("rn-to").value < $("rn-from").value) {
+    $("rn-count").textContent = `The 'to' date ${$("rn-to").value} is before the 'from' date ${$("rn-from").value}.`;
+    $("rn-list").tBodies[0].replaceChildren();
+    return;
+  }
   let runs;
   try {
     runs = await api("GET", `/runs?${filterQuery()}`);
@@ -51,7 +56,11 @@ async function listRuns() {
     $("rn-count").textContent = `Could not list the runs: ${error.message}`;
     return;
   }
-  $("rn-count").textContent = !runs.length ? "No run matches these filters."
+  const named = $("rn-protocol").value.trim(), known = [...$("rn-protocols").options].map((o) => o.value);
+  const noMatch = named && !known.includes(named)
+    ? `No run matches these filters: the protocol filter takes a whole name, such as ${known[0] || "partial-91"}.`
+    : "No run matches these filters.";
+  $("rn-count").textContent = !runs.length ? noMatch
     : runs.length === LISTED ? `The newest ${LISTED} matching runs.` : `${runs.length} matching run(s), newest first.`;
   $("rn-list").tBodies[0].replaceChildren(...runs.map((run) => el("tr", { "data-id": run.id,
     class: opened && opened.detail.id === run.id ? "current" : "" },

@@ -7,6 +7,8 @@ token is created and printed once (or HMCL_ADMIN_TOKEN is stored as one).
 """
 
 import argparse
+import logging
+import re
 from pathlib import Path
 
 from app.cli.errors import CliError
@@ -18,6 +20,20 @@ PORTS = Range(1, 65535)
 
 SHIPPED_PROTOCOLS = Path(__file__).resolve().parents[2] / "protocols"
 """The protocol library of the source tree (the thesis's experiments)."""
+
+TOKEN_IN_QUERY = re.compile(r"([?&]token=)[^&\s]*")
+"""A token in a query string: the live view's iframe and the event stream pass it there (no header possible)."""
+
+
+class RedactTokens(logging.Filter):
+    """Access-log lines show a token given in a query string as ***: a log must not hold credentials."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.args, tuple):
+            record.args = tuple(TOKEN_IN_QUERY.sub(r"\1***", arg) if isinstance(arg, str) else arg
+                                for arg in record.args)
+        return True
+
 
 def check_driver(spec: str) -> str:
     """spec if it names a driver (sim or udp://HOST:PORT); CliError naming it otherwise."""
@@ -65,6 +81,7 @@ def run(args) -> int:
             print(f"hmcl: first start: admin token (shown once, store it now): {token}", flush=True)
         for path, problem in context.library_report.rejected:
             print(f"hmcl: protocol file skipped: {problem}", flush=True)
+        logging.getLogger("uvicorn.access").addFilter(RedactTokens())
         uvicorn.run(create_app(context, live_view=True), host=args.host, port=args.port, workers=1, log_level=args.log_level)
     finally:
         context.close()
