@@ -78,6 +78,10 @@ def test_admin_sees_problems_next_to_their_fields_fixes_them_and_saves(browser, 
     assert "500 bpm is outside the allowed range 30-220 bpm" in problem_text(page, HR_PROBLEM, "30-220 bpm")
     assert page.locator("#pl-preflight").is_disabled() and "1 problem" in page.inner_text("#pl-count")
     page.screenshot(path=str(ARTIFACTS / "web_protocols_invalid.png"), full_page=True)
+    page.fill(HR, "")
+    page.locator(HR).press_sequentially("9e")  # text that is no number: the browser's word stands
+    page.wait_for_timeout(1000)  # past the server's check of the form (0.3 s after the last change)
+    assert problem_text(page, HR_PROBLEM, "not a number") == "not a number"
     page.fill(HR, "91")
     no_problem(page, HR_PROBLEM)
     page.fill(END, "30")  # within the schema's range: only the server knows that the segment ends at 20 s

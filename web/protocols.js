@@ -331,9 +331,13 @@ function bound(node, which) {
     : exclusive !== undefined ? { value: exclusive, text: `${plain(exclusive)} (exclusive)`, exclusive: true } : null;
 }
 
+// The browser's word on a number field whose text does not parse: it stands even where the server, seeing no
+// value there, says the value is missing.
+const NOT_A_NUMBER = "not a number";
+
 // What is wrong with one value by the schema alone, in words with the allowed range ("" when nothing is).
 function clientProblem(node, value, required, unit, input) {
-  if (input.validity && input.validity.badInput) return "not a number";
+  if (input.validity && input.validity.badInput) return NOT_A_NUMBER;
   if (value === undefined || value === null) return required ? "a value is required" : "";
   const u = unit ? ` ${unit}` : "";
   if (typeof value === "number") {
@@ -375,6 +379,7 @@ function showProblems() {
     let target = name;  // the field, else its nearest ancestor in the form (the prefix then says where below)
     while (target && !problemSpans.has(target)) target = parent(target);
     const text = target === name ? message : `${name.slice(target.length).replace(/^\./, "") || name}: ${message}`;
+    if ((messages.get(target) || [])[0] === NOT_A_NUMBER) continue;  // the server saw no value there, not a wrong one
     if (!fromServer.has(target)) messages.set(target, []);  // the server's word on a field replaces the browser's
     fromServer.add(target);
     messages.get(target).push(text);
