@@ -112,7 +112,7 @@ def test_estop_during_a_paced_run_reaches_the_safe_state_in_the_next_step(manage
     manager.estop("viewer carol")
     assert manager.wait(run_id, 60)
     record = manager.store.run(run_id)
-    assert record.state is RunState.FAULTED and "E-stop" in record.fault_cause
+    assert record.state is RunState.FAULTED and record.fault_cause == "E-stop: pressed by viewer carol"
     rows = recorded(manager, run_id, "tripped", "command_safe_state", "command_x_pv_ao")
     first_trip = np.flatnonzero(rows[:, 0] == 1.0)[0]
     assert rows[first_trip, 1] == 1.0 and rows[first_trip, 2] == 0.0

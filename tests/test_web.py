@@ -68,6 +68,9 @@ def test_operator_runs_watches_estops_and_acknowledges(browser, server):
     page.select_option("#protocol", "web-live")
     page.select_option("#controller", "mimo")
     page.click("#start")
+    # while the engine process starts (seconds), the page says so instead of the record's "idle"
+    page.wait_for_function("() => document.getElementById('run-state').textContent === 'starting…'",
+                           timeout=TIMEOUT_MS)
     page.wait_for_function("() => document.getElementById('run-state').textContent === 'running'",
                            timeout=TIMEOUT_MS)
     # the per-beat numbers appear with their units and move on from beat to beat
@@ -120,7 +123,7 @@ def test_viewer_sees_only_the_estop(browser, server):
     page.wait_for_function("() => document.getElementById('run-state').textContent === 'stopped'",
                            timeout=TIMEOUT_MS)  # a page opened between runs shows the latest run
     page.click("#estop")  # between runs: latches a fault that only an operator can acknowledge
-    page.wait_for_function("() => document.getElementById('fault-cause').textContent.includes('between runs')",
+    page.wait_for_function("() => document.getElementById('fault-cause').textContent.includes('while no run was active')",
                            timeout=TIMEOUT_MS)
     assert not page.locator("#ack").is_visible()
     page.screenshot(path=str(ARTIFACTS / "web_viewer.png"))
@@ -132,16 +135,14 @@ PAGE_WIDTH = "() => document.documentElement.scrollWidth - window.innerWidth"
 
 
 @pytest.mark.parametrize("width, height", [(390, 844), (1280, 800)])
-def test_no_page_scrolls_sideways_and_the_estop_is_always_on_screen(server, width, height):
-    from web_support import chromium
-
-    with chromium({"width": width, "height": height}) as narrow:
-        page = signed_in_at(narrow, server[0].url, server[1]["operator"], "operator")
-        for name in ("live", "protocols", "runs"):
-            page.evaluate(f"window.hmcl.showPage({name!r})")
-            page.wait_for_timeout(300)  # the page's first load
-            page.screenshot(path=str(ARTIFACTS / f"web_{name}_{width}.png"))
-            assert page.evaluate(PAGE_WIDTH) <= 0, f"the {name} page scrolls sideways at {width} px"
-            box = page.locator("#estop").bounding_box()
-            assert box["x"] >= 0 and box["x"] + box["width"] <= width and box["y"] + box["height"] <= height, name
-        page.close()
+def test_no_page_scrolls_sideways_and_the_estop_is_always_on_screen(browser, server, width, height):
+    page = signed_in_at(browser, server[0].url, server[1]["operator"], "operator")
+    page.set_viewport_size({"width": width, "height": height})
+    for name in ("live", "protocols", "runs"):
+        page.evaluate(f"window.hmcl.showPage({name!r})")
+        page.wait_for_timeout(300)  # the page's first load
+        page.screenshot(path=str(ARTIFACTS / f"web_{name}_{width}.png"))
+        assert page.evaluate(PAGE_WIDTH) <= 0, f"the {name} page scrolls sideways at {width} px"
+        box = page.locator("#estop").bounding_box()
+        assert box["x"] >= 0 and box["x"] + box["width"] <= width and box["y"] + box["height"] <= height, name
+    page.close()

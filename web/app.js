@@ -113,7 +113,8 @@ function showSafety(system, detail) {
 }
 
 function showRun(detail) {
-  $("run-state").textContent = detail ? detail.state : "no run";
+  const starting = detail && detail.active && detail.state === "idle";  // the engine process is coming up (2-5 s)
+  $("run-state").textContent = !detail ? "no run" : starting ? "starting…" : detail.state;
   $("run-state").className = detail && detail.state === "faulted" ? "faulted" : "";
   $("run-id").textContent = detail ? `${detail.id} (${detail.protocol_name} rev ${detail.protocol_revision}, `
                                      + `${detail.rig_design})` : "—";

@@ -109,7 +109,8 @@ class Engine:
                  dt_s: float, policy: OverrunPolicy = OverrunPolicy(),
                  emit: Callable[..., None] | None = None, estop_flag=None) -> None:
         """estop_flag: optional object whose truth value is read every step (a flag in shared memory set
-        by another process); while true the supervisor holds an E-stop."""
+        by another process), its `source` (if it has one) naming who pressed it; while true the supervisor
+        holds an E-stop."""
         self.driver, self.program, self.supervisor, self.telemetry = driver, program, supervisor, telemetry
         self.dt_s = dt_s
         self.timing = LoopTiming(dt_s, policy)
@@ -174,7 +175,7 @@ class Engine:
             supervisor.estop(self._estop_source)
             self._estop_source = None
         if self._estop_flag is not None and self._estop_flag and not supervisor.tripped:
-            supervisor.estop("an operator (see the event log for who)")
+            supervisor.estop(getattr(self._estop_flag, "source", "an operator"))
         if self._overrun_detail is not None:
             supervisor.trip_external(t_s, "overrun policy", self._overrun_detail)
             self._overrun_detail = None

@@ -56,13 +56,17 @@ class RunSpec:
 
 
 class _EstopFlag:
-    """Adapts a shared multiprocessing.Value to the engine's per-step E-stop check."""
+    """Adapts a shared multiprocessing.Value to the engine's per-step E-stop check; `source` is who pressed it."""
 
-    def __init__(self, shared) -> None:
-        self._shared = shared
+    def __init__(self, shared, who) -> None:
+        self._shared, self._who = shared, who
 
     def __bool__(self) -> bool:
         return bool(self._shared.value)
+
+    @property
+    def source(self) -> str:
+        return self._who.value.decode("utf-8", "replace") or "an operator"
 
 
 def realtime_cpu() -> int | None:
@@ -122,7 +126,7 @@ def _make_driver(spec: RunSpec, program: ProtocolProgram):
     return driver
 
 
-def engine_main(spec: RunSpec, commands, events, estop_flag, parent_pid: int) -> None:
+def engine_main(spec: RunSpec, commands, events, estop_flag, estop_who, parent_pid: int) -> None:
     """Entry point of the engine process: build the run, run it, report how it ended."""
     def emit(kind: str, **fields) -> None:
         events.put_nowait((kind, fields))
@@ -138,7 +142,7 @@ def engine_main(spec: RunSpec, commands, events, estop_flag, parent_pid: int) ->
     supervisor = SafetySupervisor(spec.safety, required_signals=(F.S_P_LV, F.S_P_AO, F.S_H_LV, F.S_H_AO,
                                                                   F.S_Q_PUMP))
     engine = Engine(driver, program, supervisor, telemetry, ENGINE_STEP_S, spec.policy, emit,
-                    estop_flag=_EstopFlag(estop_flag))
+                    estop_flag=_EstopFlag(estop_flag, estop_who))
     done = threading.Event()
     relay = threading.Thread(target=_relay, args=(engine, commands, parent_pid, done), name="hmcl-relay",
                              daemon=True)

@@ -40,6 +40,8 @@ TELEMETRY_SECONDS = 10.0
 """Length of the telemetry ring buffer, s of engine steps (the recorder and live views read behind it)."""
 MONITOR_POLL_S = 0.05
 """How often the monitor thread looks at the engine process while no event arrives, s."""
+ESTOP_WHO_BYTES = 96
+"""Room for who pressed the E-stop, bytes of UTF-8 in shared memory (a token's name and label)."""
 RECORDING_FLOAT32 = ("exec_s", "late_s")
 """Signals recorded in single precision (timing figures need no more)."""
 RECORDINGS_DIR = "runs"
@@ -98,6 +100,8 @@ class RunManager:
         self._estop = self._context.Value("b", 0, lock=False)
         self._estop_source = "an operator"
         """Who pressed the E-stop last (for a latched fault that names them)."""
+        self._estop_who = self._context.Array("c", ESTOP_WHO_BYTES, lock=False)
+        """The same, UTF-8, in shared memory: the engine names them in its trip."""
         self._lock = threading.Lock()
         self.active: ActiveRun | None = None
         self.latched_fault: dict | None = None
@@ -150,7 +154,7 @@ class RunManager:
                            self.safety, self.policy, tuple(faults))
             commands, events = self._context.Queue(), self._context.Queue()
             process = self._context.Process(target=engine_main, name=f"hmcl-engine-{run_id}",
-                                            args=(spec, commands, events, self._estop, os.getpid()), daemon=True)
+                                            args=(spec, commands, events, self._estop, self._estop_who, os.getpid()), daemon=True)
             segment_names = [segment.name for segment in protocol.segments]
             active = ActiveRun(run_id, design, process, commands, events, telemetry, recorder,
                                RunMetrics(design, ENGINE_STEP_S, segment_names, NOMINAL_RIG.level_target_m),
@@ -177,6 +181,7 @@ class RunManager:
         Never blocks: no lock, no database write in the caller's thread.
         """
         self._estop_source = source
+        self._estop_who.value = source.encode("utf-8", "replace")[:ESTOP_WHO_BYTES - 1]
         self._estop.value = 1  # stays set until acknowledged: an engine starting later still reads it
         run = self.active
         if run is not None and not run.finished.is_set():
