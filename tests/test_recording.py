@@ -51,6 +51,14 @@ def test_values_units_and_metadata_round_trip(tmp_path):
     assert rec.duration_s == pytest.approx(2.5, abs=1e-12)
 
 
+def test_a_recording_that_never_got_a_row_opens_with_its_schema_and_metadata(tmp_path):
+    buf = TelemetryBuffer(SIGNALS, capacity=64)
+    Recorder(buf, tmp_path / "rec", sample_period_s=DT, metadata={"run_id": "r0"})  # a crash before any row
+    rec = open_recording(tmp_path / "rec")
+    assert rec.signals == SIGNALS and rec.metadata == {"run_id": "r0"} and rec.t_first_s is None
+    assert [chunk.shape[0] for chunk in rec.iter_chunks()] in ([], [0])
+
+
 def test_time_window_and_decimation_across_segments(tmp_path):
     directory, _ = _record(tmp_path, 6000, segment_s=0.7, compression=None)
     assert len(list(directory.glob("segment-*.arrows"))) == 5  # 4 full segments of 1400 rows, then 400

@@ -3,6 +3,7 @@
 import errno
 import os
 import signal
+import threading
 import time
 
 import numpy as np
@@ -127,9 +128,11 @@ def test_engine_killed_mid_run_is_aborted_and_its_data_kept_to_within_a_second(m
     os.kill(manager.active.process.pid, signal.SIGKILL)
     assert manager.wait(run_id, 60)
     record = manager.store.run(run_id)
-    assert record.state is RunState.ABORTED and "exit code -9" in manager.store.events(run_id, kind="state")[-1].message
+    aborted = manager.store.events(run_id, kind="state")[-1]
+    assert record.state is RunState.ABORTED and "exit code -9" in aborted.message
     t = recorded(manager, run_id, "t_s")[:, 0]
     assert t[-1] >= t_killed - 1.0
+    assert aborted.t_s == pytest.approx(t[-1], abs=0.5)  # the log says how far the run got (its length on the page)
 
 
 HOST_SCRIPT = """
@@ -168,6 +171,8 @@ def test_host_killed_mid_run_leaves_an_aborted_run_its_data_and_no_engine_behind
         assert restarted.store.run(run_id).state is RunState.ABORTED
         t = np.concatenate(list(open_recording(restarted.recording_dir(run_id)).iter_chunks(["t_s"])))[:, 0]
         assert t[-1] >= float(t_seen) + 0.5 - 1.0
+        extent = restarted.store.events(run_id, kind="recording")[-1]
+        assert extent.t_s == t[-1] and "read on recovery" in extent.message  # the run's length for the Runs page
     finally:
         restarted.close()
 
@@ -234,3 +239,20 @@ def test_a_recorder_failure_faults_the_run_and_the_manager_takes_the_next_one(ma
     manager.acknowledge("operator hal")
     next_id = manager.start(protocol(2), paced=False)
     assert manager.wait(next_id, 120) and manager.store.run(next_id).state is RunState.STOPPED
+
+
+def test_an_engine_process_that_cannot_start_leaves_a_faulted_run_and_nothing_running(manager, monkeypatch):
+    import multiprocessing.context
+
+    def refuse(self):
+        raise OSError(errno.EMFILE, "Too many open files")
+
+    monkeypatch.setattr(multiprocessing.context.SpawnProcess, "start", refuse)
+    with pytest.raises(OSError, match="Too many open files"):
+        manager.start(protocol(2), paced=False)
+    (record,) = manager.store.runs()
+    assert record.state is RunState.FAULTED and "could not start" in record.fault_cause
+    assert not [t for t in threading.enumerate() if t.name == "hmcl-recorder"]
+    monkeypatch.undo()
+    run_id = manager.start(protocol(2), paced=False)
+    assert manager.wait(run_id, 120) and manager.store.run(run_id).state is RunState.STOPPED

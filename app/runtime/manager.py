@@ -107,6 +107,18 @@ class RunManager:
         self.latched_fault: dict | None = None
         """The trip of the last faulted run until an operator acknowledges it."""
         self._feed = EventFeed()
+        for run_id in self.store.recovered:
+            self._log_recovered_extent(run_id)
+
+    def _log_recovered_extent(self, run_id: str) -> None:
+        """For a run the store marked aborted on opening: log where its recording ends (the run's length)."""
+        try:
+            t_last_s = open_recording(self.recording_dir(run_id)).t_last_s
+        except (FileNotFoundError, OSError):
+            t_last_s = None
+        message = ("no recorded rows" if t_last_s is None
+                   else f"recording kept up to {t_last_s:.3f} s of run time, read on recovery")
+        self.store.log_event(run_id, "recording", source="store", t_s=t_last_s, message=message)
 
     def recording_dir(self, run_id: str) -> Path:
         """Where a run's recording lives."""
@@ -159,8 +171,12 @@ class RunManager:
             active = ActiveRun(run_id, design, process, commands, events, telemetry, recorder,
                                RunMetrics(design, ENGINE_STEP_S, segment_names, NOMINAL_RIG.level_target_m),
                                tuple(segment_names))
-            recorder.start()
-            process.start()
+            try:
+                recorder.start()
+                process.start()
+            except BaseException as error:  # no engine: undo the recorder and the buffer, end the run's record
+                self._undo_start(run_id, recorder, telemetry, error)
+                raise
             self.active = active
             if self._estop.value:  # pressed while the run was being created: its first step trips on it
                 active.notes.put(("operator", {"source": self._estop_source,
@@ -172,6 +188,17 @@ class RunManager:
         self._feed.publish({"kind": "created", "run_id": run_id, "protocol": protocol_name or protocol.name,
                             "revision": revision, "operator": operator})
         return run_id
+
+    def _undo_start(self, run_id: str, recorder: Recorder, telemetry: TelemetryBuffer, error: BaseException) -> None:
+        """The engine process could not start: stop the recorder, free the buffer, record the run as faulted."""
+        if recorder.is_alive():
+            try:
+                recorder.stop()
+            except RuntimeError:
+                pass  # its own failure is not the one to report
+        telemetry.close()
+        cause = f"the engine process could not start: {type(error).__name__}: {error}"
+        self.store.set_state(run_id, RunState.FAULTED, source="manager", message=cause, fault_cause=cause)
 
     # -- requests -------------------------------------------------------------------------------------------
 
@@ -355,7 +382,7 @@ class RunManager:
         if not run.state.terminal:
             message = f"engine process ended with exit code {run.process.exitcode} during the run"
             run.state = RunState.ABORTED
-            self.store.set_state(run.run_id, RunState.ABORTED, source="monitor", message=message)
+            self.store.set_state(run.run_id, RunState.ABORTED, source="monitor", t_s=run.t_s, message=message)
         try:
             self._close_books(run)
         finally:  # whatever failed there, the manager takes the next run and its E-stops
@@ -377,9 +404,9 @@ class RunManager:
                                       "cause": f"recording failed: {run.recorder.error}"}
         run.metrics.close()
         for window in run.metrics.windows:
-            self.store.log_event(run.run_id, "recording", source="metrics", message=f"metrics {window['name']}",
-                                 data=window)
-        self.store.log_event(run.run_id, "recording", source="recorder",
+            self.store.log_event(run.run_id, "recording", source="metrics", t_s=run.t_s,
+                                 message=f"metrics {window['name']}", data=window)
+        self.store.log_event(run.run_id, "recording", source="recorder", t_s=run.t_s,
                              message=f"{run.recorder.rows_written} rows written, {run.recorder.rows_missed} missed",
                              data={"rows_written": run.recorder.rows_written, "rows_missed": run.recorder.rows_missed,
                                    "error": None if run.recorder.error is None else str(run.recorder.error)})

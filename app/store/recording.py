@@ -99,6 +99,9 @@ class Recorder(threading.Thread):
         self._stream = pa.BufferedOutputStream(raw, 1 << 20)
         self._raw = raw
         self._writer = pa.ipc.new_stream(self._stream, self._schema, options=self._options)
+        # Arrow writes the stream's schema with its first batch: an empty one puts it on disk now, so a run that
+        # ends before its first rows (a crash while the engine starts) still leaves a recording that opens.
+        self._writer.write_batch(pa.RecordBatch.from_pylist([], schema=self._schema))
         self._rows_in_segment = 0
         self._flush()
 
