@@ -134,6 +134,29 @@ def test_hdf5_round_trip(recording):
         assert json.loads(h5.attrs["metadata"])["t0_s"] == 10.0 and json.loads(h5.attrs["units"]) == UNITS
 
 
+def test_minmax_keeps_every_peak_that_every_nth_thinning_loses(recording):
+    """Blocks of 333 rows (not a divisor of the recording's batches): each block's min and max, in clinical units."""
+    data, _ = _export(recording, "parquet", t0=0.5, t1=60.0, every=333, reduce="minmax")
+    table = pq.read_table(pa.BufferReader(data))
+    rows = _expected(recording, 0.5, 60.0)
+    blocks = [rows[i:i + 333] for i in range(0, len(rows), 333)]
+    expected = np.empty((2 * len(blocks), rows.shape[1]))
+    expected[0::2] = [block.min(axis=0) for block in blocks]
+    expected[1::2] = [block.max(axis=0) for block in blocks]
+    np.testing.assert_array_equal(np.column_stack([table[c].to_numpy() for c in CLINICAL]), expected)
+    assert json.loads(table.schema.metadata[b"hmcl"])["reduce"] == "minmax"
+    thinned = pq.read_table(pa.BufferReader(_export(recording, "parquet", t0=0.5, t1=60.0, every=333)[0]))
+    kept, lost = (_beat_peaks_mmHg(t["t_s"].to_numpy(), t["p_lv_mmHg"].to_numpy()) for t in (table, thinned))
+    assert kept.min() > 119.9  # every beat keeps its peak (100 + 20 mmHg) within the sampling of the wave itself
+    assert (lost < 119.0).mean() > 0.3  # every 333rd row of the 1.5 Hz wave misses most beats' peaks
+
+
+def _beat_peaks_mmHg(t: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The largest pressure of each whole 1.5 Hz beat of the synthetic recording."""
+    beat = np.floor(t * 1.5).astype(int)
+    return np.array([p[beat == b].max() for b in np.unique(beat)[1:-1]])
+
+
 def test_an_empty_window_still_makes_readable_files(recording):
     t_late = recording.t_last_s + 10.0
     assert pq.read_table(pa.BufferReader(_export(recording, "parquet", t0=t_late)[0])).num_rows == 0
@@ -145,6 +168,7 @@ def test_an_empty_window_still_makes_readable_files(recording):
 @pytest.mark.parametrize("selection,field", [
     ({"fmt": "xlsx"}, "format"), ({"signals": ["p_rv_Pa"]}, "signals"), ({"t0": float("nan")}, "t0"),
     ({"t1": float("inf")}, "t1"), ({"t0": 5.0, "t1": 5.0}, "t1"), ({"every": 0}, "every"), ({"every": 10**7}, "every"),
+    ({"reduce": "mean"}, "reduce"),
 ])
 def test_bad_selections_name_the_field(recording, selection, field):
     fmt = selection.pop("fmt", "csv")

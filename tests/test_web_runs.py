@@ -181,7 +181,7 @@ def test_runs_page_filters_opens_the_run_and_downloads_every_format(browser, ser
     assert page.locator("#rn-events tbody tr.rn-operator").count() == 0  # no rejection either
 
     # plots of the recorded signals with data
-    wait_text(page, "#rn-plot-status", "samples per signal")
+    assert "the minimum and maximum of every" in wait_text(page, "#rn-plot-status", "per signal")
     assert page.locator("#rn-plots .chart").count() == 4
     for title in ("LV pressure", "Aortic pressure", "Reservoir levels", "Flows"):
         figure = page.locator(f"#rn-plots .chart[data-title='{title}']")

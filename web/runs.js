@@ -10,7 +10,7 @@ const { el, timeChart } = window.hmcl.draw;
 const FORMATS = [["csv", "CSV"], ["parquet", "Parquet"], ["mat", "MATLAB .mat"], ["h5", "HDF5"]];
 const DESIGNS = { atraumatic: "atraumatic (pinch valve)", sota: "state of the art (gear pump)" };
 const LISTED = 200;
-const PLOT_POINTS = 2000;  // rows per plotted signal: every = rows in the window / this
+const PLOT_POINTS = 2000;  // points per plotted signal at most (min/max pairs of blocks of engine steps)
 const PLOTS = [            // recorded signals by their clinical column names (app/store/clinical.py)
   { title: "LV pressure", unit: "mmHg", series: [["w_lv_mmHg", "w (demanded by the patient)"],
                                                  ["sensor_p_lv_mmHg", "y (measured)"]] },
@@ -212,8 +212,10 @@ async function plotSignals() {
                                       + `(run time 0–${fmt(duration_s, 1, "s")}).`;
     return;
   }
-  const every = Math.max(1, Math.ceil((t1 - t0) / (detail.settings.dt_s || 5e-4) / PLOT_POINTS) || 1);
-  const query = new URLSearchParams({ format: "csv", every: String(every), t0: String(t0),
+  // Blocks of `every` engine steps, each plotted as its minimum and maximum: no heartbeat's peak is lost to thinning.
+  const every = Math.max(1, Math.ceil((t1 - t0) / (detail.settings.dt_s || 5e-4) / (PLOT_POINTS / 2)) || 1);
+  const reduce = every > 1 ? "minmax" : "every";
+  const query = new URLSearchParams({ format: "csv", every: String(every), reduce, t0: String(t0),
                                       signals: PLOTS.flatMap((p) => p.series.map(([name]) => name)).join(",") });
   if ($("rn-t1").value !== "") query.set("t1", String(t1));
   $("rn-plot-status").textContent = "Loading the recording…";
@@ -232,7 +234,8 @@ async function plotSignals() {
   }
   const t = columns.t_s || [];
   $("rn-plot-status").textContent = t.length < 2 ? "The recording holds no samples in this window."
-    : `${t.length} samples per signal, every ${every}th engine step.`;
+    : reduce === "minmax" ? `${t.length} points per signal: the minimum and maximum of every ${every} engine steps.`
+    : `${t.length} samples per signal, every engine step.`;
   $("rn-plots").replaceChildren(...(t.length < 2 ? [] : PLOTS.map((p) => chart(p, t, columns))));
 }
 

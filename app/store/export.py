@@ -1,6 +1,6 @@
 """Streaming exports of a recording: CSV, Parquet, MAT (v5) and HDF5, in clinical units, with events.
 
-`prepare_export(recording, fmt, signals=, t0=, t1=, every=, events=, metadata=)` checks the selection
+`prepare_export(recording, fmt, signals=, t0=, t1=, every=, reduce=, events=, metadata=)` checks the selection
 (ExportError naming the field and the allowed values) and returns an `Export`: media type, file name
 and `chunks()`, a generator of bytes for a StreamingResponse. The time signal always comes first.
 Columns are renamed to their clinical unit (app/store/clinical.py: `p_lv_Pa` -> `p_lv_mmHg` gauge);
@@ -85,12 +85,41 @@ class Export(NamedTuple):
     chunks: Iterator[bytes]
 
 
+REDUCTIONS = ("every", "minmax")
+"""How `every` thins the rows: every: each n-th row; minmax: per block of n rows, two rows, each column's minimum
+and then its maximum (a plot's envelope: a heartbeat's peak survives any n)."""
+
+
+def envelope_chunks(chunks: Iterator[list[np.ndarray]], n: int) -> Iterator[list[np.ndarray]]:
+    """Min/max envelope of consecutive column chunks, per block of n rows across chunk boundaries: two rows a block,
+    each column's minimum then maximum (the rising time column gives the block's first, then last time). NaN
+    propagates, so a bad sample stays visible. The last block may be shorter."""
+    carry: list[np.ndarray] | None = None
+    for chunk in chunks:
+        if carry is not None:
+            chunk = [np.concatenate((kept, values)) for kept, values in zip(carry, chunk)]
+        full = len(chunk[0]) // n * n
+        if full:
+            yield [_min_max_pairs(values[:full].reshape(-1, n)) for values in chunk]
+        carry = [values[full:].copy() for values in chunk]
+    if carry is not None and len(carry[0]):
+        yield [_min_max_pairs(values.reshape(1, -1)) for values in carry]
+
+
+def _min_max_pairs(blocks: np.ndarray) -> np.ndarray:
+    pairs = np.empty(2 * blocks.shape[0])
+    pairs[0::2] = blocks.min(axis=1)
+    pairs[1::2] = blocks.max(axis=1)
+    return pairs
+
+
 class _Plan(NamedTuple):
     recording: Recording
     columns: list[ClinicalColumn]
     t0: float | None
     t1: float | None
     every: int
+    reduce: str
     metadata: dict
     events: list[dict]
     parameters: list[dict]
@@ -112,7 +141,7 @@ class _Plan(NamedTuple):
         """
         block = [np.empty(block_rows) for _ in self.columns]
         filled = 0
-        for chunk in self.recording.iter_columns(self.names, self.t0, self.t1, self.every):
+        for chunk in self._chunks(self.names):
             used, rows = 0, len(chunk[0])
             while used < rows:
                 take = min(rows - used, block_rows - filled)
@@ -132,10 +161,15 @@ class _Plan(NamedTuple):
                 out[:rows] = column.convert(out[:rows])
         return [out[:rows] for out in block]
 
+    def _chunks(self, names: list[str]) -> Iterator[list[np.ndarray]]:
+        """The selected rows of the named signals in SI, thinned by `every` as `reduce` says."""
+        if self.reduce == "minmax":
+            return envelope_chunks(self.recording.iter_columns(names, self.t0, self.t1), self.every)
+        return self.recording.iter_columns(names, self.t0, self.t1, self.every)
+
     def row_count(self) -> int:
         """Rows in the selection (a pass over the time column)."""
-        time_signal = self.recording.time_signal
-        return sum(len(c[0]) for c in self.recording.iter_columns([time_signal], self.t0, self.t1, self.every))
+        return sum(len(c[0]) for c in self._chunks([self.recording.time_signal]))
 
 
 def _event_dict(event) -> dict:
@@ -155,8 +189,8 @@ def _finite_or_none(name: str, value: float | None) -> float | None:
 
 
 def prepare_export(recording: Recording, fmt: str, *, signals: Sequence[str] | None = None, t0: float | None = None,
-                   t1: float | None = None, every: int = 1, events: Sequence = (), metadata: dict | None = None,
-                   name: str = "recording") -> Export:
+                   t1: float | None = None, every: int = 1, reduce: str = "every", events: Sequence = (),
+                   metadata: dict | None = None, name: str = "recording") -> Export:
     """Check the selection and return the export (module docstring); ExportError naming the bad field."""
     if fmt not in FORMATS:
         raise ExportError("format", f"'{fmt}' is not an export format (allowed: {', '.join(FORMATS)})")
@@ -170,6 +204,8 @@ def prepare_export(recording: Recording, fmt: str, *, signals: Sequence[str] | N
         raise ExportError("t1", f"{t1:g} s must be after t0 = {t0:g} s")
     if not 1 <= every <= MAX_EVERY:
         raise ExportError("every", f"{every} is outside the allowed range 1-{MAX_EVERY}")
+    if reduce not in REDUCTIONS:
+        raise ExportError("reduce", f"'{reduce}' is not a reduction (allowed: {', '.join(REDUCTIONS)})")
     t_last = recording.t_last_s
     if t_last is not None:  # what is on disk now: a recording still being written grows no further here
         t1 = min(t1, t_last + recording.sample_period_s / 2) if t1 is not None else t_last + recording.sample_period_s / 2
@@ -178,9 +214,9 @@ def prepare_export(recording: Recording, fmt: str, *, signals: Sequence[str] | N
     columns = [clinical_column(s, recorded[s]) for s in names]
     event_rows = [_event_dict(e) for e in events]
     info = {"format": "hmcl-export/1", "source": name, "recording": recording.metadata,
-            "sample_period_s": recording.sample_period_s * every, "t0_s": t0, "t1_s": t1, "every": every,
-            **(metadata or {})}
-    plan = _Plan(recording, columns, t0, t1, every, info, event_rows,
+            "sample_period_s": recording.sample_period_s * every if reduce == "every" else None,
+            "t0_s": t0, "t1_s": t1, "every": every, "reduce": reduce, **(metadata or {})}
+    plan = _Plan(recording, columns, t0, t1, every, reduce, info, event_rows,
                  [e for e in event_rows if e["kind"] == "parameter"])
     if fmt == "mat":
         _check_mat(recording, columns, t0, t1, every)

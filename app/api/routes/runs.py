@@ -28,7 +28,7 @@ from app.engine.protocol import ProtocolError
 from app.runtime.manager import FaultLatched, RunActive
 from app.store.clinical import clinical_column
 from app.store.db import EVENT_KINDS, RunRecord
-from app.store.export import FORMATS, ExportError, prepare_export
+from app.store.export import FORMATS, REDUCTIONS, ExportError, prepare_export
 from app.store.recording import open_recording
 
 router = APIRouter(tags=["runs"])
@@ -292,7 +292,10 @@ async def run_data(request: Request, run_id: str, _: Viewer,
                                                description="comma-separated recorded or clinical names; all if empty"),
                    t0: float | None = Query(default=None, description="window start, run time in s"),
                    t1: float | None = Query(default=None, description="window end (exclusive), run time in s"),
-                   every: int = Query(default=1, ge=1, description="keep every n-th row")):
+                   every: int = Query(default=1, ge=1, description="thin the rows by n (see reduce)"),
+                   reduce: Literal[REDUCTIONS] = Query(default="every", description=(
+                       "every: keep each n-th row; minmax: per block of n rows, each column's minimum then maximum "
+                       "(two rows a block: a plot's envelope, every peak kept)"))):
     context = request.app.state.context
     record = await run_in_threadpool(_record, request, run_id)
     try:
@@ -305,7 +308,7 @@ async def run_data(request: Request, run_id: str, _: Viewer,
                 "protocol_sha256": record.protocol_sha256, "state": record.state.value, "operator": record.operator,
                 "created_utc": record.created_utc, "software_version": record.software_version}
     try:
-        export = await run_in_threadpool(prepare_export, recording, format, signals=names, t0=t0, t1=t1, every=every,
+        export = await run_in_threadpool(prepare_export, recording, format, signals=names, t0=t0, t1=t1, every=every, reduce=reduce,
                                          events=events, metadata=metadata, name=run_id)
     except ExportError as error:
         raise _invalid(f"query.{error.field}", error.message) from None
