@@ -315,11 +315,12 @@ class FakeClock:
 
 class StallingEmulator:
     """An in-process Emulator on a FakeClock whose loop wakes STALL_S late once, at step STALL_STEP; a test socket plays
-    the engine, answering every deadline with x_pv_lv = 0.5 until the stall, and on through it if asked."""
+    the engine: one answer (x_pv_lv = 0.5) per deadline before the stall, `answers_in_stall` datagrams waiting when
+    the loop wakes, and one per deadline after it if it answered through the stall (more than one answer)."""
 
     STALL_STEP, STALL_S, STEPS = 10, 0.010, 40
 
-    def __init__(self, monkeypatch, answer_during_stall):
+    def __init__(self, monkeypatch, answers_in_stall):
         from app.drivers import emulator as emulator_module
         from app.drivers.sim import SimDriver
         from app.engine.realism import IDEAL
@@ -330,18 +331,24 @@ class StallingEmulator:
         engine = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         engine.bind(("127.0.0.1", 0))
         self.p_lv_Pa = []
-        test = self
+        test, sent = self, [0]
+
+        def answer(target, n):
+            for _ in range(n):
+                sent[0] += 1
+                engine.sendto(encode_actuator(ActuatorFrame(sent[0], 0, 0, 0, 0, 0.5, 0.0, 0.0, 80.0, 1100, 0b11)),
+                              target)
 
         class Stalling(emulator_module.Emulator):
             def _wait(self, deadline):
                 super()._wait(deadline)
                 step = self.counts["steps"]
                 test.p_lv_Pa.append(self.sim.plant[I_P_LV])
-                if step < test.STALL_STEP or answer_during_stall:
-                    frame = ActuatorFrame(step, 0, 0, 0, 0, 0.5, 0.0, 0.0, 80.0, 1100, 0b11)
-                    engine.sendto(encode_actuator(frame), self.address)
                 if step == test.STALL_STEP:
+                    answer(self.address, answers_in_stall)
                     clock.now += test.STALL_S
+                elif step < test.STALL_STEP or answers_in_stall > 1:
+                    answer(self.address, 1)
 
         self.emulator = Stalling("127.0.0.1", 0, SimDriver("sota", 0, IDEAL))
         self.counts = self.emulator.run(self.STEPS * DT_S)
@@ -353,21 +360,29 @@ class StallingEmulator:
         return (self.p_lv_Pa[last] - self.p_lv_Pa[first]) / (P_ATM_PA / 760.0)
 
 
-def test_emulator_watchdog_counts_the_deadlines_a_stalled_loop_missed(monkeypatch):
-    """Both ends silent through a 10 ms stall: the rig runs the stale command for 3 periods, then is safe."""
-    stalled = StallingEmulator(monkeypatch, answer_during_stall=False)
-    missed = round(StallingEmulator.STALL_S / DT_S)
-    assert abs(stalled.counts["missed_cycles"] - missed) <= 1 and stalled.counts["watchdog_trips"] == 1
-    per_period = stalled.rise_mmHg(StallingEmulator.STALL_STEP - 1, StallingEmulator.STALL_STEP)
-    assert per_period > 0.5
-    after = StallingEmulator.STALL_STEP + 1  # the first deadline the loop reached after the stall
-    assert stalled.rise_mmHg(StallingEmulator.STALL_STEP, after) < 3.5 * per_period
+MISSED = round(StallingEmulator.STALL_S / DT_S)
+"""Deadlines the stalled loop misses (19 or 20 on the float clock)."""
 
 
-def test_emulator_runs_a_command_that_waited_through_its_stall(monkeypatch):
-    """The engine answered while the target's loop was late: the link is alive, no watchdog, the rig follows it."""
-    stalled = StallingEmulator(monkeypatch, answer_during_stall=True)
+def _rise_over_the_stall_in_periods(stalled):
+    """LV pressure rise from the stall to the first deadline after it, in periods of the rise just before it."""
+    step = StallingEmulator.STALL_STEP
+    per_period = stalled.rise_mmHg(step - 1, step)
+    assert per_period > 0.5  # the command inflates the LV reservoir
+    return stalled.rise_mmHg(step, step + 1) / per_period
+
+
+@pytest.mark.parametrize("answers", [0, 1])
+def test_emulator_watchdog_counts_the_deadlines_a_stalled_loop_missed(monkeypatch, answers):
+    """The engine fell silent at the stall (0), or its last answer came during it (1): the rig runs that command for at
+    most 3 periods after the last answer, then is safe, as a hardware watchdog timer would have it."""
+    stalled = StallingEmulator(monkeypatch, answers_in_stall=answers)
+    assert abs(stalled.counts["missed_cycles"] - MISSED) <= 1 and stalled.counts["watchdog_trips"] == 1
+    assert _rise_over_the_stall_in_periods(stalled) < 3.5 + answers
+
+
+def test_emulator_runs_on_while_the_engine_answered_through_its_stall(monkeypatch):
+    """An answer for every missed deadline waited in the socket: the link was alive, no watchdog, the rig followed."""
+    stalled = StallingEmulator(monkeypatch, answers_in_stall=MISSED + 1)
     assert stalled.counts["watchdog_trips"] == 0
-    per_period = stalled.rise_mmHg(StallingEmulator.STALL_STEP - 1, StallingEmulator.STALL_STEP)
-    after = StallingEmulator.STALL_STEP + 1
-    assert stalled.rise_mmHg(StallingEmulator.STALL_STEP, after) > 10 * per_period
+    assert _rise_over_the_stall_in_periods(stalled) > 10

@@ -12,7 +12,7 @@ import scipy.io
 
 from app.engine.telemetry import TelemetryBuffer
 from app.store.db import Event
-from app.store.export import BLOCK_ROWS, ExportError, prepare_export
+from app.store.export import BLOCK_ROWS, ExportError, envelope_chunks, prepare_export
 from app.store.recording import Recorder, open_recording
 from app.units import P_ATM_PA, PA_PER_MMHG
 
@@ -149,6 +149,22 @@ def test_minmax_keeps_every_peak_that_every_nth_thinning_loses(recording):
     kept, lost = (_beat_peaks_mmHg(t["t_s"].to_numpy(), t["p_lv_mmHg"].to_numpy()) for t in (table, thinned))
     assert kept.min() > 119.9  # every beat keeps its peak (100 + 20 mmHg) within the sampling of the wave itself
     assert (lost < 119.0).mean() > 0.3  # every 333rd row of the 1.5 Hz wave misses most beats' peaks
+
+
+def test_minmax_blocks_skip_lost_frames_and_count_twice_toward_the_mat_limit(recording, monkeypatch):
+    chunks = [[np.array([0.0, 1.0, 2.0, 3.0]), np.array([5.0, np.nan, 7.0, np.nan])], [np.array([4.0, 5.0]),
+                                                                                    np.array([np.nan, np.nan])]]
+    (t, p), (t_last, p_last) = envelope_chunks(iter(chunks), 3)
+    np.testing.assert_array_equal(t, [0.0, 2.0])
+    np.testing.assert_array_equal(p, [5.0, 7.0])  # the lost frame (NaN) does not blank its block
+    np.testing.assert_array_equal(t_last, [3.0, 5.0])
+    assert np.isnan(p_last).all()  # a block with no sample at all stays NaN
+    rows = round(recording.duration_s / DT)
+    monkeypatch.setattr("app.store.export._MAT_MAX_BYTES", 8 * (rows + 10))
+    prepare_export(recording, "mat", every=1)  # fits
+    with pytest.raises(ExportError) as error:
+        prepare_export(recording, "mat", every=1, reduce="minmax")  # two rows a block: twice as many
+    assert error.value.field == "every"
 
 
 def _beat_peaks_mmHg(t: np.ndarray, p: np.ndarray) -> np.ndarray:

@@ -221,11 +221,10 @@ def test_estop_as_a_run_ends_is_latched_for_the_next_start(manager, monkeypatch)
 
 
 def test_a_recorder_failure_faults_the_run_and_the_manager_takes_the_next_one(manager, monkeypatch):
-    drain, calls = Recorder._drain, []
+    drain = Recorder._drain
 
     def drain_until_the_disk_fills(self, *args, **kwargs):
-        calls.append(1)
-        if len(calls) > 2:
+        if self.rows_written > 4000:  # 2 s into the run, long after it is running (no engine events any more)
             raise OSError(errno.ENOSPC, "No space left on device")
         return drain(self, *args, **kwargs)
 
@@ -235,6 +234,8 @@ def test_a_recorder_failure_faults_the_run_and_the_manager_takes_the_next_one(ma
     record = manager.store.run(run_id)
     assert record.state is RunState.FAULTED and "recording failed" in record.fault_cause
     assert "No space left on device" in manager.latched_fault["cause"]
+    fault = manager.store.events(run_id, kind="fault")[0]
+    assert 2.0 <= fault.t_s < 3.0  # within a monitor poll or two of the failure, not at the end of the 30 s run
     monkeypatch.setattr(Recorder, "_drain", drain)
     manager.acknowledge("operator hal")
     next_id = manager.start(protocol(2), paced=False)

@@ -14,8 +14,10 @@ VM, measured), far inside the engine's 1.5 ms watchdog. At deadline k it
        SAFE_STATE does the same; the next valid frame without it leaves the safe state;
     3. advances the plant one dt with the command (k > 0) and samples it (SimDriver.read);
        deadlines the loop woke too late for still advance the plant (the rig's physics does not wait),
-       with the command that was waiting, or in the watchdog's safe state if none was (the engine fell
-       silent too), but they make no sensor frame (counted as missed cycles);
+       with the command that was waiting, but they make no sensor frame (counted as missed cycles).
+       Without arrival times, the valid actuator frames found waiting count one period of the engine's
+       life each (it answers once a period): a last answer that came during the stall keeps the rig
+       running for 3 periods after the stall began, an engine that answered throughout for all of it;
     4. sends sensor frame k to the peer, `copies` times (docs/udp-protocol.md §1: redundant
        transmission), each copy through the impairments on its own: dropped with probability `loss`,
        else released latency + jitter·U(−1, 1) after it was sampled (not earlier than that; a jitter
@@ -145,7 +147,10 @@ class Emulator:
             late = now - deadline
             counts["max_late_s"] = max(counts["max_late_s"], late)
             missed = min(int(late / self.dt_s), n_steps - k - 1)
-            last_rx = self._receive(k + missed, last_rx)  # a frame waiting now came while the loop was late
+            received = self.link.received
+            last_rx = self._receive(k + missed, last_rx)
+            if missed and last_rx == k + missed:  # frames waited through the stall: one per period the engine lived
+                last_rx = min(k + missed, k - 1 + self.link.received - received)
             for _ in range(missed):
                 watchdog = self._watchdog(k, last_rx, watchdog)
                 self._missed_step(k)

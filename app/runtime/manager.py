@@ -361,6 +361,9 @@ class RunManager:
         """Write the engine's events to the store until the process ends; then close the run's books."""
         while True:
             self._log_notes(run)
+            if run.recorder.error is not None and not run.recorder_fault_sent:
+                run.recorder_fault_sent = True  # data that cannot be kept ends the run in the safe state
+                run.commands.put(Command("fault", "recorder", "recording failed", str(run.recorder.error)))
             try:
                 kind, fields = run.events.get(timeout=MONITOR_POLL_S)
             except queue.Empty:
@@ -368,9 +371,6 @@ class RunManager:
                     break
                 continue
             self._on_event(run, kind, fields)
-            if run.recorder.error is not None and not run.recorder_fault_sent:
-                run.recorder_fault_sent = True  # data that cannot be kept ends the run in the safe state
-                run.commands.put(Command("fault", "recorder", "recording failed", str(run.recorder.error)))
         self._log_notes(run)
         while True:  # events still in the pipe after the process ended
             try:

@@ -92,8 +92,8 @@ and then its maximum (a plot's envelope: a heartbeat's peak survives any n)."""
 
 def envelope_chunks(chunks: Iterator[list[np.ndarray]], n: int) -> Iterator[list[np.ndarray]]:
     """Min/max envelope of consecutive column chunks, per block of n rows across chunk boundaries: two rows a block,
-    each column's minimum then maximum (the rising time column gives the block's first, then last time). NaN
-    propagates, so a bad sample stays visible. The last block may be shorter."""
+    each column's minimum then maximum (the rising time column gives the block's first, then last time). NaN rows
+    (lost frames) are skipped: a block is NaN only where all of its rows are. The last block may be shorter."""
     carry: list[np.ndarray] | None = None
     for chunk in chunks:
         if carry is not None:
@@ -108,8 +108,8 @@ def envelope_chunks(chunks: Iterator[list[np.ndarray]], n: int) -> Iterator[list
 
 def _min_max_pairs(blocks: np.ndarray) -> np.ndarray:
     pairs = np.empty(2 * blocks.shape[0])
-    pairs[0::2] = blocks.min(axis=1)
-    pairs[1::2] = blocks.max(axis=1)
+    pairs[0::2] = np.fmin.reduce(blocks, axis=1)
+    pairs[1::2] = np.fmax.reduce(blocks, axis=1)
     return pairs
 
 
@@ -219,7 +219,7 @@ def prepare_export(recording: Recording, fmt: str, *, signals: Sequence[str] | N
     plan = _Plan(recording, columns, t0, t1, every, reduce, info, event_rows,
                  [e for e in event_rows if e["kind"] == "parameter"])
     if fmt == "mat":
-        _check_mat(recording, columns, t0, t1, every)
+        _check_mat(recording, columns, t0, t1, every / 2 if reduce == "minmax" else every)
     media_type, extension = FORMATS[fmt]
     writer = {"csv": _csv_chunks, "parquet": _parquet_chunks, "mat": _mat_chunks, "h5": _h5_chunks}[fmt]
     return Export(media_type, f"{name}.{extension}", _released(writer(plan)))
@@ -235,8 +235,9 @@ def _released(chunks: Iterator[bytes]) -> Iterator[bytes]:
 
 
 def _check_mat(recording: Recording, columns: list[ClinicalColumn], t0: float | None, t1: float | None,
-               every: int) -> None:
-    """ExportError unless every column can be a MATLAB v5 variable: its name, and below 2 GiB of data."""
+               source_rows_per_row: float) -> None:
+    """ExportError unless every column can be a MATLAB v5 variable: its name, and below 2 GiB of data (recorded rows
+    per exported row: every, or every / 2 for the two rows of a min/max block)."""
     bad_names = [c.name for c in columns if len(c.name) > 63 or not c.name.isidentifier()]
     if bad_names:
         raise ExportError("signals", f"{', '.join(bad_names)} cannot be MATLAB variable names (up to 63 "
@@ -245,7 +246,7 @@ def _check_mat(recording: Recording, columns: list[ClinicalColumn], t0: float | 
     if first is None:
         return
     span_s = min(last, t1 if t1 is not None else last) - max(first, t0 if t0 is not None else first)
-    rows = span_s / (recording.sample_period_s * every) + 2
+    rows = span_s / (recording.sample_period_s * source_rows_per_row) + 2
     if 8 * rows > _MAT_MAX_BYTES:
         raise ExportError("every", f"about {rows:.0f} rows per signal exceed a MAT v5 variable's 2 GiB (allowed: "
                                    f"up to {_MAT_MAX_BYTES // 8} rows); raise every, narrow t0-t1, or use h5")
