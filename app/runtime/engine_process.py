@@ -66,7 +66,12 @@ class _EstopFlag:
 
     @property
     def source(self) -> str:
-        return self._who.value.decode("utf-8", "replace") or "an operator"
+        return estop_source(self._who)
+
+
+def estop_source(who) -> str:
+    """Who pressed the E-stop, from the shared UTF-8 array the manager writes ("an operator" before anyone did)."""
+    return who.value.decode("utf-8", "replace") or "an operator"
 
 
 def realtime_cpu() -> int | None:

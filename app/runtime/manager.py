@@ -30,7 +30,7 @@ from app.engine.run_state import RunState
 from app.engine.safety import SafetyLimits
 from app.engine.telemetry import TelemetryBuffer
 from app.engine.timing import OverrunPolicy
-from app.runtime.engine_process import RunSpec, engine_main
+from app.runtime.engine_process import RunSpec, engine_main, estop_source
 from app.runtime.feed import EventFeed, Subscription
 from app.runtime.run_metrics import RunMetrics
 from app.store.db import RunStore
@@ -98,10 +98,9 @@ class RunManager:
         self.driver, self.safety, self.policy = driver, safety, policy
         self._context = mp.get_context("spawn")
         self._estop = self._context.Value("b", 0, lock=False)
-        self._estop_source = "an operator"
-        """Who pressed the E-stop last (for a latched fault that names them)."""
         self._estop_who = self._context.Array("c", ESTOP_WHO_BYTES, lock=False)
-        """The same, UTF-8, in shared memory: the engine names them in its trip."""
+        """Who pressed the E-stop last, UTF-8 in shared memory: the engine names them in its trip, the manager in
+        a fault it latches itself."""
         self._lock = threading.Lock()
         self.active: ActiveRun | None = None
         self.latched_fault: dict | None = None
@@ -166,7 +165,8 @@ class RunManager:
                            self.safety, self.policy, tuple(faults))
             commands, events = self._context.Queue(), self._context.Queue()
             process = self._context.Process(target=engine_main, name=f"hmcl-engine-{run_id}",
-                                            args=(spec, commands, events, self._estop, self._estop_who, os.getpid()), daemon=True)
+                                            args=(spec, commands, events, self._estop, self._estop_who, os.getpid()),
+                                            daemon=True)
             segment_names = [segment.name for segment in protocol.segments]
             active = ActiveRun(run_id, design, process, commands, events, telemetry, recorder,
                                RunMetrics(design, ENGINE_STEP_S, segment_names, NOMINAL_RIG.level_target_m),
@@ -207,7 +207,6 @@ class RunManager:
 
         Never blocks: no lock, no database write in the caller's thread.
         """
-        self._estop_source = source
         self._estop_who.value = source.encode("utf-8", "replace")[:ESTOP_WHO_BYTES - 1]
         self._estop.value = 1  # stays set until acknowledged: an engine starting later still reads it
         run = self.active
@@ -216,6 +215,11 @@ class RunManager:
         elif self.latched_fault is None:  # pressed between runs: no run starts until someone acknowledges it
             self._latch_estop()
         self._feed.publish({"kind": "estop", "run_id": None if run is None else run.run_id, "source": source})
+
+    @property
+    def _estop_source(self) -> str:
+        """Who pressed the E-stop last ("an operator" before anyone did)."""
+        return estop_source(self._estop_who)
 
     def _latch_estop(self) -> None:
         """Latch an E-stop that no engine took (pressed between runs, or as a run ended)."""

@@ -308,7 +308,8 @@ async def run_data(request: Request, run_id: str, _: Viewer,
                 "protocol_sha256": record.protocol_sha256, "state": record.state.value, "operator": record.operator,
                 "created_utc": record.created_utc, "software_version": record.software_version}
     try:
-        export = await run_in_threadpool(prepare_export, recording, format, signals=names, t0=t0, t1=t1, every=every, reduce=reduce,
+        export = await run_in_threadpool(prepare_export, recording, format, signals=names, t0=t0, t1=t1, every=every,
+                                         reduce=reduce,
                                          events=events, metadata=metadata, name=run_id)
     except ExportError as error:
         raise _invalid(f"query.{error.field}", error.message) from None

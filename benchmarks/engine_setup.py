@@ -1,0 +1,46 @@
+"""Engine set-up cost: what a fresh engine process does between building its program and its first step.
+
+app/runtime/engine_process.py does this work before it opens the driver, so that a UDP target does not wait it
+out in its watchdog's safe state. Prints, in a fresh process (numba's cache warm after the first run), the time
+of: the safety supervisor, its first check (kernel load), the program's first step (kernel load) and gc.collect.
+
+    python3 benchmarks/engine_setup.py
+"""
+
+import gc
+import time
+from pathlib import Path
+
+import numpy as np
+
+from app.engine import frames as F
+from app.engine import rig
+from app.engine.program import ProtocolProgram
+from app.engine.protocol import parse_protocol
+from app.engine.safety import SafetySupervisor
+
+PROTOCOL = Path(__file__).resolve().parents[1] / "protocols" / "partial-91.yaml"
+
+
+def main() -> None:
+    program = ProtocolProgram(parse_protocol(PROTOCOL.read_text(), PROTOCOL.name), "sota", "mimo", 0)
+    plant = program.initial_plant_state()
+    sensors = np.zeros(F.N_SENSORS)
+    for sensor, state in ((F.S_P_LV, rig.I_P_LV), (F.S_P_AO, rig.I_P_AO), (F.S_H_LV, rig.I_H_LV),
+                          (F.S_H_AO, rig.I_H_AO), (F.S_Q_PUMP, rig.I_Q_P)):
+        sensors[sensor] = plant[state]
+    marks = [time.perf_counter()]
+    supervisor = SafetySupervisor()
+    marks.append(time.perf_counter())
+    supervisor.check(0.0, sensors, F.ALL_VALID)
+    marks.append(time.perf_counter())
+    program.step(0.0, sensors, np.zeros(F.N_ACTUATORS), np.zeros(len(program.signals)))
+    marks.append(time.perf_counter())
+    gc.collect()
+    marks.append(time.perf_counter())
+    names = ("supervisor", "first safety check", "first program step", "gc.collect")
+    print(", ".join(f"{name} {1e3 * (b - a):.1f} ms" for name, a, b in zip(names, marks, marks[1:])))
+
+
+if __name__ == "__main__":
+    main()
