@@ -36,7 +36,7 @@ from app.api.models import (
 from app.api.run_models import (
     Acknowledged, BeatMetrics, EstopAccepted, EventOut, RunAccepted, RunChanges, RunDetail, RunSummary, SegmentMetrics,
 )
-from app.engine.run_state import TERMINAL_STATES
+from app.engine.execution.run_state import TERMINAL_STATES
 
 API_PREFIX = "/api/v1"
 YAML_MEDIA_TYPE = "text/yaml"

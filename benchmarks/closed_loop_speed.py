@@ -18,13 +18,14 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from app.engine import closed_loop as CL
+from app.engine.execution import closed_loop as CL
 from app.engine import frames as F
-from app.engine import patient, realism as R, rig
+from app.engine.physiology import patient
+from app.engine.plant import realism as R, rig
 from app.engine.control import controller as C
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.patient_params import load_patient_set
-from app.engine.protocol import load_protocol
+from app.engine.physiology.patient_params import load_patient_set
+from app.engine.protocols.protocol import load_protocol
 from app.units import rpm_to_hz
 
 ROOT = Path(__file__).resolve().parent.parent

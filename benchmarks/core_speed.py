@@ -15,10 +15,12 @@ import time
 import numpy as np
 from numba import njit
 
-from app.engine import heart_sim, rig
+from app.engine.physiology import heart_sim
+
+from app.engine.plant import rig
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.patient_params import load_patient_set
-from app.engine.rig_params import NOMINAL_RIG, PINCH_VALVE_RIG
+from app.engine.physiology.patient_params import load_patient_set
+from app.engine.plant.rig_params import NOMINAL_RIG, PINCH_VALVE_RIG
 from app.units import rpm_to_hz
 
 

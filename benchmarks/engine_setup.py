@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from app.engine import frames as F
-from app.engine import rig
-from app.engine.program import ProtocolProgram
-from app.engine.protocol import parse_protocol
-from app.engine.safety import SafetySupervisor
+from app.engine.plant import rig
+from app.engine.execution.program import ProtocolProgram
+from app.engine.protocols.protocol import parse_protocol
+from app.engine.execution.safety import SafetySupervisor
 
 PROTOCOL = Path(__file__).resolve().parents[1] / "protocols" / "partial-91.yaml"
 

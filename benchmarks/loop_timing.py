@@ -18,12 +18,12 @@ from pathlib import Path
 
 from app.drivers.sim import SimDriver
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.loop import Command, Engine, telemetry_signals
-from app.engine.program import ProtocolProgram
-from app.engine.protocol import parse_protocol
-from app.engine.safety import SafetySupervisor
-from app.engine.telemetry import TelemetryBuffer
-from app.engine.timing import OverrunPolicy
+from app.engine.execution.loop import Command, Engine, telemetry_signals
+from app.engine.execution.program import ProtocolProgram
+from app.engine.protocols.protocol import parse_protocol
+from app.engine.execution.safety import SafetySupervisor
+from app.engine.execution.telemetry import TelemetryBuffer
+from app.engine.execution.timing import OverrunPolicy
 from app.runtime.manager import RunManager
 
 PROTOCOL_TEMPLATE = """

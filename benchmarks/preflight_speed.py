@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from app.api.preflight import evaluate
-from app.engine.protocol import parse_protocol
+from app.engine.protocols.protocol import parse_protocol
 
 PROTOCOLS = Path(__file__).resolve().parents[1] / "protocols"
 ALLOWED_S = 1.0

@@ -30,7 +30,7 @@ import uvicorn
 import websockets
 from fastapi import FastAPI, HTTPException
 
-from app.engine.timing import OverrunPolicy
+from app.engine.execution.timing import OverrunPolicy
 from app.runtime.manager import RunManager
 from app.view.live import LiveView
 from app.view.proxy import COOKIE, VIEW_PATH, mount_view

@@ -13,8 +13,8 @@ fitted values; they are copied by hand into the YAML files (which ship only the 
 import numpy as np
 from scipy.optimize import least_squares
 
-from app.engine.heart_sim import simulate, summarize
-from app.engine.patient_params import patient_set_with_overrides
+from app.engine.physiology.heart_sim import simulate, summarize
+from app.engine.physiology.patient_params import patient_set_with_overrides
 from app.units import m3s_to_lmin, pa_to_mmhg
 
 FITTED = {  # field: search bounds

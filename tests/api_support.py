@@ -9,7 +9,7 @@ import uvicorn
 
 from app.api.app import create_app
 from app.api.context import AppContext
-from app.engine.timing import OverrunPolicy
+from app.engine.execution.timing import OverrunPolicy
 
 PROTOCOLS_DIR = Path(__file__).resolve().parent.parent / "protocols"
 ROLES = ("viewer", "operator", "admin")

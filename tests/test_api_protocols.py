@@ -10,7 +10,7 @@ from fastapi.testclient import TestClient
 from api_support import PROTOCOLS_DIR, bearer, open_context
 from app.api.app import create_app
 from app.api.context import AppContext
-from app.engine.protocol import Protocol
+from app.engine.protocols.protocol import Protocol
 
 SHIPPED = sorted(p.stem for p in PROTOCOLS_DIR.glob("*.yaml"))
 DEMO = """name: demo

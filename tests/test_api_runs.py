@@ -25,8 +25,8 @@ from api_support import PROTOCOLS_DIR, ROLES, LiveServer, bearer
 from app.api.auth import WS_SUBPROTOCOL
 from app.api.context import AppContext
 from app.client import ApiError, HmclClient
-from app.engine.loop import WARMUP_STEPS
-from app.engine.timing import OverrunPolicy
+from app.engine.execution.loop import WARMUP_STEPS
+from app.engine.execution.timing import OverrunPolicy
 from app.runtime.manager import RunManager
 from app.store.clinical import clinical_column
 from app.store.recording import open_recording

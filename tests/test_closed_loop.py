@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.engine import closed_loop as CL
+from app.engine.execution import closed_loop as CL
 from app.engine import frames as F
 from app.engine.limits import GEAR_PUMP_VOLTAGE_V, PINCH_VALVE_STEPS, VALVE_AIR_FLOW_M3_S
-from app.engine.protocol import load_protocol
+from app.engine.protocols.protocol import load_protocol
 from app.units import pa_to_mmhg
 
 PROTOCOLS = Path(__file__).resolve().parent.parent / "protocols"
@@ -210,9 +210,9 @@ def test_same_seed_same_run_other_seed_other_noise():
 def test_engine_step_called_per_step_reproduces_the_compiled_loop():
     """loop_step, called once per step from Python with a sensor frame (as an engine thread would), with the
     rig stepped in between, gives the actuator frames of the compiled chunk loop: one code path."""
-    from app.engine import realism, rig
+    from app.engine.plant import realism, rig
     from app.engine.control import controller as C
-    from app.engine.patient_params import load_patient_set
+    from app.engine.physiology.patient_params import load_patient_set
 
     partial = load_patient_set("partial")
     params = partial.kernel_params()

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from app.engine.backflow import gear_pump_flow_m3_s, pinch_conductance_m3_s_Pa
+from app.engine.plant.backflow import gear_pump_flow_m3_s, pinch_conductance_m3_s_Pa
 from app.engine.control import inputs
 from app.engine.limits import GEAR_PUMP_VOLTAGE_V, PINCH_VALVE_STEPS, VALVE_AIR_FLOW_M3_S
-from app.engine.pneumatics import valve_mass_flow_kg_s
-from app.engine.rig_params import NOMINAL_RIG, PINCH_VALVE_RIG
+from app.engine.plant.pneumatics import valve_mass_flow_kg_s
+from app.engine.plant.rig_params import NOMINAL_RIG, PINCH_VALVE_RIG
 from app.units import gauge_mmhg_to_abs_pa, mmhg_to_pa
 
 RIG = NOMINAL_RIG

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from app.engine.control import level_ilc, mimo, siso
-from app.engine.pump import static_flow_m3_s
+from app.engine.physiology.pump import static_flow_m3_s
 from app.engine.control.controller import control_gains
 from app.engine.control.inputs import gear_pump_command
 from app.engine.control.reference import ReferencePoles, filter_step, level_filter, new_state
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.rig_params import NOMINAL_RIG
+from app.engine.plant.rig_params import NOMINAL_RIG
 from app.units import gauge_mmhg_to_abs_pa, lmin_to_m3s, mm_to_m, mmhg_to_pa
 
 RIG = NOMINAL_RIG
@@ -117,8 +117,9 @@ def _siso_rig_gain_at(frequency_Hz, gains, chunk_steps=1, cycles=6):
     pressure loop alone, on the rig's own ISO 6358 valves and air (rig.rig_step), the spool lagging by the
     MPYE's 2 ms, no noise, no mismatch. References are updated every chunk_steps steps.
     """
-    from app.engine import closed_loop as CL, realism
-    from app.engine.patient_params import load_patient_set
+    from app.engine.execution import closed_loop as CL
+    from app.engine.plant import realism
+    from app.engine.physiology.patient_params import load_patient_set
 
     poles = ReferencePoles()
     plant_realism = realism.IDEAL._replace(valve_time_constant_s=siso.MPYE_LAG_S)
@@ -148,8 +149,8 @@ def test_pulsation_factor_constant_head_is_one_and_a_systolic_dip_is_bridged_by_
     of ±30 mmHg is slow for the line, so the factor is the quasi-static mean of the concave map (< 1,
     Jensen); a short systolic dip of the head below zero is bridged by the inertance, so the line passes
     more than the quasi-static mean (the flow does not reverse as the static map would)."""
-    from app.engine.backflow import pinch_steady_flow_m3_s
-    from app.engine.rig_params import PINCH_VALVE_RIG
+    from app.engine.plant.backflow import pinch_steady_flow_m3_s
+    from app.engine.plant.rig_params import PINCH_VALVE_RIG
 
     rig, x = PINCH_VALVE_RIG, 1193.0
     t = np.arange(1319) * ENGINE_STEP_S
@@ -211,7 +212,7 @@ def test_valve_factor_is_bounded():
 @pytest.mark.parametrize("speed_rpm, head_mmHg", [(4450.0, 42.7), (5450.0, 54.0), (5450.0, 80.0)])
 def test_pump_static_flow_solves_the_heartmate_3_curve(speed_rpm, head_mmHg):
     """Q_s(n, H) balances a n² − R1 n Q − R2 Q² + rec − R_per Q|Q| = H (MODEL.md §3) on the falling branch."""
-    from app.engine.pump import HEARTMATE3, periphery_loss_Pa, static_head_Pa
+    from app.engine.physiology.pump import HEARTMATE3, periphery_loss_Pa, static_head_Pa
 
     n, head = speed_rpm / 60.0, mmhg_to_pa(head_mmHg)
     q = static_flow_m3_s(HEARTMATE3, n, head)

@@ -9,12 +9,12 @@ from app.drivers.base import open_driver
 from app.drivers.sim import FaultSpec, SimDriver, parse_fault
 from app.drivers.udp import UdpDriver
 from app.engine import frames as F
-from app.engine import rig
-from app.engine.closed_loop import (REC_H_AO, REC_H_LV, REC_Q_BACK, REC_Q_P, REC_T, REC_U_GP, REC_X_HV, REC_X_PV_AO,
+from app.engine.plant import rig
+from app.engine.execution.closed_loop import (REC_H_AO, REC_H_LV, REC_Q_BACK, REC_Q_P, REC_T, REC_U_GP, REC_X_HV, REC_X_PV_AO,
                                     REC_X_PV_LV, REC_Y_AO, REC_Y_LV, ClosedLoop, gains_for, rig_for_design)
-from app.engine.patient_params import load_patient_set
-from app.engine.protocol import ControllerSettings
-from app.engine.realism import DEFAULT_REALISM, IDEAL
+from app.engine.physiology.patient_params import load_patient_set
+from app.engine.protocols.protocol import ControllerSettings
+from app.engine.plant.realism import DEFAULT_REALISM, IDEAL
 from app.units import gauge_mmhg_to_abs_pa, mm_to_m, rpm_to_hz
 
 SPEED_RPM = 5000.0

@@ -323,8 +323,8 @@ class StallingEmulator:
     def __init__(self, monkeypatch, answers_in_stall):
         from app.drivers import emulator as emulator_module
         from app.drivers.sim import SimDriver
-        from app.engine.realism import IDEAL
-        from app.engine.rig import I_P_LV
+        from app.engine.plant.realism import IDEAL
+        from app.engine.plant.rig import I_P_LV
 
         clock = FakeClock()
         monkeypatch.setattr(emulator_module, "time", clock)

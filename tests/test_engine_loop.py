@@ -6,11 +6,11 @@ import time
 import numpy as np
 
 from app.engine import frames as F
-from app.engine.loop import ACTUATOR_COLUMN0, E_TRIPPED, WARMUP_STEPS, Command, Engine, telemetry_signals
-from app.engine.run_state import RunState
-from app.engine.safety import SafetySupervisor
-from app.engine.telemetry import TelemetryBuffer
-from app.engine.timing import OverrunPolicy
+from app.engine.execution.loop import ACTUATOR_COLUMN0, E_TRIPPED, WARMUP_STEPS, Command, Engine, telemetry_signals
+from app.engine.execution.run_state import RunState
+from app.engine.execution.safety import SafetySupervisor
+from app.engine.execution.telemetry import TelemetryBuffer
+from app.engine.execution.timing import OverrunPolicy
 from app.units import gauge_mmhg_to_abs_pa, lmin_to_m3s, mm_to_m
 
 DT_S = 0.5e-3

@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 import scipy.io
 
-from app.engine.telemetry import TelemetryBuffer
+from app.engine.execution.telemetry import TelemetryBuffer
 from app.store.db import Event
 from app.store.export import BLOCK_ROWS, ExportError, envelope_chunks, prepare_export
 from app.store.recording import Recorder, open_recording

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from app.engine.control.reference import ReferencePoles, pressure_filter
-from app.engine.metrics import (
+from app.engine.execution.metrics import (
     MetricSignals,
     accumulate,
     characteristic_reference,

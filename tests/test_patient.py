@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from app.cli.simulate import summary_clinical
-from app.engine import patient
-from app.engine.heart_sim import simulate, summarize
-from app.engine.patient_params import (PATIENT_SET_NAMES, load_patient_file, load_patient_set,
+from app.engine.physiology import patient
+from app.engine.physiology.heart_sim import simulate, summarize
+from app.engine.physiology.patient_params import (PATIENT_SET_NAMES, load_patient_file, load_patient_set,
                                        patient_set_with_overrides)
 from app.units import P_ATM_PA, lmin_to_m3s, pa_to_mmhg
 
@@ -154,7 +154,7 @@ def test_overrides_apply_and_bad_overrides_name_field_and_range():
 
 def test_malformed_file_names_file_field_and_range(tmp_path):
     bad = tmp_path / "bad.yaml"
-    text = resources.files("app.engine").joinpath("data", "patients", "partial.yaml").read_text()
+    text = resources.files("app.engine.physiology").joinpath("data", "patients", "partial.yaml").read_text()
     bad.write_text(text.replace("c_a_mL_per_mmHg: 1.57", "c_a_mL_per_mmHg: -1.0"))
     with pytest.raises(ValueError, match=r"bad.yaml: c_a_mL_per_mmHg = -1 is outside the allowed range 0.1-10"):
         load_patient_file(bad)

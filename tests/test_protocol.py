@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.protocol import ProtocolError, Schedule, load_protocol, parse_protocol
+from app.engine.protocols.protocol import ProtocolError, Schedule, load_protocol, parse_protocol
 from app.units import PA_PER_MMHG, gauge_mmhg_to_abs_pa
 
 PROTOCOLS = Path(__file__).resolve().parent.parent / "protocols"

@@ -2,7 +2,7 @@
 
 import pytest
 
-from app.engine.pump import HEARTMATE3, flow_step_m3_s, periphery_loss_Pa, static_head_Pa
+from app.engine.physiology.pump import HEARTMATE3, flow_step_m3_s, periphery_loss_Pa, static_head_Pa
 from app.units import lmin_to_m3s, pa_to_mmhg, rpm_to_hz
 
 

@@ -9,8 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from app.engine.run_state import RunState
-from app.engine.telemetry import TelemetryBuffer
+from app.engine.execution.run_state import RunState
+from app.engine.execution.telemetry import TelemetryBuffer
 from app.store.db import RunStore
 from app.store.recording import Recorder, open_recording
 
@@ -124,7 +124,7 @@ def test_rows_the_ring_overwrote_before_the_recorder_read_them_are_counted(tmp_p
 _CHILD = """
 import sys, time
 import numpy as np
-from app.engine.telemetry import TelemetryBuffer
+from app.engine.execution.telemetry import TelemetryBuffer
 from app.store.db import RunStore
 from app.store.recording import Recorder
 sys.path.insert(0, sys.argv[4])

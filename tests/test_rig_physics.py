@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from app.engine.backflow import (
+from app.engine.plant.backflow import (
     gear_pump_flow_m3_s,
     gear_pump_voltage_V,
     pinch_conductance_m3_s_Pa,
@@ -15,7 +15,7 @@ from app.engine.backflow import (
     pinch_steady_flow_m3_s,
 )
 from app.engine.limits import VALVE_AIR_FLOW_M3_S
-from app.engine.pneumatics import (
+from app.engine.plant.pneumatics import (
     flow_function,
     mass_to_reference_volume_flow_m3_s,
     reference_volume_to_mass_flow_kg_s,
@@ -23,8 +23,8 @@ from app.engine.pneumatics import (
     sonic_conductance_m3_s_Pa,
     valve_mass_flow_kg_s,
 )
-from app.engine.pump import periphery_loss_Pa, static_head_Pa
-from app.engine.rig import (
+from app.engine.physiology.pump import periphery_loss_Pa, static_head_Pa
+from app.engine.plant.rig import (
     DESIGN_ATRAUMATIC,
     DESIGN_SOTA,
     I_H_AO,
@@ -41,7 +41,7 @@ from app.engine.rig import (
     reservoir_fluid_volume_m3,
     rig_step,
 )
-from app.engine.rig_params import NOMINAL_RIG, PINCH_OPERATING_POINTS, PINCH_VALVE_RIG
+from app.engine.plant.rig_params import NOMINAL_RIG, PINCH_OPERATING_POINTS, PINCH_VALVE_RIG
 from app.units import P_ATM_PA, lmin_to_m3s, m3s_to_lmin, mmhg_to_pa, rpm_to_hz
 
 DT_S = 5e-4

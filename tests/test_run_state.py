@@ -2,7 +2,7 @@
 
 import pytest
 
-from app.engine.run_state import IllegalTransition, RunState, transition
+from app.engine.execution.run_state import IllegalTransition, RunState, transition
 
 
 def test_normal_life_cycle():

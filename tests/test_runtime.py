@@ -9,8 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from app.engine.run_state import RunState
-from app.engine.safety import SafetyLimits
+from app.engine.execution.run_state import RunState
+from app.engine.execution.safety import SafetyLimits
 from api_support import TOLERANT
 from app.runtime.manager import FaultLatched, RunActive, RunManager
 from app.store.recording import Recorder, open_recording
@@ -137,7 +137,7 @@ def test_engine_killed_mid_run_is_aborted_and_its_data_kept_to_within_a_second(m
 
 HOST_SCRIPT = """
 import sys, time
-from app.engine.timing import OverrunPolicy
+from app.engine.execution.timing import OverrunPolicy
 from app.runtime.manager import RunManager
 if __name__ == "__main__":
     manager = RunManager(sys.argv[1], policy=OverrunPolicy(max_missed_cycles=10**6))

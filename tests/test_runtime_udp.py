@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from app.engine.run_state import RunState
+from app.engine.execution.run_state import RunState
 from app.runtime.engine_process import REALTIME_PRIORITY, realtime_cpu, request_realtime_priority
 from app.store.recording import open_recording
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from app.engine import frames as F
-from app.engine.safety import SafetyLimits, SafetySupervisor
+from app.engine.execution.safety import SafetyLimits, SafetySupervisor
 from app.units import gauge_mmhg_to_abs_pa, lmin_to_m3s, mm_to_m, rpm_to_hz
 
 DT_S = 0.5e-3

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from app.engine.heart_sim import simulate, summarize
-from app.engine.patient_params import load_patient_set
+from app.engine.physiology.heart_sim import simulate, summarize
+from app.engine.physiology.patient_params import load_patient_set
 from app.units import m3s_to_lmin, pa_to_mmhg
 
 

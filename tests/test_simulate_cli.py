@@ -56,7 +56,7 @@ def test_table_output(capsys):
 
 
 def bad_patient_file(tmp_path):
-    text = resources.files("app.engine").joinpath("data", "patients", "full.yaml").read_text()
+    text = resources.files("app.engine.physiology").joinpath("data", "patients", "full.yaml").read_text()
     path = tmp_path / "bad.yaml"
     path.write_text(text.replace("r_s_mmHg_s_per_mL: 0.848", "r_s_mmHg_s_per_mL: 12"))
     return str(path)

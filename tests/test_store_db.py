@@ -10,7 +10,7 @@ from datetime import datetime, timedelta, timezone
 import pytest
 
 from app import __version__
-from app.engine.run_state import IllegalTransition, RunState
+from app.engine.execution.run_state import IllegalTransition, RunState
 from app.store.db import SCHEMA_VERSION, RunStore
 
 PROTOCOL = "name: partial-support\nsegments:\n  - {duration_s: 20, hr_bpm: 91, speed_rpm: 5200}\n"

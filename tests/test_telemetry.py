@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from app.engine.telemetry import TelemetryBuffer, decimate, ring_write
+from app.engine.execution.telemetry import TelemetryBuffer, decimate, ring_write
 
 SIGNALS = (("t_s", "s"), ("p_lv_Pa", "Pa"), ("h_ao_m", "m"))
 
@@ -132,7 +132,7 @@ def test_a_reader_hammering_a_writer_of_a_million_rows_never_sees_a_torn_row():
 _CHILD = """
 import json, sys
 import numpy as np
-from app.engine.telemetry import TelemetryBuffer
+from app.engine.execution.telemetry import TelemetryBuffer
 buf = TelemetryBuffer.attach(sys.argv[1])
 rows, next_seq, missed = buf.read_since(0)
 for k in range(next_seq, next_seq + 100):

@@ -5,7 +5,7 @@ import gc
 import numpy as np
 import pytest
 
-from app.engine.timing import DurationStats, LoopTiming, OverrunPolicy
+from app.engine.execution.timing import DurationStats, LoopTiming, OverrunPolicy
 
 DT_S = 0.5e-3
 

@@ -13,7 +13,7 @@ import pytest
 
 from api_support import bearer, open_context, LiveServer
 from web_support import ARTIFACTS, TIMEOUT_MS, signed_in
-from app.engine.protocol import Protocol
+from app.engine.protocols.protocol import Protocol
 
 PREFLIGHT_TIMEOUT_MS = 60_000
 HR = 'input[data-path="segments[0].hr_bpm"]'

@@ -12,7 +12,7 @@ import re
 from pathlib import Path
 from typing import NamedTuple
 
-from app.engine.protocol import Protocol, ProtocolError, parse_protocol
+from app.engine.protocols.protocol import Protocol, ProtocolError, parse_protocol
 from app.store.api_db import ApiStore, Conflict, RevisionRecord
 
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")

@@ -23,12 +23,12 @@ from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 
-from app.engine.closed_loop import run_protocol, segment_metrics_schema
+from app.engine.execution.closed_loop import run_protocol, segment_metrics_schema
 from app.engine.limits import PREFLIGHT_DURATION_S
-from app.engine.metrics import ACTUATOR_NAMES
-from app.engine.protocol import Protocol
-from app.engine.safety import SafetyLimits
-from app.engine.telemetry import decimate
+from app.engine.execution.metrics import ACTUATOR_NAMES
+from app.engine.protocols.protocol import Protocol
+from app.engine.execution.safety import SafetyLimits
+from app.engine.execution.telemetry import decimate
 from app.store.clinical import clinical_column
 
 MAX_EPISODES = 200

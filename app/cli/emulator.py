@@ -14,7 +14,7 @@ from app.drivers.emulator import SENSOR_COPIES, Emulator, Impairments
 from app.drivers.sim import SimDriver, parse_fault
 from app.engine.control.controller import DESIGNS
 from app.engine.limits import ENGINE_STEP_S, Range
-from app.engine.protocol import REALISM_PROFILES
+from app.engine.protocols.protocol import REALISM_PROFILES
 from app.runtime.engine_process import REALTIME_PRIORITY, request_realtime_priority
 
 PORT = Range(0, 65535)

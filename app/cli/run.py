@@ -12,9 +12,9 @@ engine runtime instead: its own engine process, the safety supervisor, a recordi
 import json
 
 from app.cli.errors import CliError
-from app.engine.closed_loop import run_protocol, run_summary, segment_metrics_schema
+from app.engine.execution.closed_loop import run_protocol, run_summary, segment_metrics_schema
 from app.engine.control.controller import CONTROLLERS, DESIGNS
-from app.engine.protocol import ProtocolError, load_protocol
+from app.engine.protocols.protocol import ProtocolError, load_protocol
 from app.drivers.base import check_driver_spec
 from app.runtime.manager import RunManager
 

@@ -1,4 +1,4 @@
-"""`hmcl simulate`: the virtual patient with the HeartMate 3, no rig (app.engine.heart_sim).
+"""`hmcl simulate`: the virtual patient with the HeartMate 3, no rig (app.engine.physiology.heart_sim).
 
 Prints the hemodynamics over the last 10 beats (a table, or one JSON object with --json) and
 optionally writes the waveforms as CSV (only after the run succeeded).
@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 
 from app.cli.errors import CliError, require_in_range
-from app.engine.heart_sim import SimulationResult, Summary, simulate, summarize
+from app.engine.physiology.heart_sim import SimulationResult, Summary, simulate, summarize
 from app.engine.limits import HEART_RATE_BPM, PUMP_SPEED_RPM, SIMULATION_DURATION_S
-from app.engine.patient_params import PATIENT_SET_NAMES, load_patient_file, load_patient_set
+from app.engine.physiology.patient_params import PATIENT_SET_NAMES, load_patient_file, load_patient_set
 from app.units import m3_to_ml, m3s_to_lmin, pa_to_mmhg
 
 CONDITIONS = ("partial", "full")

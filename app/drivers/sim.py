@@ -26,9 +26,9 @@ from numba import njit
 
 from app.drivers.base import Driver
 from app.engine import frames as F
-from app.engine import realism as R
-from app.engine import rig
-from app.engine.closed_loop import rig_for_design
+from app.engine.plant import realism as R
+from app.engine.plant import rig
+from app.engine.execution.closed_loop import rig_for_design
 from app.engine.control.controller import DESIGNS
 from app.engine.limits import ENGINE_STEP_S
 from app.units import celsius_to_kelvin

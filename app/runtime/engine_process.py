@@ -22,12 +22,12 @@ from dataclasses import dataclass, field
 
 from app.engine import frames as F
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.loop import Command, Engine
-from app.engine.program import ProtocolProgram
-from app.engine.protocol import parse_protocol
-from app.engine.safety import SafetyLimits, SafetySupervisor
-from app.engine.telemetry import TelemetryBuffer
-from app.engine.timing import OverrunPolicy
+from app.engine.execution.loop import Command, Engine
+from app.engine.execution.program import ProtocolProgram
+from app.engine.protocols.protocol import parse_protocol
+from app.engine.execution.safety import SafetyLimits, SafetySupervisor
+from app.engine.execution.telemetry import TelemetryBuffer
+from app.engine.execution.timing import OverrunPolicy
 
 REALTIME_PRIORITY = 50
 """SCHED_FIFO priority the engine process asks for (1-99); where the OS refuses, it runs at normal priority."""

@@ -22,14 +22,14 @@ from pathlib import Path
 
 from app.drivers.base import check_driver_spec
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.loop import Command, telemetry_signals
-from app.engine.program import PROGRAM_SIGNALS
-from app.engine.protocol import parse_protocol
-from app.engine.rig_params import NOMINAL_RIG
-from app.engine.run_state import RunState
-from app.engine.safety import SafetyLimits
-from app.engine.telemetry import TelemetryBuffer
-from app.engine.timing import OverrunPolicy
+from app.engine.execution.loop import Command, telemetry_signals
+from app.engine.execution.program import PROGRAM_SIGNALS
+from app.engine.protocols.protocol import parse_protocol
+from app.engine.plant.rig_params import NOMINAL_RIG
+from app.engine.execution.run_state import RunState
+from app.engine.execution.safety import SafetyLimits
+from app.engine.execution.telemetry import TelemetryBuffer
+from app.engine.execution.timing import OverrunPolicy
 from app.runtime.engine_process import RunSpec, engine_main, estop_source
 from app.runtime.feed import EventFeed, Subscription
 from app.runtime.run_metrics import RunMetrics

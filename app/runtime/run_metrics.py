@@ -10,9 +10,9 @@ segment.
 import numpy as np
 from numba import njit
 
-from app.engine import metrics
-from app.engine.loop import telemetry_signals
-from app.engine.program import PROGRAM_SIGNALS
+from app.engine.execution import metrics
+from app.engine.execution.loop import telemetry_signals
+from app.engine.execution.program import PROGRAM_SIGNALS
 
 _COLUMNS = ("w_lv_Pa", "sensor_p_lv_Pa", "y_ref_lv_Pa", "w_ao_Pa", "sensor_p_ao_Pa", "y_ref_ao_Pa", "sensor_h_ao_m",
             "command_x_hv_steps", "sensor_q_pump_m3_s", "sensor_q_back_m3_s", "sat_lv", "sat_ao", "sat_back")

@@ -29,7 +29,7 @@ from pathlib import Path
 
 from app import __version__
 from app.store.sqlite import SqliteFile
-from app.engine.run_state import TERMINAL_STATES, RunState, transition
+from app.engine.execution.run_state import TERMINAL_STATES, RunState, transition
 
 SCHEMA_VERSION = 1
 """Version this code writes; `PRAGMA user_version` of an up-to-date file."""

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from app.engine.telemetry import TelemetryBuffer
+from app.engine.execution.telemetry import TelemetryBuffer
 
 FORMAT = "hmcl-recording/1"
 """Value of the schema metadata key `format`."""

@@ -22,7 +22,7 @@ from collections.abc import Callable
 
 import viser
 
-from app.engine.telemetry import TelemetryBuffer
+from app.engine.execution.telemetry import TelemetryBuffer
 from app.view.panels import PANEL_COLUMNS, Panels
 from app.view.scene import SCENE_COLUMNS, RigTwin
 from app.view.window import LiveWindow

@@ -18,7 +18,7 @@ import numpy as np
 import viser
 
 from app.engine.limits import GEAR_PUMP_VOLTAGE_V
-from app.engine.rig_params import NOMINAL_RIG, PINCH_CLOSED_STEPS, PINCH_OPEN_STEPS
+from app.engine.plant.rig_params import NOMINAL_RIG, PINCH_CLOSED_STEPS, PINCH_OPEN_STEPS
 from app.units import abs_pa_to_gauge_mmhg, hz_to_rpm, m3s_to_lmin, m_to_mm
 
 SCENE_COLUMNS = ("sensor_p_lv_Pa", "sensor_p_ao_Pa", "sensor_h_lv_m", "sensor_h_ao_m", "sensor_q_pump_m3_s",

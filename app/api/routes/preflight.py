@@ -11,7 +11,7 @@ from app.api.models import FieldProblem, PreflightReport, PreflightRequest
 from app.api.preflight import WorkerDied, check_duration
 from app.api.problems import ApiProblem, responses
 from app.api.routes.protocols import not_found, protocol_problem
-from app.engine.protocol import ProtocolError
+from app.engine.protocols.protocol import ProtocolError
 
 router = APIRouter(tags=["pre-flight"])
 

@@ -16,7 +16,7 @@ from app.api.auth import Admin, Operator, Viewer
 from app.api.library import validate
 from app.api.models import FieldProblem, ProtocolRevision, ProtocolSummary, ProtocolText, ValidationResult
 from app.api.problems import ApiProblem, responses
-from app.engine.protocol import Protocol, ProtocolError
+from app.engine.protocols.protocol import Protocol, ProtocolError
 from app.store.api_db import Conflict, RevisionRecord
 
 router = APIRouter(tags=["protocols"])

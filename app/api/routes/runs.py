@@ -24,7 +24,7 @@ from app.api.run_models import (
 )
 from app.drivers.base import check_driver_spec
 from app.engine.limits import HEART_RATE_BPM, PRESSURE_POLE_RAD_S, PUMP_SPEED_RPM
-from app.engine.protocol import ProtocolError
+from app.engine.protocols.protocol import ProtocolError
 from app.runtime.manager import FaultLatched, RunActive
 from app.store.clinical import clinical_column
 from app.store.db import EVENT_KINDS, RunRecord

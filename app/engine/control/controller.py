@@ -2,7 +2,7 @@
 
 `controller_step` is what a 0.5 ms engine step calls: a sensor frame (`app.engine.frames`) and the
 reference frame (the patient's w, ẇ, cycle length, beat flag) in, an actuator frame out. The same
-kernel runs in the simulated closed loop (`app.engine.closed_loop`) and would run against hardware.
+kernel runs in the simulated closed loop (`app.engine.execution.closed_loop`) and would run against hardware.
 
     siso     PI per pressure from its error straight to its valve slide + PI level loop (siso.py; section 3.2.1)
     mimo     feedback linearisation (mimo.py): (2.52) with dynamic extension (state-of-the-art design),
@@ -29,7 +29,7 @@ from app.engine.control.reference import (
     ReferencePoles, level_coefficients, level_filter, pressure_coefficient, pressure_filter, response_figures,
 )
 from app.engine.limits import ENGINE_STEP_S, HEART_RATE_BPM
-from app.engine.rig import DESIGN_ATRAUMATIC, DESIGN_SOTA
+from app.engine.plant.rig import DESIGN_ATRAUMATIC, DESIGN_SOTA
 
 CONTROLLERS = {"siso": 0, "mimo": 1, "mimo-ff": 2}
 """Controller names and the integer codes the kernel dispatches on."""

@@ -18,11 +18,11 @@ actuator.
 
 from numba import njit
 
-from app.engine.backflow import (
+from app.engine.plant.backflow import (
     gear_pump_flow_m3_s, gear_pump_voltage_V, pinch_conductance_m3_s_Pa, pinch_slide_for_conductance,
 )
 from app.engine.limits import GEAR_PUMP_VOLTAGE_V, PINCH_VALVE_STEPS, VALVE_AIR_FLOW_M3_S
-from app.engine.pneumatics import port_mass_flow_and_slope, reference_volume_to_mass_flow_kg_s, slide_for_mass_flow
+from app.engine.plant.pneumatics import port_mass_flow_and_slope, reference_volume_to_mass_flow_kg_s, slide_for_mass_flow
 
 U_GP_MIN_V, U_GP_MAX_V = GEAR_PUMP_VOLTAGE_V
 X_HV_MIN_STEPS, X_HV_MAX_STEPS = PINCH_VALVE_STEPS

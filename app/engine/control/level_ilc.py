@@ -39,8 +39,8 @@ a mixed mean, while the level runs away at the flow difference.
 import numpy as np
 from numba import njit
 
-from app.engine.backflow import pinch_line_step_m3_s, pinch_steady_flow_m3_s
-from app.engine.pump import static_flow_m3_s
+from app.engine.plant.backflow import pinch_line_step_m3_s, pinch_steady_flow_m3_s
+from app.engine.physiology.pump import static_flow_m3_s
 
 HIST_LEVEL, HIST_PUMP_FLOW, HIST_HEAD, HIST_BACKFLOW, HIST_SPEED = 0, 1, 2, 3, 4
 """Rows of the history ring buffer: AO level (m), pump flow (m³/s), head (Pa), measured backflow (m³/s),

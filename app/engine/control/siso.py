@@ -45,7 +45,7 @@ from numba import njit
 
 from app.engine.control.inputs import valve_mass_flow_limit_kg_s
 from app.engine.limits import VALVE_AIR_FLOW_M3_S
-from app.engine.pneumatics import slide_for_mass_flow, valve_mass_flow_kg_s
+from app.engine.plant.pneumatics import slide_for_mass_flow, valve_mass_flow_kg_s
 from app.units import P_ATM_PA, mmhg_to_pa
 
 ZERO_RATIO = 4.0

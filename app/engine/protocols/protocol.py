@@ -39,9 +39,9 @@ from app.engine.limits import (
     SISO_DESIGN_HEAD_MMHG,
     Range,
 )
-from app.engine.patient_params import PATIENT_SET_NAMES, PatientSet, patient_set_with_overrides
-from app.engine.realism import DEFAULT_REALISM, IDEAL, Realism
-from app.engine.rig_params import RigParams
+from app.engine.physiology.patient_params import PATIENT_SET_NAMES, PatientSet, patient_set_with_overrides
+from app.engine.plant.realism import DEFAULT_REALISM, IDEAL, Realism
+from app.engine.plant.rig_params import RigParams
 from app.units import gauge_mmhg_to_abs_pa, m_to_mm, mm_to_m
 
 TIME_TOLERANCE_S = 1e-9
@@ -116,7 +116,7 @@ class ControllerSettings(_Strict):
 
 
 REALISM_PROFILES = {"default": DEFAULT_REALISM, "ideal": IDEAL}
-"""Realism profiles of the simulated rig by name (app/engine/realism.py)."""
+"""Realism profiles of the simulated rig by name (app/engine/plant/realism.py)."""
 
 
 class RealismSettings(_Strict):

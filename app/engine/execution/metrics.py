@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from app.engine.control.reference import DiscreteFilter, filter_signal, new_state
-from app.engine.rig_params import RigParams
+from app.engine.plant.rig_params import RigParams
 from app.units import m3s_to_lmin, m_to_mm, pa_to_mmhg
 
 N_SATURATION = 3

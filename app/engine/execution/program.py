@@ -18,14 +18,15 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from app.engine import closed_loop as CL
+from app.engine.execution import closed_loop as CL
 from app.engine import frames as F
-from app.engine import patient, rig
+from app.engine.physiology import patient
+from app.engine.plant import rig
 from app.engine.control import controller as C
 from app.engine.control.reference import ReferencePoles
 from app.engine.limits import CONDITION_RAMP_S, ENGINE_STEP_S, HEART_RATE_BPM, LIVE_RATES, PUMP_SPEED_RPM
-from app.engine.patient_params import load_patient_set
-from app.engine.protocol import Schedule
+from app.engine.physiology.patient_params import load_patient_set
+from app.engine.protocols.protocol import Schedule
 from app.units import rpm_to_hz
 
 PROGRAM_SIGNALS = (
@@ -39,7 +40,7 @@ PROGRAM_SIGNALS = (
  P_SAT_LV, P_SAT_AO, P_SAT_BACK, P_BACK_TARGET, P_V_LV) = range(len(PROGRAM_SIGNALS))
 
 LIVE_CONDITIONS = ("partial", "full")
-"""Conditions an operator may switch to during a run (the calibrated sets of app/engine/data/patients)."""
+"""Conditions an operator may switch to during a run (the calibrated sets of app/engine/physiology/data/patients)."""
 
 
 @njit(cache=True)

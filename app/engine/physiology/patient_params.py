@@ -1,6 +1,6 @@
 """Patient parameter sets as validated data: load, check, override, convert to the kernels' NamedTuples.
 
-The sets ship as YAML in `app/engine/data/patients/` (partial, full: the Colacino-type patient of
+The sets ship as YAML in `app/engine/physiology/data/patients/` (partial, full: the Colacino-type patient of
 PATIENT.md §1-§2 re-fitted to MODEL.md §4; simaan2009: PATIENT.md §3). Fields carry clinical units in
 their names (mmHg gauge, mL, s, bpm, rpm) and a physically plausible range; the conversion to SI
 goes through `app.units` once, in `PatientSet.kernel_params`.
@@ -15,16 +15,16 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from app.engine import patient, simaan
+from app.engine.physiology import patient, simaan
 from app.engine.limits import PUMP_SPEED_RPM
-from app.engine.patient import PatientParams
-from app.engine.simaan import SimaanParams
+from app.engine.physiology.patient import PatientParams
+from app.engine.physiology.simaan import SimaanParams
 from app.units import M3_PER_ML, bpm_to_cycle_s, ml_to_m3, mmhg_to_pa
 
 PATIENT_SET_NAMES = ("partial", "full", "simaan2009")
 """Parameter sets shipped with the package (`load_patient_set`)."""
 
-_DATA_PACKAGE = "app.engine"
+_DATA_PACKAGE = "app.engine.physiology"
 _DATA_DIR = ("data", "patients")
 
 

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from app.engine.patient import (Y_BEATS, Y_BOUNDARY_M3, Y_DP_AO_PA_S, Y_DP_LV_PA_S, Y_NEW_BEAT,
+from app.engine.physiology.patient import (Y_BEATS, Y_BOUNDARY_M3, Y_DP_AO_PA_S, Y_DP_LV_PA_S, Y_NEW_BEAT,
                                 Y_P_AO_ABS_PA, Y_P_AO_PA, Y_P_LA_PA, Y_P_LV_ABS_PA, Y_P_LV_PA, Y_Q_AV_M3_S,
                                 Y_Q_MV_M3_S, Y_STORED_VOLUME_M3, Y_V_LV_M3, advance_clock, double_hill,
                                 solve_increment)

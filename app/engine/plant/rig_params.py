@@ -11,10 +11,10 @@ the installed valve conductances (to Table 3.1) and the pinch-valve slides (to s
 import math
 from typing import NamedTuple
 
-from app.engine.backflow import calibrate_pinch_slides
+from app.engine.plant.backflow import calibrate_pinch_slides
 from app.engine.limits import VALVE_AIR_FLOW_M3_S
-from app.engine.pneumatics import installed_conductance_m3_s_Pa
-from app.engine.pump import HEARTMATE3, HeartMate3Params
+from app.engine.plant.pneumatics import installed_conductance_m3_s_Pa
+from app.engine.physiology.pump import HEARTMATE3, HeartMate3Params
 from app.units import M3S_PER_LMIN, P_ATM_PA, PA_PER_MMHG, lmin_to_m3s, mm_to_m
 
 GEAR_PUMP_P00_M3_S = -0.2625 * M3S_PER_LMIN

@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from app.engine import frames as F
-from app.engine.rig_params import RESERVOIR_HEIGHT_M
+from app.engine.plant.rig_params import RESERVOIR_HEIGHT_M
 from app.engine.limits import ENGINE_STEP_S, GEAR_PUMP_VOLTAGE_V, LEVEL_WARN_MM, PINCH_VALVE_STEPS, PUMP_SPEED_RPM
 from app.units import (
     abs_pa_to_gauge_mmhg, celsius_to_kelvin, gauge_mmhg_to_abs_pa, kelvin_to_celsius, lmin_to_m3s, m3s_to_lmin, m_to_mm, mm_to_m, mmhg_to_pa, rpm_to_hz,

@@ -26,8 +26,8 @@ import numpy as np
 from numba import njit
 
 from app.engine import frames as F
-from app.engine.rig_params import RESERVOIR_HEIGHT_M
-from app.engine.rig import I_H_AO, I_H_LV, I_P_AO, I_P_LV, I_Q_BACK, I_Q_P
+from app.engine.plant.rig_params import RESERVOIR_HEIGHT_M
+from app.engine.plant.rig import I_H_AO, I_H_LV, I_P_AO, I_P_LV, I_Q_BACK, I_Q_P
 from app.units import M3S_PER_LMIN, PA_PER_MMHG, mm_to_m
 
 N_NOISE = 6

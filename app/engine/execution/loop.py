@@ -29,9 +29,9 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from app.engine import frames as F
-from app.engine.run_state import RunState, transition
-from app.engine.safety import SafetySupervisor
-from app.engine.timing import LoopTiming, OverrunPolicy
+from app.engine.execution.run_state import RunState, transition
+from app.engine.execution.safety import SafetySupervisor
+from app.engine.execution.timing import LoopTiming, OverrunPolicy
 
 SPIN_S = 200e-6
 """The last part of each period is spent spinning on the clock instead of sleeping, s."""

@@ -23,15 +23,17 @@ import numpy as np
 from numba import njit
 
 from app.engine import frames as F
-from app.engine.backflow import pinch_slide_for_conductance
-from app.engine import metrics, patient, realism as R, rig
+from app.engine.plant.backflow import pinch_slide_for_conductance
+from app.engine.execution import metrics
+from app.engine.physiology import patient
+from app.engine.plant import realism as R, rig
 from app.engine.control import controller as C, level_ilc
 from app.engine.control.reference import filter_step, new_state, pressure_filter
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.patient_params import load_patient_set
-from app.engine.protocol import Schedule
-from app.engine.pump import flow_step_m3_s
-from app.engine.rig_params import NOMINAL_RIG, PINCH_VALVE_RIG
+from app.engine.physiology.patient_params import load_patient_set
+from app.engine.protocols.protocol import Schedule
+from app.engine.physiology.pump import flow_step_m3_s
+from app.engine.plant.rig_params import NOMINAL_RIG, PINCH_VALVE_RIG
 from app.units import mmhg_to_pa, rpm_to_hz
 
 # Columns of the per-step record.

@@ -25,10 +25,10 @@ from the air mass balance at the new volumes with the valve flow linearised impl
 import numpy as np
 from numba import njit
 
-from app.engine.backflow import gear_pump_flow_m3_s, pinch_line_step_m3_s
+from app.engine.plant.backflow import gear_pump_flow_m3_s, pinch_line_step_m3_s
 from app.engine.limits import GEAR_PUMP_VOLTAGE_V
-from app.engine.pneumatics import air_pressure_step_Pa, valve_mass_flow_and_slope
-from app.engine.pump import flow_step_m3_s
+from app.engine.plant.pneumatics import air_pressure_step_Pa, valve_mass_flow_and_slope
+from app.engine.physiology.pump import flow_step_m3_s
 from app.units import P_ATM_PA
 
 DESIGN_SOTA = 0

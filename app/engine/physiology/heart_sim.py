@@ -11,11 +11,11 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from app.engine import patient, simaan
+from app.engine.physiology import patient, simaan
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.patient import (N_OUTPUTS, Y_BOUNDARY_M3, Y_P_AO_PA, Y_P_LA_PA, Y_P_LV_PA, Y_Q_AV_M3_S,
+from app.engine.physiology.patient import (N_OUTPUTS, Y_BOUNDARY_M3, Y_P_AO_PA, Y_P_LA_PA, Y_P_LV_PA, Y_Q_AV_M3_S,
                                 Y_Q_MV_M3_S, Y_STORED_VOLUME_M3, Y_V_LV_M3)
-from app.engine.pump import HEARTMATE3, HeartMate3Params, flow_step_m3_s
+from app.engine.physiology.pump import HEARTMATE3, HeartMate3Params, flow_step_m3_s
 from app.units import rpm_to_hz
 
 R_P_LV, R_P_AO, R_P_LA, R_V_LV, R_Q_P, R_Q_AV, R_Q_MV, R_BEATS = range(8)
