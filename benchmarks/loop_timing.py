@@ -18,7 +18,8 @@ from pathlib import Path
 
 from app.drivers.sim import SimDriver
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.execution.loop import Command, Engine, telemetry_signals
+from app.engine.execution.loop import Command, Engine
+from app.engine.execution.step import telemetry_signals
 from app.engine.execution.program import ProtocolProgram
 from app.engine.protocols.protocol import parse_protocol
 from app.engine.execution.safety import SafetySupervisor

@@ -20,6 +20,7 @@ content type and body as the OpenAPI document says. So that every operation can 
 """
 
 import itertools
+import tempfile
 from collections import defaultdict
 
 import httpx
@@ -32,6 +33,7 @@ from schemathesis.specs.openapi.checks import (
 )
 
 from api_support import TOLERANT, LiveServer
+from app.api.app import create_app
 from app.api.context import AppContext
 from app.runtime.manager import RunManager
 
@@ -122,12 +124,20 @@ def served(tmp_path_factory):
     context.close()
 
 
-@pytest.fixture(scope="module")
-def api_schema(served):
-    return schemathesis.openapi.from_url(f"{served.live.url}{PREFIX}/openapi.json")
+def _openapi_document() -> dict:
+    """The OpenAPI document the server serves, built from the application itself (a function of the code alone:
+    the data directory it is opened on is thrown away)."""
+    with tempfile.TemporaryDirectory() as data_dir:
+        context = AppContext.open(data_dir)
+        try:
+            return create_app(context).openapi()
+        finally:
+            context.close()
 
 
-schema = schemathesis.pytest.from_fixture("api_schema")
+# Loaded at import, as schemathesis documents for pytest (its `pytest.from_fixture` reads pytest internals that
+# pytest 9.2 removed); the calls still go to the live server of the `served` fixture.
+schema = schemathesis.openapi.from_dict(_openapi_document())
 
 
 def call_event_stream(case, served: Served) -> httpx.Response:

@@ -1,4 +1,4 @@
-"""The simulated-rig driver: the closed loop's plant frame for frame, fault injection, safe state, driver specs."""
+"""The simulated-rig driver: fault injection, safe state, driver specs (its equality with the unpaced chunk: test_one_step)."""
 
 import math
 
@@ -10,17 +10,12 @@ from app.drivers.sim import FaultSpec, SimDriver, parse_fault
 from app.drivers.udp import UdpDriver
 from app.engine import frames as F
 from app.engine.plant import rig
-from app.engine.execution.closed_loop import (REC_H_AO, REC_H_LV, REC_Q_BACK, REC_Q_P, REC_T, REC_U_GP, REC_X_HV, REC_X_PV_AO,
-                                    REC_X_PV_LV, REC_Y_AO, REC_Y_LV, ClosedLoop, gains_for, rig_for_design)
 from app.engine.physiology.patient_params import load_patient_set
 from app.engine.protocols.protocol import ControllerSettings
 from app.engine.plant.realism import DEFAULT_REALISM, IDEAL
 from app.units import gauge_mmhg_to_abs_pa, mm_to_m, rpm_to_hz
 
 SPEED_RPM = 5000.0
-MEASURED = ((F.S_T, REC_T), (F.S_P_LV, REC_Y_LV), (F.S_P_AO, REC_Y_AO), (F.S_H_LV, REC_H_LV), (F.S_H_AO, REC_H_AO),
-            (F.S_Q_PUMP, REC_Q_P), (F.S_Q_BACK, REC_Q_BACK))
-"""(sensor index, closed-loop record column) of every signal the closed loop records from its sensors."""
 
 
 def _command(x_pv_lv=0.0, x_pv_ao=0.0, u_gp=0.0, x_hv=0.0, speed_Hz=rpm_to_hz(SPEED_RPM)):
@@ -28,39 +23,6 @@ def _command(x_pv_lv=0.0, x_pv_ao=0.0, u_gp=0.0, x_hv=0.0, speed_Hz=rpm_to_hz(SP
     command[[F.A_X_PV_LV, F.A_X_PV_AO, F.A_U_GP, F.A_X_HV, F.A_SAFETY_OPEN, F.A_SPEED]] = (
         x_pv_lv, x_pv_ao, u_gp, x_hv, 1.0, speed_Hz)
     return command
-
-
-@pytest.mark.parametrize("design", ["sota", "atraumatic"])
-def test_sim_driver_reproduces_the_closed_loops_sensor_frames(design):
-    """Replaying the closed loop's actuator frames into the driver (same design, realism, seed) gives its
-    sensor frames bit for bit, one realism delay step later: the engine with the sim driver is the closed loop."""
-    nominal = rig_for_design(design)
-    settings = ControllerSettings()
-    loop = ClosedLoop(design, "mimo", gains_for(settings, nominal), nominal, settings.reference_poles,
-                      DEFAULT_REALISM, seed=11)
-    loop.set_rig_pressures(gauge_mmhg_to_abs_pa(10.0), gauge_mmhg_to_abs_pa(80.0))
-    start = loop.arrays.plant.copy()
-    params = load_patient_set("partial").kernel_params()
-    refs = (gauge_mmhg_to_abs_pa(25.0), gauge_mmhg_to_abs_pa(90.0), mm_to_m(36.0))
-    loop.run(300, params, 60.0, SPEED_RPM, False, refs)
-    loop.run(100, params, 60.0, SPEED_RPM, False, refs)
-    record = np.concatenate(loop.records)
-
-    driver = SimDriver(design, seed=11, realism=DEFAULT_REALISM)
-    assert driver.plant_params == loop.plant_params
-    driver.plant[:] = start
-    delay = DEFAULT_REALISM.delay_steps
-    backflow = REC_U_GP if design == "sota" else REC_X_HV
-    for k, row in enumerate(record):
-        sensors, validity = driver.read()
-        assert validity == F.ALL_VALID
-        seen = record[max(k - delay, 0)]
-        for index, column in MEASURED:
-            assert sensors[index] == seen[column], (k, F.SENSOR_SIGNALS[index][0])
-        command = _command(row[REC_X_PV_LV], row[REC_X_PV_AO])
-        command[F.A_U_GP if design == "sota" else F.A_X_HV] = row[backflow]
-        driver.write(command)
-    assert np.ptp(record[:, REC_Y_LV]) > 1000.0  # the pressures moved: the comparison covered a transient
 
 
 def _run(driver, n_steps, command):

@@ -1,38 +1,61 @@
-"""The engine loop with a scripted driver and program: state machine, E-stop, faults, overruns, telemetry."""
+"""The engine loop with a scripted driver and the real step program: state machine, E-stop, faults, overruns,
+telemetry. The driver stands for hardware (it is not the simulated rig), so the overrun policy faults."""
 
 import math
 import time
 
 import numpy as np
 
+from app.drivers.sim import SimDriver
 from app.engine import frames as F
-from app.engine.execution.loop import ACTUATOR_COLUMN0, E_TRIPPED, WARMUP_STEPS, Command, Engine, telemetry_signals
+from app.engine.execution.loop import WARMUP_STEPS, Command, Engine
+from app.engine.execution.program import PROGRAM_SIGNALS, P_HR, ProtocolProgram
 from app.engine.execution.run_state import RunState
 from app.engine.execution.safety import SafetySupervisor
+from app.engine.execution.step import ACTUATOR_COLUMN0, E_TRIPPED, PROGRAM_COLUMN0, telemetry_signals
 from app.engine.execution.telemetry import TelemetryBuffer
 from app.engine.execution.timing import OverrunPolicy
+from app.engine.protocols.protocol import parse_protocol
 from app.units import gauge_mmhg_to_abs_pa, lmin_to_m3s, mm_to_m
 
 DT_S = 0.5e-3
+PROTOCOL = """name: engine-loop
+rig: sota
+controller: {{kind: mimo}}
+segments:
+  - {{name: steady, duration_s: {duration_s}, condition: partial, hr_bpm: 91}}
+"""
+
+
+def protocol_program(duration_s: float = 0.05) -> ProtocolProgram:
+    """The step program of a short steady partial-support protocol (duration_s of 0.5 ms steps)."""
+    return ProtocolProgram(parse_protocol(PROTOCOL.format(duration_s=duration_s), "test"))
 
 
 class ScriptedDriver:
     """Plausible sensor frames; `nan_at` puts a NaN into p_lv at that step, `invalid_at` (steps) marks p_lv invalid
-    (a dropout: NaN with its validity bit cleared); records every command."""
+    (a dropout: NaN with its validity bit cleared), `slow_at` sleeps slow_s in that step's read; records every
+    command."""
 
-    def __init__(self, nan_at=None, silent_from=None, invalid_at=()):
+    def __init__(self, nan_at=None, silent_from=None, invalid_at=(), slow_at=(), slow_s=0.0, on_read=None):
         self.k = 0
         self.nan_at, self.silent_from, self.invalid_at = nan_at, silent_from, invalid_at
+        self.slow_at, self.slow_s, self.on_read = slow_at, slow_s, on_read
         self.commands = []
         self.safe_calls = 0
 
     def read(self):
         k = self.k
         self.k += 1
+        if self.on_read is not None:
+            self.on_read(k)
+        if k in self.slow_at:
+            time.sleep(self.slow_s)
         if self.silent_from is not None and k >= self.silent_from:
             return None, 0
         frame = np.zeros(F.N_SENSORS)
         wiggle = 0.1 * math.sin(k)
+        frame[F.S_T] = k * DT_S
         frame[F.S_P_LV] = gauge_mmhg_to_abs_pa(10.0 + wiggle)
         frame[F.S_P_AO] = gauge_mmhg_to_abs_pa(80.0 + wiggle)
         frame[F.S_H_LV] = mm_to_m(35.0 + wiggle)
@@ -52,62 +75,34 @@ class ScriptedDriver:
         self.safe_calls += 1
 
 
-class CountingProgram:
-    """Opens the LV valve a little each step; completes after `length` steps; slow at `slow_at`."""
-
-    signals = (("program_step", "1"),)
-
-    def __init__(self, length=100, slow_at=(), slow_s=0.0, nan_command_at=None):
-        self.n = 0
-        self.length, self.slow_at, self.slow_s, self.nan_command_at = length, slow_at, slow_s, nan_command_at
-        self.hr_bpm = 91.0
-        self.sensors_seen = []
-
-    def step(self, t_s, sensors, command, row):
-        if self.n in self.slow_at:
-            time.sleep(self.slow_s)
-        self.sensors_seen.append(sensors[F.S_P_LV])
-        command[:] = 0.0
-        command[F.A_X_PV_LV] = 0.3 if self.n != self.nan_command_at else math.nan
-        command[F.A_SAFETY_OPEN] = 1.0
-        row[0] = self.n
-        self.n += 1
-        return self.n < self.length
-
-    def change(self, name, value):
-        if name != "hr_bpm" or not 30 <= value <= 220:
-            raise ValueError(f"{name} {value} outside 30-220 bpm")
-        old, self.hr_bpm = self.hr_bpm, value
-        return old, value
-
-
 def make_engine(driver, program, policy=OverrunPolicy()):
     events = []
-    buffer = TelemetryBuffer(telemetry_signals(program.signals), capacity=4096)
+    buffer = TelemetryBuffer(telemetry_signals(PROGRAM_SIGNALS), capacity=8192)
     engine = Engine(driver, program, SafetySupervisor(), buffer, DT_S, policy,
                     emit=lambda kind, **fields: events.append((kind, fields)))
     return engine, buffer, events
 
 
 def test_program_completion_stops_the_run_and_telemetry_has_every_step():
-    driver, program = ScriptedDriver(), CountingProgram(length=100)
+    driver, program = ScriptedDriver(), protocol_program(0.05)
     engine, buffer, events = make_engine(driver, program)
     report = engine.run(paced=False)
-    assert report.state is RunState.STOPPED and report.steps == 100
+    assert report.state is RunState.STOPPED and report.steps == program.total_steps == 100
     assert [f["new"] for kind, f in events if kind == "state"] == ["running", "stopping", "stopped"]
     rows = buffer.latest(100)
-    np.testing.assert_array_equal(rows[:, -1], np.arange(100))
+    np.testing.assert_allclose(rows[:, 0], np.arange(100) * DT_S)
     assert driver.safe_calls == 1
-    assert rows[0, ACTUATOR_COLUMN0 + F.A_X_PV_LV] == 0.3
+    np.testing.assert_array_equal(rows[:, ACTUATOR_COLUMN0:PROGRAM_COLUMN0], np.array(driver.commands))
+    assert np.all(rows[:, PROGRAM_COLUMN0 + P_HR] == 91.0)
 
 
 def test_nan_sensor_faults_in_that_step_and_the_same_write_is_the_safe_state():
-    driver, program = ScriptedDriver(nan_at=40), CountingProgram(length=1000)
+    driver, program = ScriptedDriver(nan_at=40), protocol_program(1.0)
     engine, buffer, events = make_engine(driver, program)
     report = engine.run(paced=False)
     assert report.state is RunState.FAULTED and report.steps == 41
     assert report.trip.signal == "p_lv_Pa"
-    assert driver.commands[39][F.A_X_PV_LV] == 0.3 and driver.commands[39][F.A_SAFE] == 0.0
+    assert driver.commands[39][F.A_SAFE] == 0.0 and driver.commands[39][F.A_SAFETY_OPEN] == 1.0
     assert driver.commands[40][F.A_X_PV_LV] == 0.0 and driver.commands[40][F.A_SAFETY_OPEN] == 0.0
     assert driver.commands[40][F.A_SAFE] == 1.0
     assert buffer.latest(1)[0, E_TRIPPED] == 1.0
@@ -115,16 +110,15 @@ def test_nan_sensor_faults_in_that_step_and_the_same_write_is_the_safe_state():
 
 
 def test_estop_trips_in_the_next_step():
-    driver, program = ScriptedDriver(), CountingProgram(length=1000)
-    engine, _, events = make_engine(driver, program)
-    original_step = program.step
+    program = protocol_program(1.0)
+    engine = None
 
-    def step_then_estop(t_s, sensors, command, row):
-        if program.n == 10:
+    def press_at_10(k):
+        if k == 10:
             engine.estop("viewer bob")
-        return original_step(t_s, sensors, command, row)
 
-    program.step = step_then_estop
+    driver = ScriptedDriver(on_read=press_at_10)
+    engine, _, events = make_engine(driver, program)
     report = engine.run(paced=False)
     assert report.state is RunState.FAULTED and report.steps == 12
     assert driver.commands[10][F.A_SAFE] == 0.0 and driver.commands[11][F.A_SAFE] == 1.0
@@ -132,25 +126,26 @@ def test_estop_trips_in_the_next_step():
 
 
 def test_watchdog_trips_when_frames_stop():
-    driver, program = ScriptedDriver(silent_from=20), CountingProgram(length=1000)
+    driver, program = ScriptedDriver(silent_from=20), protocol_program(1.0)
     engine, _, _ = make_engine(driver, program)
     report = engine.run(paced=False)
     assert report.state is RunState.FAULTED and report.steps == 23 and report.trip.cause == "watchdog"
 
 
 def test_commands_are_applied_at_step_boundaries_and_logged():
-    driver, program = ScriptedDriver(), CountingProgram(length=50)
-    engine, _, events = make_engine(driver, program)
+    driver, program = ScriptedDriver(), protocol_program(0.05)
+    engine, buffer, events = make_engine(driver, program)
     engine.submit(Command("change", "api:alice", "hr_bpm", 120.0))
     engine.submit(Command("change", "api:alice", "hr_bpm", 500.0))
     engine.run(paced=False)
     assert ("parameter", {"t_s": 0.0, "source": "api:alice", "name": "hr_bpm", "old": 91.0, "new": 120.0}) in events
     assert any(kind == "rejected" and "500" in f["message"] for kind, f in events)
-    assert program.hr_bpm == 120.0
+    hr = buffer.latest(100)[:, PROGRAM_COLUMN0 + P_HR]
+    assert hr[0] == 91.0 < hr[-1] <= 120.0 and np.all(np.diff(hr) >= 0.0)  # ramped at its live rate
 
 
 def test_abort_ends_the_run_at_once():
-    driver, program = ScriptedDriver(), CountingProgram(length=1000)
+    driver, program = ScriptedDriver(), protocol_program(1.0)
     engine, _, _ = make_engine(driver, program)
     engine.submit(Command("abort", "api:alice"))
     report = engine.run(paced=False)
@@ -158,7 +153,7 @@ def test_abort_ends_the_run_at_once():
 
 
 def test_paced_run_keeps_its_period_and_counts_an_injected_slow_step():
-    driver, program = ScriptedDriver(), CountingProgram(length=400, slow_at=(200,), slow_s=0.0026)
+    driver, program = ScriptedDriver(slow_at=(200,), slow_s=0.0026), protocol_program(0.2)
     engine, _, _ = make_engine(driver, program, OverrunPolicy(max_missed_cycles=10**6))  # load must not fault it
     start = time.perf_counter()
     report = engine.run(paced=True)
@@ -170,56 +165,84 @@ def test_paced_run_keeps_its_period_and_counts_an_injected_slow_step():
     assert elapsed >= (400 - WARMUP_STEPS - 1) * DT_S  # paced once the warm-up steps are done
 
 
-def test_overrun_policy_faults_the_run():
-    driver = ScriptedDriver()
-    program = CountingProgram(length=2000, slow_at=tuple(range(100, 110)), slow_s=0.0012)
-    engine, _, events = make_engine(driver, program, OverrunPolicy(max_missed_cycles=5, window_steps=2000))
+def test_overrun_policy_faults_a_run_on_hardware():
+    driver = ScriptedDriver(slow_at=tuple(range(100, 110)), slow_s=0.0012)
+    engine, _, events = make_engine(driver, protocol_program(1.0), OverrunPolicy(max_missed_cycles=5,
+                                                                                 window_steps=2000))
     report = engine.run(paced=True)
     assert report.state is RunState.FAULTED and report.timing["overrun_fault"]
     assert any(kind == "state" and "overrun" in f["message"] for kind, f in events)
     assert driver.commands[-1][F.A_SAFE] == 1.0
 
 
+def test_overrun_policy_warns_and_goes_on_with_the_simulated_rig():
+    """Nothing physical is at stake when the host falls behind a simulated rig: one warning event with the
+    figure, and the run completes."""
+    program = protocol_program(0.3)
+    driver = SimDriver(design="sota", seed=0, realism=program.realism)
+    driver.plant[:] = program.initial_plant_state()
+    original_read = driver.read
+
+    def slow_read():
+        if 100 <= driver.k < 110:
+            time.sleep(0.0012)
+        return original_read()
+
+    driver.read = slow_read
+    engine, _, events = make_engine(driver, program, OverrunPolicy(max_missed_cycles=5, window_steps=2000))
+    report = engine.run(paced=True)
+    assert report.state is RunState.STOPPED and report.timing["overrun_fault"]
+    warnings = [f for kind, f in events if kind == "warning"]
+    assert len(warnings) == 1 and "steps of 0.5 ms missed" in warnings[0]["message"]
+
+
 def test_non_finite_command_faults_the_run_and_that_steps_write_is_the_safe_state():
-    driver, program = ScriptedDriver(), CountingProgram(length=1000, nan_command_at=30)
+    """A program gone wrong (its heart rate NaN from step 30 on, so every reference and command is NaN): the
+    supervisor's guard trips in that step and sends the safe state instead."""
+    program = protocol_program(1.0)
+
+    def break_at_30(k):
+        if k == 30:
+            program.setpoints = program.setpoints[:6] + (math.nan,) + program.setpoints[7:]
+
+    driver = ScriptedDriver(on_read=break_at_30)
     engine, buffer, events = make_engine(driver, program)
     report = engine.run(paced=False)
     assert report.state is RunState.FAULTED and report.steps == 31 and report.trip.cause == "controller fault"
     assert driver.commands[29][F.A_SAFE] == 0.0 and driver.commands[30][F.A_SAFE] == 1.0
     assert buffer.latest(1)[0, E_TRIPPED] == 1.0
     assert [f["new"] for kind, f in events if kind == "state"][-1] == "faulted"
-    assert any(kind == "fault" and "non-finite command for x_pv_lv" in f["message"] for kind, f in events)
+    assert any(kind == "fault" and "non-finite command for" in f["message"] for kind, f in events)
 
 
 def test_a_signal_invalid_for_fewer_periods_than_the_watchdog_holds_the_last_command():
-    driver, program = ScriptedDriver(invalid_at=(40, 41)), CountingProgram(length=100)
+    driver, program = ScriptedDriver(invalid_at=(40, 41)), protocol_program(0.05)
     engine, _, _ = make_engine(driver, program)
     report = engine.run(paced=False)
-    assert report.state is RunState.STOPPED and report.steps == 102  # two frames did not reach the program
-    assert all(math.isfinite(p) for p in program.sensors_seen)
+    assert report.state is RunState.STOPPED and report.steps == 100
     np.testing.assert_array_equal(driver.commands[40], driver.commands[39])
     np.testing.assert_array_equal(driver.commands[41], driver.commands[39])
+    assert not np.array_equal(driver.commands[42], driver.commands[39])
 
 
 def test_an_acknowledge_without_a_latched_trip_resets_nothing():
-    driver, program = ScriptedDriver(silent_from=20), CountingProgram(length=1000)
+    program = protocol_program(1.0)
+    engine = None
+
+    def acknowledge(k):
+        engine.submit(Command("ack", "operator eve"))  # applied before the next step's read
+
+    driver = ScriptedDriver(silent_from=20, on_read=acknowledge)
     engine, _, events = make_engine(driver, program)
-    original_read = driver.read
-
-    def read_and_acknowledge():
-        engine.submit(Command("ack", "operator eve"))  # applied before this step's read
-        return original_read()
-
-    driver.read = read_and_acknowledge
     report = engine.run(paced=False)
     assert report.state is RunState.FAULTED and report.steps == 23 and report.trip.cause == "watchdog"
     assert sum(1 for kind, f in events if kind == "operator" and f["message"] == "nothing to acknowledge") >= 20
 
 
 def test_an_overrun_fault_is_the_next_steps_only_write_and_is_recorded():
-    driver = ScriptedDriver()
-    program = CountingProgram(length=2000, slow_at=tuple(range(100, 110)), slow_s=0.0012)
-    engine, buffer, events = make_engine(driver, program, OverrunPolicy(max_missed_cycles=5, window_steps=2000))
+    driver = ScriptedDriver(slow_at=tuple(range(100, 110)), slow_s=0.0012)
+    engine, buffer, events = make_engine(driver, protocol_program(1.0), OverrunPolicy(max_missed_cycles=5,
+                                                                                      window_steps=2000))
     report = engine.run(paced=True)
     assert report.state is RunState.FAULTED and report.trip.cause == "overrun policy"
     assert len(driver.commands) == report.steps  # one actuator frame per period, the safe one included

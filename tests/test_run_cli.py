@@ -34,9 +34,11 @@ def run_json(capsys, *args) -> dict:
 
 
 def test_json_follows_the_issue_schema(capsys, short_protocol):
-    """{protocol, design, controller, segments: [{name, start_s, end_s, metrics: M}]}, M as in issue 3."""
+    """{protocol, design, controller, state, fault_cause, segments: [{name, start_s, end_s, metrics: M}],
+    rig_edges}, M as in issue 3; state and fault_cause as the engine path's."""
     out = run_json(capsys, short_protocol)
-    assert set(out) == {"protocol", "design", "controller", "segments"}
+    assert set(out) == {"protocol", "design", "controller", "state", "fault_cause", "segments", "rig_edges"}
+    assert (out["state"], out["fault_cause"], out["rig_edges"]) == ("stopped", None, [])
     assert (out["protocol"], out["design"], out["controller"]) == ("short-partial", "atraumatic", "mimo")
     (seg,) = out["segments"]
     assert (seg["name"], seg["start_s"], seg["end_s"]) == ("partial", 1.0, 2.0)

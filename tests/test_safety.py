@@ -80,7 +80,7 @@ def test_level_beyond_trip_limit_trips_and_names_the_value():
     frame = nominal_frame(10)
     frame[F.S_H_AO] = mm_to_m(56.0)
     frame[F.S_H_LV] = mm_to_m(35.5)  # keep the step small so the rate check is not what fires
-    supervisor._previous[F.S_H_AO] = mm_to_m(55.5)
+    supervisor.arrays.previous[F.S_H_AO] = mm_to_m(55.5)
     trip = supervisor.check(10 * DT_S, frame, F.ALL_VALID)
     assert trip.cause == "process value beyond its trip limit"
     assert trip.detail == "h_ao_m = 56.0 mm"

@@ -24,7 +24,7 @@ from starlette.requests import HTTPConnection
 from websockets.sync.client import connect
 
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.execution.loop import telemetry_signals
+from app.engine.execution.step import telemetry_signals
 from app.engine.execution.program import PROGRAM_SIGNALS
 from app.engine.execution.telemetry import TelemetryBuffer
 from app.units import gauge_mmhg_to_abs_pa, hz_to_rpm, lmin_to_m3s, ml_to_m3, mm_to_m, rpm_to_hz

@@ -1,13 +1,13 @@
 """Pre-flight: a protocol simulated unpaced on the simulated rig, and what it predicts for the real run.
 
-`evaluate` runs `closed_loop.run_protocol` (patient, controller, simulated rig with realism) and
-reports per segment the analysis-window metrics and every actuator's saturated fraction, each
-saturation episode, each excursion of a measured signal beyond a band of the safety supervisor
-(`SafetyLimits`: reservoir pressures, levels — the warn band is the 25-45 mm of (2.59) — and pump
-flow), min/max-envelope waveforms in clinical units, and a verdict:
+`evaluate` runs the engine's one step on the simulated rig (`fast.run_fast`: patient, controller, safety
+supervisor, simulated rig with realism) and reports per segment the analysis-window metrics (the
+`RunMetrics` of a recorded run) and every actuator's saturated fraction, each saturation episode, each
+excursion the supervisor itself flagged (its warning bits, per signal, with the band of `SafetyLimits`),
+min/max-envelope waveforms in clinical units, and a verdict, the supervisor's own:
 
-- fail when a signal is not finite or crosses a trip band (the supervisor would fault the run);
-- pass otherwise; warn-band excursions and saturations are listed with the reasons.
+- fail when the supervisor tripped (the run faulted: the cause, the signal and the time are the reasons);
+- pass otherwise; warning-band excursions and saturations are listed with the reasons.
 
 `PreflightWorker` runs evaluations in one worker process. The numba kernels hold the GIL for a whole
 chunk (measured: 0.33 s with the 60 s protocol), so a worker *thread* would stall the server's event
@@ -23,37 +23,25 @@ from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 
-from app.engine.execution.closed_loop import run_protocol, segment_metrics_schema
-from app.engine.limits import PREFLIGHT_DURATION_S
-from app.engine.execution.metrics import ACTUATOR_NAMES
-from app.engine.protocols.protocol import Protocol
-from app.engine.execution.safety import SafetyLimits
+from app.engine.execution.fast import run_fast
+from app.engine.execution.metrics import ACTUATOR_NAMES, segment_schema
+from app.engine.execution.safety import SafetyLimits, signal_bands
 from app.engine.execution.telemetry import decimate
+from app.engine.frames import SENSOR_SIGNALS
+from app.engine.limits import PREFLIGHT_DURATION_S
+from app.engine.protocols.protocol import Protocol
 from app.store.clinical import clinical_column
 
 MAX_EPISODES = 200
 """Saturation episodes listed at most (all are counted)."""
 
 SATURATION_FLAGS = ("sat_lv", "sat_ao", "sat_back")
-"""Record columns of the three actuators' saturation flags, in ACTUATOR_NAMES order."""
+"""Telemetry columns of the three actuators' saturation flags, in ACTUATOR_NAMES order."""
 
-WAVEFORM_SIGNALS = (
-    ("t_s", "s"), ("w_lv_Pa", "Pa"), ("y_ref_lv_Pa", "Pa"), ("y_lv_Pa", "Pa"), ("w_ao_Pa", "Pa"),
-    ("y_ref_ao_Pa", "Pa"), ("y_ao_Pa", "Pa"), ("h_lv_m", "m"), ("h_ao_m", "m"), ("q_pump_m3_s", "m3/s"),
-    ("q_back_m3_s", "m3/s"), ("x_hv_steps", "steps"), ("x_pv_lv", "1"), ("x_pv_ao", "1"), ("u_gp_V", "V"),
-)
-"""(record column, SI unit) of the predicted waveforms (closed_loop.RECORD_NAMES; shown in clinical units)."""
-
-
-def _bands(limits: SafetyLimits) -> list[tuple[str, str, tuple, tuple]]:
-    """(record column, SI unit, warn band, trip band in clinical units) of every checked measured signal."""
-    return [
-        ("y_lv_Pa", "Pa", limits.pressure_warn_mmHg, limits.pressure_trip_mmHg),
-        ("y_ao_Pa", "Pa", limits.pressure_warn_mmHg, limits.pressure_trip_mmHg),
-        ("h_lv_m", "m", limits.level_warn_mm, limits.level_trip_mm),
-        ("h_ao_m", "m", limits.level_warn_mm, limits.level_trip_mm),
-        ("q_pump_m3_s", "m3/s", limits.pump_flow_warn_L_min, limits.pump_flow_trip_L_min),
-    ]
+WAVEFORM_SIGNALS = ("t_s", "w_lv_Pa", "y_ref_lv_Pa", "sensor_p_lv_Pa", "w_ao_Pa", "y_ref_ao_Pa", "sensor_p_ao_Pa",
+                    "sensor_h_lv_m", "sensor_h_ao_m", "sensor_q_pump_m3_s", "sensor_q_back_m3_s",
+                    "command_x_hv_steps", "command_x_pv_lv", "command_x_pv_ao", "command_u_gp_V")
+"""Telemetry columns of the predicted waveforms (shown in clinical units)."""
 
 
 def check_duration(protocol: Protocol) -> str | None:
@@ -98,58 +86,57 @@ def evaluate(protocol: Protocol, *, revision: int | None, sha256: str, design: s
              limits: SafetyLimits = SafetyLimits()) -> dict:
     """Simulate a validated protocol and return the pre-flight report (models.PreflightReport as a dict)."""
     started = time.perf_counter()
-    result = run_protocol(protocol, design, controller, seed)
-    record = result.record
-    t = record["t_s"]
+    result = run_fast(protocol, design, controller, seed, limits=limits)
+    t = result.column("t_s")
+    warn_bits = result.column("warn_mask").astype(np.int64)
     segments = _segment_slices(protocol, t)
-    window_metrics = {s.name: segment_metrics_schema(s.metrics) for s in result.segments}
+    window_metrics = {w["name"]: segment_schema(w["metrics"]) for w in result.windows}
     actuators = ACTUATOR_NAMES[result.design]
-    reasons, warnings, episodes, n_episodes, fail = [], [], [], 0, False
+    reasons, warnings, episodes, n_episodes = [], [], [], 0
+    trip = result.trip
+    if trip is not None:
+        reasons.append(f"the safety supervisor trips at {trip.t_s:.2f} s: {trip.cause}: {trip.detail}; the run "
+                       "would fault")
 
     segment_reports = []
     for name, start, end, steps in segments:
-        fractions = {actuator: float(np.mean(record[flag][steps] != 0)) if steps.stop > steps.start else 0.0
+        fractions = {actuator: float(np.mean(result.column(flag)[steps] != 0)) if steps.stop > steps.start else 0.0
                      for actuator, flag in zip(actuators, SATURATION_FLAGS)}
         segment_reports.append({"name": name, "start_s": start, "end_s": end, "metrics": window_metrics.get(name),
                                 "saturated_fraction": fractions})
         for actuator, flag in zip(actuators, SATURATION_FLAGS):
-            for lo, hi in _episodes(record[flag][steps]):
+            for lo, hi in _episodes(result.column(flag)[steps]):
                 n_episodes += 1
                 if len(episodes) < MAX_EPISODES:
                     episodes.append({"actuator": actuator, "segment": name, "start_s": float(t[steps.start + lo]),
                                      "end_s": float(t[steps.start + hi - 1])})
-        for column, si_unit, warn, trip in _bands(limits):
-            clinical = clinical_column(column, si_unit)
-            values, unit = clinical.values(record[column][steps]), clinical.unit
-            if not np.all(np.isfinite(values)):
-                fail = True
-                reasons.append(f"{clinical.name} is not finite in segment '{name}'")
+        for index, (warn, trip_band) in signal_bands(limits).items():
+            outside = (warn_bits[steps] >> index) & 1 != 0
+            tripped_here = trip is not None and trip.signal == SENSOR_SIGNALS[index][0] and start <= trip.t_s < end
+            if not outside.any() and not tripped_here:
                 continue
-            for level, (low, high) in (("trip", trip), ("warn", warn)):
-                outside = (values < low) | (values > high)
-                if not outside.any():
-                    continue
-                warnings.append({"signal": clinical.name, "segment": name, "level": level, "unit": unit,
-                                 "band_low": low, "band_high": high, "min": float(values.min()),
-                                 "max": float(values.max()), "first_s": float(t[steps][np.argmax(outside)]),
-                                 "fraction": float(outside.mean())})
-                if level == "trip":
-                    fail = True
-                    reasons.append(f"{clinical.name} leaves the trip band {low:g}-{high:g} {unit} in segment '{name}' "
-                                   f"(range {values.min():.1f}-{values.max():.1f} {unit}): the run would fault")
-                break
+            sensor = SENSOR_SIGNALS[index]
+            clinical = clinical_column(f"sensor_{sensor[0]}", sensor[1])
+            values = clinical.values(result.column(f"sensor_{sensor[0]}")[steps])
+            level, (low, high) = ("trip", trip_band) if tripped_here else ("warn", warn)
+            first_s = trip.t_s if tripped_here else float(t[steps][np.argmax(outside)])
+            warnings.append({"signal": clinical.name, "segment": name, "level": level, "unit": clinical.unit,
+                             "band_low": low, "band_high": high, "min": float(np.nanmin(values)),
+                             "max": float(np.nanmax(values)), "first_s": first_s, "fraction": float(outside.mean())})
+    fail = trip is not None
     if not fail:
-        reasons.append("no predicted signal reaches a trip limit of the safety supervisor")
+        reasons.append("the safety supervisor does not trip: no predicted signal reaches a trip limit")
     n_warn = sum(w["level"] == "warn" for w in warnings)
     if n_warn:
         reasons.append(f"{n_warn} warning-band excursion(s): see warnings")
     if n_episodes:
         reasons.append(f"{n_episodes} actuator saturation episode(s): see saturations")
 
-    shown = decimate(np.column_stack([record[name] for name, _ in WAVEFORM_SIGNALS]), points)
+    shown = decimate(np.column_stack([result.column(name) for name in WAVEFORM_SIGNALS]), points)
+    units_by_name = dict(result.signals)
     columns, units = {}, {}
-    for i, (name, si_unit) in enumerate(WAVEFORM_SIGNALS):
-        column = clinical_column(name, si_unit)
+    for i, name in enumerate(WAVEFORM_SIGNALS):
+        column = clinical_column(name, units_by_name[name])
         columns[column.name] = column.values(shown[:, i]).tolist()
         units[column.name] = column.unit
     report = {

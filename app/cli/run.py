@@ -1,18 +1,21 @@
 """`hmcl run`: a protocol in closed-loop simulation (patient, controller, simulated rig with realism).
 
-Prints per analysis window the error measures of MODEL.md §9 (a table, or with --json the one JSON
-object of issue 3: {"protocol", "design", "controller", "segments": [{"name", "start_s", "end_s",
-"metrics"}]}). --fast runs unpaced, as fast as it computes; without it the run is paced to real time.
+Prints per analysis window the error measures of MODEL.md §9 (a table, or with --json one JSON object:
+{"protocol", "design", "controller", "state", "fault_cause", "segments": [{"name", "start_s", "end_s",
+"metrics"}], "rig_edges"}). The run is the engine's one step on the simulated rig with its safety
+supervisor (execution/fast.py): a run the supervisor trips ends `faulted` with the cause. --fast runs
+unpaced, as fast as it computes; without it the run is paced to real time.
 
 With --driver (sim, or udp://HOST:PORT for a real-time target or `hmcl emulator`) the run goes through the
 engine runtime instead: its own engine process, the safety supervisor, a recording and a run record in
---data-dir; the output adds `run_id`, `state` and `timing`. --realtime paces it (a UDP target always is).
+--data-dir; the output adds `run_id` and `timing`. --realtime paces it (a UDP target always is).
 """
 
 import json
 
 from app.cli.errors import CliError
-from app.engine.execution.closed_loop import run_protocol, run_summary, segment_metrics_schema
+from app.engine.execution.fast import run_fast, run_summary
+from app.engine.execution.metrics import segment_schema
 from app.engine.control.controller import CONTROLLERS, DESIGNS
 from app.engine.protocols.protocol import ProtocolError, load_protocol
 from app.drivers.base import check_driver_spec
@@ -34,7 +37,8 @@ def _pair(e: dict) -> str:
 def _table(summary: dict) -> str:
     """The summary as a plain-text table, one line per analysis window."""
     lines = [f"{summary['protocol']}: {summary['design']} design, {summary['controller']} controller"
-             + (f", run {summary['run_id']} {summary['state']}" if "run_id" in summary else ""),
+             + (f", run {summary['run_id']}" if "run_id" in summary else "") + f", {summary['state']}"
+             + (f" ({summary['fault_cause']})" if summary.get("fault_cause") else ""),
              "  window                 LV e RMSE/max  e* RMSE/max   AO e RMSE/max  e* RMSE/max   "
              "h_AO mean±std (max dev)"]
     for s in summary["segments"]:
@@ -57,7 +61,8 @@ def run(args) -> int:
     except ProtocolError as error:
         raise CliError(str(error)) from None
     if args.driver is None:
-        summary = run_summary(run_protocol(protocol, args.design, args.controller, args.seed, paced=not args.fast))
+        summary = run_summary(run_fast(protocol, args.design, args.controller, args.seed, keep_rows=False,
+                                       paced=not args.fast))
     else:
         summary = _engine_run(args, protocol)
     print(json.dumps(summary) if args.json else _table(summary))
@@ -80,7 +85,7 @@ def _engine_run(args, protocol) -> dict:
         record = manager.store.run(run_id)
         report = manager.status()["report"] or {}
         segments = [{"name": w["name"], "start_s": w["start_s"], "end_s": w["end_s"],
-                     "metrics": segment_metrics_schema(w["metrics"])} for w in manager.segment_metrics(run_id)]
+                     "metrics": segment_schema(w["metrics"])} for w in manager.segment_metrics(run_id)]
     finally:
         manager.close()
     return {"run_id": run_id, "state": record.state.value, "fault_cause": record.fault_cause,

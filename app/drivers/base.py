@@ -48,7 +48,7 @@ class Driver(ABC):
     @abstractmethod
     def safe_state(self) -> None:
         """Drive the rig to its safe state now: safety valves closed, both pneumatic valves neutral, gear pump
-        at 0 V; the pinch valve and the blood-pump speed hold their last command (sim.make_safe)."""
+        at 0 V; the pinch valve and the blood-pump speed hold their last command (frames.make_safe)."""
 
     @abstractmethod
     def close(self) -> None:

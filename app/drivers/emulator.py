@@ -10,7 +10,7 @@ VM, measured), far inside the engine's 1.5 ms watchdog. At deadline k it
        frame k−1 arrives within period k−1, so the plant runs it for the step k−1 -> k, as the closed
        loop does); its source address becomes the peer, unless a fixed peer was given;
     2. watchdog: no valid actuator frame for WATCHDOG_PERIODS periods -> the safe state of the last
-       command (sim.make_safe), counted on deadlines, missed ones included; an actuator frame with
+       command (frames.make_safe), counted on deadlines, missed ones included; an actuator frame with
        SAFE_STATE does the same; the next valid frame without it leaves the safe state;
     3. advances the plant one dt with the command (k > 0) and samples it (SimDriver.read);
        deadlines the loop woke too late for still advance the plant (the rig's physics does not wait),
@@ -35,7 +35,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from app.drivers.sim import SimDriver, make_safe
+from app.drivers.sim import SimDriver
+from app.engine.frames import make_safe
 from app.drivers.udp import RECEIVE_BUFFER_BYTES, actuator_to_engine, drain, engine_to_sensor
 from app.drivers.udp_frames import FLAG_SAFE_STATE, FLAG_WATCHDOG, ActuatorFrame, LinkStats, encode_sensor
 from app.engine import frames as F

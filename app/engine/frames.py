@@ -6,6 +6,8 @@ UDP target reports it. Pressures are the reservoirs' absolute air pressures (the
 y1, y2, MODEL.md §2.1); levels are fluid heights above the reservoir floor.
 """
 
+from numba import njit
+
 SENSOR_SIGNALS = (
     ("t_s", "s"),                # driver time stamp of the frame
     ("p_lv_Pa", "Pa"),           # LV reservoir air pressure, absolute
@@ -35,3 +37,14 @@ ACTUATOR_SIGNALS = (
 )
 A_X_PV_LV, A_X_PV_AO, A_U_GP, A_X_HV, A_SAFETY_OPEN, A_SPEED, A_SAFE = range(len(ACTUATOR_SIGNALS))
 N_ACTUATORS = len(ACTUATOR_SIGNALS)
+
+
+@njit(cache=True)
+def make_safe(command):
+    """Turn an actuator frame into the rig's safe state in place (issue 4): safety valves closed, both
+    pneumatic valves neutral, gear pump at 0 V; the pinch valve and the blood-pump speed keep their value."""
+    command[A_X_PV_LV] = 0.0
+    command[A_X_PV_AO] = 0.0
+    command[A_U_GP] = 0.0
+    command[A_SAFETY_OPEN] = 0.0
+    command[A_SAFE] = 1.0

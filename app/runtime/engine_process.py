@@ -125,7 +125,7 @@ def _make_driver(spec: RunSpec, program: ProtocolProgram):
 
     if spec.driver != "sim":
         return open_driver(spec.driver)
-    driver = open_driver("sim", design=spec.design, seed=spec.seed, realism=program.loop.realism,
+    driver = open_driver("sim", design=spec.design, seed=spec.seed, realism=program.realism,
                          faults=tuple(parse_fault(text) for text in spec.faults))
     driver.plant[:] = program.initial_plant_state()
     return driver
@@ -152,7 +152,7 @@ def engine_main(spec: RunSpec, commands, events, estop_flag, estop_who, parent_p
     relay = threading.Thread(target=_relay, args=(engine, commands, parent_pid, done), name="hmcl-relay",
                              daemon=True)
     relay.start()  # before the real-time request: a thread inherits its creator's policy and CPU
-    program.warm_up()
+    engine.warm_up()
     supervisor.warm_up()
     gc.collect()
     gc.freeze()  # everything built so far is permanent: later collections skip it

@@ -22,7 +22,8 @@ from pathlib import Path
 
 from app.drivers.base import check_driver_spec
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.execution.loop import Command, telemetry_signals
+from app.engine.execution.loop import Command
+from app.engine.execution.step import telemetry_signals
 from app.engine.execution.program import PROGRAM_SIGNALS
 from app.engine.protocols.protocol import parse_protocol
 from app.engine.plant.rig_params import NOMINAL_RIG
@@ -32,7 +33,7 @@ from app.engine.execution.telemetry import TelemetryBuffer
 from app.engine.execution.timing import OverrunPolicy
 from app.runtime.engine_process import RunSpec, engine_main, estop_source
 from app.runtime.feed import EventFeed, Subscription
-from app.runtime.run_metrics import RunMetrics
+from app.engine.execution.run_metrics import RunMetrics
 from app.store.db import RunStore
 from app.store.recording import Recorder, open_recording
 
@@ -349,6 +350,8 @@ class RunManager:
                             data={"signal": fields.get("signal")})
         elif kind in ("rejected", "operator"):
             store.log_event(run_id, "operator", source=fields["source"], t_s=fields["t_s"], message=fields["message"])
+        elif kind == "warning":
+            store.log_event(run_id, "alarm", source=fields["source"], t_s=fields["t_s"], message=fields["message"])
         elif kind == "report":
             run.report = fields
             store.log_event(run_id, "timing", source="engine", t_s=fields["t_s"], data=fields["timing"],

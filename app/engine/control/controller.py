@@ -2,7 +2,7 @@
 
 `controller_step` is what a 0.5 ms engine step calls: a sensor frame (`app.engine.frames`) and the
 reference frame (the patient's w, ẇ, cycle length, beat flag) in, an actuator frame out. The same
-kernel runs in the simulated closed loop (`app.engine.execution.closed_loop`) and would run against hardware.
+kernel runs inside the engine's one step (`app.engine.execution.step`), with the simulated rig or hardware alike.
 
     siso     PI per pressure from its error straight to its valve slide + PI level loop (siso.py; section 3.2.1)
     mimo     feedback linearisation (mimo.py): (2.52) with dynamic extension (state-of-the-art design),
@@ -109,7 +109,7 @@ def new_controller_state(dt_s: float = ENGINE_STEP_S):
     """(state, history) arrays for a fresh controller; history holds the longest cycle of HEART_RATE_BPM.
 
     No speed change has happened yet: steps since one start at infinity; the valve factor β starts at 1
-    (the static map), unless the caller knows the cycle (closed_loop.ClosedLoop.start_patient).
+    (the static map), unless the caller knows the cycle (program_state.ProgramState.start_patient).
     """
     state = np.zeros(N_CONTROLLER_STATE)
     state[C_STEPS_SINCE_CHANGE] = np.inf

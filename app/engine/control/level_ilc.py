@@ -20,13 +20,13 @@ the quadratic orifice than the steady map at the mean head (backflow.py), by an 
 between conditions; learning it each beat ("to compensate for model errors", section 2.3.3) keeps that
 bias out of the integral, so a change of condition does not wait for the integral to re-learn it. β is
 learned only from a cycle over which the slide did not move; it starts at the model's value for the
-initial head cycle (`pulsation_factor`, closed_loop.ClosedLoop.start_patient), else at 1.
+initial head cycle (`pulsation_factor`, program_state.ProgramState.start_patient), else at 1.
 
 The valve "moves only when the operating condition changes" (section 3.2.2): a change of the blood-pump
 speed (the engine's own set-point) re-runs the law at once, mid-beat. Its estimate u3_est is then the
 feedforward of the known set-point change: the mean pump flow and mean head of the new condition that
 the patient model, run ahead at the new parameters and speed with the HeartMate 3's model, predicts
-(closed_loop.ClosedLoop.predict_operating_point; controller reference frame R_FF_*), with β scaled by the
+(program_state.ProgramState.predict_operating_point; controller reference frame R_FF_*), with β scaled by the
 change of the line's pulsation factor between the last cycle's and the predicted head cycle
 (`pulsation_factor`). Without a prediction, the last cycle's mean pump flow is moved to the new speed
 along the HeartMate 3's static curve at the old mean head (`speed_corrected_mean_flow_m3_s`). The beats

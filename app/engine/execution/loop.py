@@ -1,9 +1,12 @@
-"""The engine loop: `read -> patient -> control -> safety -> write -> telemetry` at a fixed step (DESIGN.md).
+"""The engine loop: the one compiled step (execution/step.py) at a fixed period (DESIGN.md).
 
 One `Engine` owns a driver, a step program (the virtual patient and the controller of a run, see
-`program.py`), the safety supervisor and the telemetry ring buffer. `run(paced=True)` keeps
-absolute deadlines t0 + k dt: it sleeps until shortly before a deadline and spins for the rest;
-`run(paced=False)` runs as fast as it computes. The step code is the same in both.
+`program.py`), the safety supervisor and the telemetry sink (the ring buffer). `run(paced=True)` keeps
+absolute deadlines t0 + k dt: it sleeps until shortly before a deadline and spins for the rest, and calls
+`step.engine_step` once per period between the driver's read and write; `run(paced=False)` runs as fast
+as it computes. Unpaced on the simulated rig with `chunked=True` (hmcl run --fast, pre-flight), the steps
+between two set-point changes run as one compiled `step.sim_chunk` and the sink takes their rows as a
+block; commands and the E-stop are then taken between chunks. The step code is the same in all of them.
 
 Other threads (or processes) talk to the engine only through its command queue, applied at step
 boundaries (at most `MAX_COMMANDS_PER_STEP` per step, never waiting), and through `estop()`, which
@@ -12,8 +15,10 @@ requests. Everything the engine reports goes out through `emit(kind, **fields)`,
 callback (a queue's put_nowait), and the telemetry ring buffer.
 
 Overruns: a step that starts one or more periods late has missed cycles; the loop counts them
-(timing.LoopTiming), re-aligns to the next deadline instead of catching up, and faults the run when
-the overrun policy says so. Run time advances by dt per executed step.
+(timing.LoopTiming) and re-aligns to the next deadline instead of catching up. With a hardware driver the
+overrun policy faults the run; with the simulated rig nothing physical is at stake, so missed deadlines
+beyond the policy are reported once as a warning event with the figure and the run goes on. Run time
+advances by dt per executed step.
 
 A clocked driver (a real-time target that samples at its own 2 kHz) is the clock instead: each step
 waits for the target's next frame, at most one period, so two free-running clocks never drift
@@ -29,9 +34,12 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from app.engine import frames as F
+from app.engine.compiled import entry_point
 from app.engine.execution.run_state import RunState, transition
 from app.engine.execution.safety import SafetySupervisor
+from app.engine.execution.step import E_EXEC, PROGRAM_COLUMN0, SENSOR_COLUMN0, engine_step, sim_chunk
 from app.engine.execution.timing import LoopTiming, OverrunPolicy
+from app.engine.plant.simulated import SimulatedRig
 
 SPIN_S = 200e-6
 """The last part of each period is spent spinning on the clock instead of sleeping, s."""
@@ -42,31 +50,28 @@ WARMUP_STEPS = 20
 MAX_COMMANDS_PER_STEP = 4
 """Queued commands applied per step at most, so a burst of requests cannot stretch a step."""
 
-ENGINE_SIGNALS = (("t_s", "s"), ("exec_s", "s"), ("late_s", "s"), ("tripped", "1"), ("warn_mask", "1"))
-"""Columns the engine itself writes at the start of every telemetry row."""
-E_T, E_EXEC, E_LATE, E_TRIPPED, E_WARN = range(len(ENGINE_SIGNALS))
-
-
-def telemetry_signals(program_signals) -> tuple:
-    """Full telemetry schema: engine columns, the sensor frame, the actuator frame, then the program's."""
-    sensors = tuple((f"sensor_{name}", unit) for name, unit in F.SENSOR_SIGNALS)
-    actuators = tuple((f"command_{name}", unit) for name, unit in F.ACTUATOR_SIGNALS)
-    return ENGINE_SIGNALS + sensors + actuators + tuple(program_signals)
-
-
-SENSOR_COLUMN0 = len(ENGINE_SIGNALS)
-ACTUATOR_COLUMN0 = SENSOR_COLUMN0 + F.N_SENSORS
-PROGRAM_COLUMN0 = ACTUATOR_COLUMN0 + F.N_ACTUATORS
-
+CHUNK_ROWS = 4096
+"""Most steps an unpaced chunk runs (2 s of simulated time): the size of its block of telemetry rows."""
 
 class StepProgram(Protocol):
-    """What a run does each step between reading the sensors and the safety layer."""
+    """What a run does each step between the safety check and the safety guard (program.ProtocolProgram)."""
 
     signals: tuple
-    """(name, unit) of the columns `step` fills in its slice of the telemetry row."""
+    """(name, unit) of the program's telemetry columns."""
+    setpoints: tuple
+    """The compiled step's set-point arguments (program.SETPOINT_FIELDS)."""
+    arrays: Any
+    """The program's state arrays (program_state.ProgramArrays)."""
+    total_steps: int
 
-    def step(self, t_s: float, sensors: np.ndarray, command: np.ndarray, row: np.ndarray) -> bool:
-        """Compute the actuator frame from the sensor frame; fill row; return False once the run is complete."""
+    def prepare(self, t_s: float, last_q_pump_m3_s: float) -> None:
+        """Re-read the set-points if due before the step at t_s."""
+
+    def steps_until_refresh(self, t_s: float) -> int:
+        """Steps from t_s with the present set-points."""
+
+    def is_last_step(self, t_s: float) -> bool:
+        """Whether the step at t_s completes the run."""
 
     def change(self, name: str, value: Any) -> tuple[Any, Any]:
         """Apply a validated live change (ramped where a step would be unsafe); return (old, new)."""
@@ -107,10 +112,11 @@ class Engine:
 
     def __init__(self, driver: Driver, program: StepProgram, supervisor: SafetySupervisor, telemetry,
                  dt_s: float, policy: OverrunPolicy = OverrunPolicy(),
-                 emit: Callable[..., None] | None = None, estop_flag=None) -> None:
+                 emit: Callable[..., None] | None = None, estop_flag=None, chunked: bool = False) -> None:
         """estop_flag: optional object whose truth value is read every step (a flag in shared memory set
         by another process), its `source` (if it has one) naming who pressed it; while true the supervisor
-        holds an E-stop."""
+        holds an E-stop. chunked: run unpaced on the simulated rig in compiled chunks (module docstring); the
+        telemetry sink then needs `write_block(rows)`."""
         self.driver, self.program, self.supervisor, self.telemetry = driver, program, supervisor, telemetry
         self.dt_s = dt_s
         self.timing = LoopTiming(dt_s, policy)
@@ -121,8 +127,24 @@ class Engine:
         self._estop_flag = estop_flag
         self._overrun_detail: str | None = None
         """Set when the overrun policy asks for a fault: the next step latches it before it writes anything."""
+        self._overrun_warned = False
+        self._simulated_rig = driver if isinstance(driver, SimulatedRig) else getattr(driver, "simulated_rig", None)
+        self._chunked = chunked and self._simulated_rig is not None
         self._row = np.zeros(PROGRAM_COLUMN0 + len(program.signals))
+        self._row[SENSOR_COLUMN0 + F.S_Q_PUMP] = math.nan
         self._command = np.zeros(F.N_ACTUATORS)
+        self._no_frame = np.zeros(F.N_SENSORS)
+        self._block = np.zeros((CHUNK_ROWS, len(self._row))) if self._chunked else None
+        self._step_kernel = None
+
+    def warm_up(self) -> None:
+        """Load the step kernel now (from numba's cache, or compiled on a cold one) on scratch copies of every
+        array, so that a live link's first step does not wait for it; keep its compiled entry point."""
+        scratch = [np.copy(a) for a in self.supervisor.arrays], [np.copy(a) for a in self.program.arrays]
+        supervisor, program = type(self.supervisor.arrays)(*scratch[0]), type(self.program.arrays)(*scratch[1])
+        self._step_kernel = entry_point(engine_step, 0.0, 0.0, self._no_frame.copy(), 0, False, supervisor,
+                                        self.program.setpoints, program, np.zeros(F.N_ACTUATORS),
+                                        np.zeros_like(self._row))
 
     def estop(self, source: str) -> None:
         """E-stop from any thread: the next step trips before it does anything else."""
@@ -161,16 +183,11 @@ class Engine:
                 else:
                     self._emit("parameter", t_s=t_s, source=command.source, name=command.name, old=old, new=new)
 
-    def _step(self, t_s: float, late_s: float) -> None:
-        """One period: E-stop flag, a pending overrun fault, commands, read, program, safety, write, telemetry.
-
-        A trip latched anywhere in the step (sensor checks, E-stop, the overrun policy, a non-finite command)
-        makes this step's one actuator frame the safe state and its telemetry row says so. A frame the
-        supervisor does not pass (a signal invalid for fewer periods than the watchdog allows) does not
-        reach the program: the last command holds, as for a lost frame."""
-        started = time.perf_counter()
-        supervisor, row, command = self.supervisor, self._row, self._command
-        trip_before = supervisor.trip
+    def _before_step(self, t_s: float) -> bool:
+        """What precedes a step or a chunk in Python: the E-stop flags, a pending overrun fault, commands, the
+        set-points. Returns whether a trip was latched before."""
+        supervisor = self.supervisor
+        tripped_before = supervisor.tripped
         if self._estop_source is not None:
             supervisor.estop(self._estop_source)
             self._estop_source = None
@@ -180,30 +197,50 @@ class Engine:
             supervisor.trip_external(t_s, "overrun policy", self._overrun_detail)
             self._overrun_detail = None
         self._apply_commands(t_s)
-        sensors, validity = self.driver.read()
-        supervisor.check(t_s, sensors, validity)
-        if sensors is not None:
-            row[SENSOR_COLUMN0:ACTUATOR_COLUMN0] = sensors
-        else:
-            row[SENSOR_COLUMN0:ACTUATOR_COLUMN0] = math.nan
-        if supervisor.frame_usable and not self.program.step(t_s, sensors, command, row[PROGRAM_COLUMN0:]) and \
-                self.state is RunState.RUNNING:
+        self.program.prepare(t_s, self._row[SENSOR_COLUMN0 + F.S_Q_PUMP])
+        return tripped_before
+
+    def _after_step(self, t_s: float, tripped_before: bool, usable: bool) -> None:
+        """Report a trip latched since tripped_before (the run faults) and a completed protocol."""
+        if usable and self.program.is_last_step(t_s) and self.state is RunState.RUNNING:
             self._set_state(RunState.STOPPING, t_s, "engine", "protocol complete")
-        supervisor.apply(t_s, command)
-        self.driver.write(command)
-        trip = supervisor.trip if supervisor.trip is not trip_before else None
+        trip = self.supervisor.trip if not tripped_before else None
         if trip is not None:
-            self._emit("fault", t_s=t_s, source="safety", message=f"{trip.cause}: {trip.detail}",
+            self._emit("fault", t_s=trip.t_s, source="safety", message=f"{trip.cause}: {trip.detail}",
                        signal=trip.signal)
             if not self.state.terminal:
-                self._set_state(RunState.FAULTED, t_s, "safety", f"{trip.cause}: {trip.detail}")
-        row[E_T] = t_s
-        row[E_LATE] = late_s
-        row[E_TRIPPED] = 1.0 if supervisor.tripped else 0.0
-        row[E_WARN] = supervisor.warn_mask
-        row[ACTUATOR_COLUMN0:PROGRAM_COLUMN0] = command
-        row[E_EXEC] = time.perf_counter() - started
-        self.telemetry.write(row)
+                self._set_state(RunState.FAULTED, trip.t_s, "safety", f"{trip.cause}: {trip.detail}")
+
+    def _step(self, t_s: float, late_s: float) -> None:
+        """One period: the Python side (_before_step), the driver's read, the compiled step, the driver's write,
+        the telemetry row. A trip latched anywhere in the step (sensor checks, E-stop, the overrun policy, a
+        non-finite command) makes this step's one actuator frame the safe state and its row says so."""
+        started = time.perf_counter()
+        tripped_before = self._before_step(t_s)
+        sensors, validity = self.driver.read()
+        have_frame = sensors is not None
+        usable = self._step_kernel(t_s, late_s, sensors if have_frame else self._no_frame, validity, have_frame,
+                                   self.supervisor.arrays, self.program.setpoints, self.program.arrays,
+                                   self._command, self._row)
+        self.driver.write(self._command)
+        self._after_step(t_s, tripped_before, usable)
+        self._row[E_EXEC] = time.perf_counter() - started
+        self.telemetry.write(self._row)
+
+    def _chunk(self, steps: int, max_steps: int | None) -> int:
+        """Steps from `steps` on, up to the next set-point change, as one compiled chunk; returns how many ran."""
+        t_s = steps * self.dt_s
+        tripped_before = self._before_step(t_s)
+        rig = self._simulated_rig
+        n = min(self.program.steps_until_refresh(t_s), rig.noise_steps_left(), CHUNK_ROWS)
+        if max_steps is not None:
+            n = min(n, max_steps - steps)
+        done, usable = sim_chunk(n, steps, self.dt_s, rig.kernel_state(), self.supervisor.arrays,
+                                 self.program.setpoints, self.program.arrays, self._command, self._row, self._block)
+        rig.advanced(done)
+        self.telemetry.write_block(self._block[:done])
+        self._after_step((steps + done - 1) * self.dt_s, tripped_before, usable)
+        return done
 
     def _fault_now(self, t_s: float, cause: str, detail: str) -> None:
         """Latch a trip raised by the engine itself and send the safe state at once."""
@@ -213,17 +250,37 @@ class Engine:
         self._emit("fault", t_s=t_s, source="engine", message=f"{cause}: {detail}", signal=None)
         self._set_state(RunState.FAULTED, t_s, "engine", f"{cause}: {detail}")
 
+    def _missed_deadlines(self) -> None:
+        """The overrun policy's answer: with hardware, fault the run at the next step; with the simulated rig,
+        a warning event once, with the figure, and the run goes on."""
+        detail = (f"the engine fell behind the clock (the computer is too busy): {self.timing.missed_cycles} steps "
+                  f"of {self.dt_s * 1e3:g} ms missed")
+        if self._simulated_rig is None:
+            self._overrun_detail = f"{detail}; close other programs, then acknowledge and start again"
+        elif not self._overrun_warned:
+            self._overrun_warned = True
+            self._emit("warning", t_s=self.timing.last_overrun_t_s, source="engine",
+                       message=f"{detail}; the simulated rig waits for the engine, so the run goes on")
+
     def run(self, paced: bool = True, max_steps: int | None = None) -> EngineReport:
         """Run until the program completes (stopping -> stopped), an abort, a fault, or max_steps."""
+        if self._step_kernel is None:
+            self.warm_up()
         self._set_state(RunState.RUNNING, 0.0, "engine", "run started")
         self.timing.watch_gc()
         steps = 0
         t0 = time.perf_counter()
         k = 0
         clocked = paced and getattr(self.driver, "clocked", False)
+        chunked = self._chunked and not paced
         previous_start = None
         try:
             while not self.state.terminal and (max_steps is None or steps < max_steps):
+                if chunked:
+                    steps += self._chunk(steps, max_steps)
+                    if self.state is RunState.STOPPING:
+                        self._set_state(RunState.STOPPED, (steps - 1) * self.dt_s, "engine", "stopped")
+                    continue
                 if clocked:
                     self.driver.wait(self.dt_s)
                     now = time.perf_counter()
@@ -237,9 +294,7 @@ class Engine:
                     self.timing.record(self._row[E_EXEC], late_s, t_s)
                 steps += 1
                 if self.timing.overrun_fault and not self.state.terminal and not self.supervisor.tripped:
-                    self._overrun_detail = (f"the engine fell behind the clock (the computer is too busy): "
-                                            f"{self.timing.missed_cycles} steps of {self.dt_s * 1e3:g} ms missed; "
-                                            f"close other programs, then acknowledge and start again")
+                    self._missed_deadlines()
                 if self.state is RunState.STOPPING:
                     self._set_state(RunState.STOPPED, t_s, "engine", "stopped")
                 if not paced:

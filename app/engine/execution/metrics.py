@@ -210,3 +210,21 @@ def per_beat_metrics(signals: MetricSignals, beat_starts, dt_s: float, design: s
         window = MetricSignals(*(x[start:end] for x in signals))
         beats.append({"start_index": int(start), **window_metrics(window, dt_s, design, h_target_m)})
     return beats
+
+
+_ERROR_KEYS = ("e_rmse_mmHg", "e_max_mmHg", "e_star_rmse_mmHg", "e_star_max_mmHg")
+
+
+def segment_schema(m: dict) -> dict:
+    """A window's metrics (`finish`) in the run schema the API and `hmcl run --json` serve, clinical units."""
+    out = {
+        "p_lv": {k: m["p_lv"][k] for k in _ERROR_KEYS},
+        "p_ao": {k: m["p_ao"][k] for k in _ERROR_KEYS},
+        "h_ao": {k: m["h_ao"][k] for k in ("mean_mm", "std_mm", "max_dev_pct")},
+    }
+    if m["x_hv"] is not None:
+        out["x_hv"] = {k: m["x_hv"][k] for k in ("mean_steps", "std_steps")}
+    out["q_pump"] = {k: m["q_pump"][k] for k in ("mean_L_min", "min_L_min")}
+    out["q_back"] = {"mean_L_min": m["q_back"]["mean_L_min"]}
+    out["saturated_fraction"] = dict(m["saturated_fraction"])
+    return out

@@ -1,15 +1,18 @@
 """A protocol as the engine's step program: virtual patient + controller, fed by real sensor frames.
 
-`ProtocolProgram` is what `loop.Engine` runs between the driver's read and the safety layer. It holds
-a `closed_loop.ClosedLoop` for its states (patient, controller, reference filters) and set-up (the
+`ProtocolProgram` is the program the engine's one step runs (execution/step.py) between the safety
+supervisor's check of the sensor frame and its guard of the actuator frame. It holds a
+`program_state.ProgramState` for its states (patient, controller, reference filters) and set-up (the
 patient settled with the HeartMate 3, the level law's history), but not its plant: the plant is
-whatever the driver talks to. Each step calls `program_step`, one numba kernel: `closed_loop.loop_step`
-(patient with the measured pump flow -> w, ẇ -> controller -> actuator frame) plus the reference
-filters y_ref = G_c w for the characteristic error, and fills this program's telemetry columns.
+whatever the driver talks to. Its compiled part is `program_step`: `program_state.step_with_references`
+(patient with the measured pump flow -> w, ẇ -> controller -> actuator frame, then y_ref = G_c w) and
+this program's telemetry columns.
 
-Set-points come from the protocol's schedule, re-read at its breakpoints and every
-`closed_loop.RAMP_CHUNK_STEPS` steps during a ramp. Live changes from an operator (`change`) override
-the schedule for the rest of the run, ramped at `LIVE_RATES` where a step would be unsafe.
+Set-points come from the protocol's schedule, re-read (`prepare`) at its breakpoints and every
+`program_state.RAMP_CHUNK_STEPS` steps during a ramp; between two re-reads they are constant, so an
+unpaced run computes the steps in between as one compiled chunk (`steps_until_refresh`). Live changes
+from an operator (`change`) override the schedule for the rest of the run, ramped at `LIVE_RATES` where
+a step would be unsafe.
 """
 
 import math
@@ -18,7 +21,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from app.engine.execution import closed_loop as CL
+from app.engine.execution import program_state as PS
 from app.engine import frames as F
 from app.engine.physiology import patient
 from app.engine.plant import rig
@@ -26,6 +29,7 @@ from app.engine.control import controller as C
 from app.engine.control.reference import ReferencePoles
 from app.engine.limits import CONDITION_RAMP_S, ENGINE_STEP_S, HEART_RATE_BPM, LIVE_RATES, PUMP_SPEED_RPM
 from app.engine.physiology.patient_params import load_patient_set
+from app.engine.plant.rig_params import rig_for_design
 from app.engine.protocols.protocol import Schedule
 from app.units import rpm_to_hz
 
@@ -43,11 +47,17 @@ LIVE_CONDITIONS = ("partial", "full")
 """Conditions an operator may switch to during a run (the calibrated sets of app/engine/physiology/data/patients)."""
 
 
+SETPOINT_FIELDS = ("kind", "design", "gains", "rig_nominal", "patient_on", "patient_params", "hr_bpm", "speed_Hz",
+                   "explicit_refs", "segment_index", "in_analysis", "dt_s")
+"""The tuple `ProtocolProgram.setpoints` hands the compiled step, in this order (constant between re-reads)."""
+
+
 @njit(cache=True)
-def program_step(kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, speed_Hz, explicit_refs,
-                 dt_s, sensors, arrays, actuators, row):
-    """One engine step of the program: loop_step with the reference filters, pump speed and safety valves open, the row."""
-    row[P_YREF_LV], row[P_YREF_AO] = CL.step_with_references(kind, design, gains, rig_nominal, patient_on,
+def program_step(setpoints, sensors, arrays, actuators, row):
+    """The program's part of one step: references, controller (actuators written in place), its telemetry columns."""
+    kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, speed_Hz, explicit_refs, segment_index, \
+        in_analysis, dt_s = setpoints
+    row[P_YREF_LV], row[P_YREF_AO] = PS.step_with_references(kind, design, gains, rig_nominal, patient_on,
                                                              patient_params, hr_bpm, explicit_refs, dt_s, sensors,
                                                              arrays, actuators)
     actuators[F.A_SPEED] = speed_Hz
@@ -58,6 +68,8 @@ def program_step(kind, design, gains, rig_nominal, patient_on, patient_params, h
     row[P_W_H] = refs[C.R_W_H]
     row[P_HR] = hr_bpm
     row[P_NEW_BEAT] = refs[C.R_NEW_BEAT]
+    row[P_SEGMENT] = segment_index
+    row[P_IN_ANALYSIS] = in_analysis
     row[P_MDOT_LV] = ctl[C.C_MDOT_LV]
     row[P_MDOT_AO] = ctl[C.C_MDOT_AO]
     row[P_SAT_LV] = ctl[C.C_SAT_LV]
@@ -65,6 +77,11 @@ def program_step(kind, design, gains, rig_nominal, patient_on, patient_params, h
     row[P_SAT_BACK] = ctl[C.C_SAT_BACK]
     row[P_BACK_TARGET] = ctl[C.C_BACK_TARGET]
     row[P_V_LV] = arrays.patient_out[patient.Y_V_LV_M3] if patient_on else np.nan
+
+
+def _steps_to(t_s: float, dt_s: float) -> int:
+    """Index of the first step whose time k dt is at or after t_s."""
+    return int(math.ceil(t_s / dt_s - 1e-9))
 
 
 class _Ramp:
@@ -99,13 +116,18 @@ class ProtocolProgram:
         self.design = design or protocol.rig
         self.controller = controller or protocol.controller.kind
         self.seed = protocol.realism.seed if seed is None else seed
+        self.realism = protocol.realism.realism()
+        """The simulated rig's realism the protocol asks for (a sim driver is built with it)."""
         self.dt_s = dt_s
-        self.rig_nominal = CL.rig_for_design(self.design)
+        self.rig_nominal = rig_for_design(self.design)
         self.poles = protocol.controller.reference_poles
-        self.loop = CL.ClosedLoop(self.design, self.controller, CL.gains_for(protocol.controller, self.rig_nominal,
-                                  dt_s), self.rig_nominal, self.poles, protocol.realism.realism(), self.seed, dt_s)
+        self.state = PS.ProgramState(self.design, self.controller, PS.gains_for(protocol.controller, self.rig_nominal,
+                                     dt_s), self.rig_nominal, self.poles, dt_s)
+        self.arrays = self.state.arrays
         self.schedule = Schedule(protocol)
         self.duration_s = self.schedule.duration_s
+        self.total_steps = _steps_to(self.duration_s - 1.5 * dt_s, dt_s) + 1
+        """Steps of the whole protocol: the last is the first whose time t satisfies t + 1.5 dt ≥ duration."""
         self._breakpoints = sorted(self.schedule.breakpoints_s)
         self._type_params = next((s.kernel_params() for s in (self.schedule.at(t).patient_set
                                                               for t in self._breakpoints) if s is not None),
@@ -117,36 +139,26 @@ class ProtocolProgram:
         self._condition: str | None = None
         self._t_s = 0.0
         self._last_q_pump: float | None = None
-        """The last measured pump flow, m³/s (None before the first step: the set-up's own flow is used)."""
+        """The pump flow measured in the last step, m³/s (None before the first: the set-up's own flow is used)."""
         self._next_refresh_s = 0.0
+        first = self.schedule.at(0.0)
+        if first.patient_params is None:
+            self.state.set_rig_pressures(*first.references_abs_Pa_m[:2])
         self._refresh(0.0)
 
     def initial_plant_state(self) -> np.ndarray:
-        """The rig state the program's set-up assumes (patient-matched pressures, pump flow, levels): a sim
-        driver starts its plant here; real hardware is brought there by the controller itself."""
-        return self.loop.arrays.plant.copy()
-
-    def warm_up(self) -> None:
-        """Load the step kernel now (from numba's cache, or compiled on a cold one), so that a live link's first
-        step does not wait for it: one step from the set-up's rig state on scratch copies, thrown away."""
-        loop, plant = self.loop, self.loop.arrays.plant
-        sensors = np.zeros(F.N_SENSORS)
-        for sensor, state in ((F.S_P_LV, rig.I_P_LV), (F.S_P_AO, rig.I_P_AO), (F.S_H_LV, rig.I_H_LV),
-                              (F.S_H_AO, rig.I_H_AO), (F.S_Q_PUMP, rig.I_Q_P), (F.S_Q_BACK, rig.I_Q_BACK)):
-            sensors[sensor] = plant[state]
-        sensors[F.S_SPEED] = rpm_to_hz(self.speed_rpm)
-        scratch = CL.LoopArrays(*(np.copy(array) for array in loop.arrays))
-        program_step(loop.kind, loop.design_code, loop.gains, self.rig_nominal, self._patient_on, self._params,
-                     self.hr_bpm, rpm_to_hz(self.speed_rpm), self._refs, self.dt_s, sensors, scratch,
-                     np.zeros(F.N_ACTUATORS), np.zeros(len(self.signals)))
+        """The rig state the program's set-up assumes (patient-matched pressures, pump flow, levels; or the first
+        explicit references): a sim driver starts its plant here; real hardware is brought there by the
+        controller itself, its reference filters starting from the measured pressures."""
+        return self.state.plant.copy()
 
     def _refresh(self, t_s: float) -> None:
         """Re-read the schedule (plus live overrides) at t and cache the kernel arguments until the next change."""
         point = self.schedule.at(t_s)
         self.point = point
-        if point.patient_params is not None and not self.loop.patient_started:
-            self.loop.start_patient(point.patient_set, point.patient_params, point.hr_bpm, point.pump_speed_rpm,
-                                    CL.SETTLE_BEATS)
+        if point.patient_params is not None and not self.state.patient_started:
+            self.state.start_patient(point.patient_set, point.patient_params, point.hr_bpm, point.pump_speed_rpm,
+                                     PS.SETTLE_BEATS)
         hr = point.hr_bpm if point.hr_bpm is not None else 60.0
         speed_rpm = point.pump_speed_rpm
         if "hr_bpm" in self._overrides:
@@ -158,30 +170,51 @@ class ProtocolProgram:
             old, new, t0 = self._condition_ramp
             params = _blend_params(old, new, min(1.0, (t_s - t0) / CONDITION_RAMP_S))
         self.hr_bpm, self.speed_rpm = float(hr), float(speed_rpm)
-        self._patient_on = params is not None
-        self._params = params if params is not None else self._type_params
-        self.loop.prepare_set_points(self._params, self.hr_bpm, self.speed_rpm, self._patient_on, self._last_q_pump)
-        self._refs = (np.full(3, np.nan) if point.references_abs_Pa_m is None
-                      else np.asarray(point.references_abs_Pa_m, dtype=np.float64))
+        patient_on = params is not None
+        params = params if params is not None else self._type_params
+        self.state.prepare_set_points(params, self.hr_bpm, self.speed_rpm, patient_on, self._last_q_pump)
+        refs = (np.full(3, np.nan) if point.references_abs_Pa_m is None
+                else np.asarray(point.references_abs_Pa_m, dtype=np.float64))
+        self.setpoints = (self.state.kind, self.state.design_code, self.state.gains, self.rig_nominal, patient_on,
+                          params, self.hr_bpm, rpm_to_hz(self.speed_rpm), refs, float(point.segment_index),
+                          1.0 if point.in_analysis else 0.0, self.dt_s)
+        """The compiled step's set-point arguments (SETPOINT_FIELDS), constant until the next re-read."""
         ramping = self.schedule.ramping(t_s) or any(not r.done(t_s) for r in self._overrides.values()) or (
             self._condition_ramp is not None and t_s < self._condition_ramp[2] + CONDITION_RAMP_S)
         upcoming = [t for t in self._breakpoints if t > t_s + 0.5 * self.dt_s]
         next_break = upcoming[0] if upcoming else math.inf
-        self._next_refresh_s = min(next_break, t_s + CL.RAMP_CHUNK_STEPS * self.dt_s) if ramping else next_break
+        self._next_refresh_s = min(next_break, t_s + PS.RAMP_CHUNK_STEPS * self.dt_s) if ramping else next_break
 
-    def step(self, t_s: float, sensors: np.ndarray, command: np.ndarray, row: np.ndarray) -> bool:
-        """Compute this step's actuator frame into command and fill row; False once the protocol is over."""
+    def prepare(self, t_s: float, last_q_pump_m3_s: float) -> None:
+        """Before the step at t_s: re-read the set-points if they are due (module docstring). last_q_pump_m3_s: the
+        pump flow measured in the step before (NaN before the first), for the level law's feedforward."""
         self._t_s = t_s
-        self._last_q_pump = sensors[F.S_Q_PUMP]
+        if math.isfinite(last_q_pump_m3_s):
+            self._last_q_pump = last_q_pump_m3_s
         if t_s >= self._next_refresh_s - 0.5 * self.dt_s:
             self._refresh(t_s)
-        loop = self.loop
-        program_step(loop.kind, loop.design_code, loop.gains, self.rig_nominal, self._patient_on, self._params,
-                     self.hr_bpm, rpm_to_hz(self.speed_rpm), self._refs, self.dt_s, sensors, loop.arrays, command,
-                     row)
-        row[P_SEGMENT] = self.point.segment_index
-        row[P_IN_ANALYSIS] = 1.0 if self.point.in_analysis else 0.0
-        return t_s + 1.5 * self.dt_s < self.duration_s
+
+    def steps_until_refresh(self, t_s: float) -> int:
+        """Steps from t_s (inclusive) with the present set-points: up to the next re-read, at most to the end."""
+        last = self.total_steps - _steps_to(t_s, self.dt_s)
+        if math.isinf(self._next_refresh_s):
+            return max(1, last)
+        return max(1, min(last, _steps_to(self._next_refresh_s - 0.5 * self.dt_s, self.dt_s) - _steps_to(t_s,
+                                                                                                       self.dt_s)))
+
+    @property
+    def patient_on(self) -> bool:
+        """Whether the present segment runs the virtual patient."""
+        return self.setpoints[SETPOINT_FIELDS.index("patient_on")]
+
+    @property
+    def patient_params(self):
+        """The patient's kernel parameters of the present set-points."""
+        return self.setpoints[SETPOINT_FIELDS.index("patient_params")]
+
+    def is_last_step(self, t_s: float) -> bool:
+        """Whether the step at t_s completes the protocol."""
+        return t_s + 1.5 * self.dt_s >= self.duration_s
 
     def change(self, name: str, value: Any) -> tuple[Any, Any]:
         """Live change of hr_bpm, pump_speed_rpm, condition (partial | full) or pressure_pole_rad_s.
@@ -197,16 +230,16 @@ class ProtocolProgram:
             if not allowed.contains(value):
                 raise ValueError(f"{name} {value:g} {unit} is outside the allowed range "
                                  f"{allowed.low:g}-{allowed.high:g} {unit}")
-            if name == "hr_bpm" and not self._patient_on:
+            if name == "hr_bpm" and not self.patient_on:
                 raise ValueError("hr_bpm cannot change in a segment without a virtual patient")
             old = self.hr_bpm if name == "hr_bpm" else self.speed_rpm
             self._overrides[name] = _Ramp(old, value, LIVE_RATES[name], t_s)
         elif name == "condition":
             if value not in self._conditions:
                 raise ValueError(f"condition {value!r} is not one of {', '.join(self._conditions)}")
-            if not self._patient_on:
+            if not self.patient_on:
                 raise ValueError("condition cannot change in a segment without a virtual patient")
-            old, new = self._params, self._conditions[value]
+            old, new = self.patient_params, self._conditions[value]
             if type(old) is not type(new):
                 raise ValueError(f"condition {value!r} uses another patient model than the running one")
             self._condition_ramp = (old, new, t_s)
@@ -217,7 +250,7 @@ class ProtocolProgram:
             settings = self.protocol.controller.model_copy(update={"reference_poles": poles})
             old = self.poles.pressure_pole_rad_s
             self.poles = poles
-            self.loop.gains = CL.gains_for(settings, self.rig_nominal, self.dt_s)
+            self.state.gains = PS.gains_for(settings, self.rig_nominal, self.dt_s)
         else:
             raise ValueError(f"{name!r} cannot be changed live; allowed: hr_bpm, pump_speed_rpm, condition, "
                              "pressure_pole_rad_s")

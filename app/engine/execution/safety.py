@@ -10,24 +10,32 @@ test keeps its own controller: stopping it would leave the blood stagnant, and t
 bound the pressure it can build) — and latches until an operator acknowledges. Each trip is kept
 as a `Trip` with its cause and the values that caused it.
 
-The per-signal checks run in one numba kernel over preallocated arrays: no allocation per step.
+All of it is compiled: `supervise_frame` (checks, watchdog, E-stops) and `guard_command` (clamp or safe
+state) run inside the engine's one step (execution/step.py) on the arrays of `SupervisorArrays`, with no
+allocation per step, paced or in an unpaced chunk alike. A trip latches there as a code (TRIP_*), the signal
+and the value; `SafetySupervisor` owns the arrays, words the latched trip for the operator (`Trip`) and takes
+the requests from outside the step (E-stop, acknowledge, a fault found elsewhere).
 """
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from app.engine import frames as F
+from app.engine.frames import make_safe
 from app.engine.plant.rig_params import RESERVOIR_HEIGHT_M
 from app.engine.limits import ENGINE_STEP_S, GEAR_PUMP_VOLTAGE_V, LEVEL_WARN_MM, PINCH_VALVE_STEPS, PUMP_SPEED_RPM
 from app.units import (
     abs_pa_to_gauge_mmhg, celsius_to_kelvin, gauge_mmhg_to_abs_pa, kelvin_to_celsius, lmin_to_m3s, m3s_to_lmin, m_to_mm, mm_to_m, mmhg_to_pa, rpm_to_hz,
 )
 
-# Result codes of the sensor check kernel.
+# Result codes of the sensor check kernel; from NOT_FINITE on they are also trip codes.
 OK, WARN, INVALID, NOT_FINITE, SENSOR_RANGE, FROZEN, RATE, TRIP_LIMIT = range(8)
+# Trip codes beyond the sensor checks (0: no trip latched).
+TRIP_NONE, TRIP_WATCHDOG, TRIP_ESTOP, TRIP_ESTOP_INPUT, TRIP_COMMAND, TRIP_EXTERNAL = 0, 8, 9, 10, 11, 12
 CAUSES = {
     INVALID: "sensor reported invalid",
     NOT_FINITE: "sensor value is NaN or infinite",
@@ -35,7 +43,16 @@ CAUSES = {
     FROZEN: "sensor value frozen",
     RATE: "implausible rate of change",
     TRIP_LIMIT: "process value beyond its trip limit",
+    TRIP_WATCHDOG: "watchdog",
+    TRIP_ESTOP: "E-stop",
+    TRIP_ESTOP_INPUT: "E-stop",
+    TRIP_COMMAND: "controller fault",
 }
+
+# Slots of the supervisor's scalar state (SupervisorArrays.state).
+(SV_MISSING, SV_T_PREVIOUS, SV_WARN_MASK, SV_USABLE, SV_ESTOP, SV_HELD_X_HV, SV_TRIP, SV_TRIP_SIGNAL, SV_TRIP_T,
+ SV_TRIP_VALUE, SV_REQUIRED, SV_WATCHDOG) = range(12)
+N_SV = 12
 
 # Columns of the per-signal limit table.
 L_SENSOR_LO, L_SENSOR_HI, L_WARN_LO, L_WARN_HI, L_TRIP_LO, L_TRIP_HI, L_MAX_STEP, L_FROZEN_STEPS = range(8)
@@ -84,31 +101,39 @@ class SafetyLimits:
     """Check the blood temperature (blood at 37 °C) or not (water-glycerol at room temperature)."""
 
 
+def signal_bands(limits: SafetyLimits) -> dict[int, tuple[tuple, tuple]]:
+    """Sensor index -> (warn band, trip band) in clinical units of every process value the supervisor bands
+    (reservoir pressures mmHg, levels mm, pump flow L/min; the blood temperature °C in blood mode)."""
+    bands = {F.S_P_LV: (limits.pressure_warn_mmHg, limits.pressure_trip_mmHg),
+             F.S_P_AO: (limits.pressure_warn_mmHg, limits.pressure_trip_mmHg),
+             F.S_H_LV: (limits.level_warn_mm, limits.level_trip_mm),
+             F.S_H_AO: (limits.level_warn_mm, limits.level_trip_mm),
+             F.S_Q_PUMP: (limits.pump_flow_warn_L_min, limits.pump_flow_trip_L_min)}
+    if limits.blood_mode:
+        bands[F.S_TEMP] = (limits.temperature_warn_C, limits.temperature_trip_C)
+    return bands
+
+
 def _limit_table(limits: SafetyLimits) -> np.ndarray:
     """The per-sensor limit table in SI; NaN disables a check, 0 frozen steps disables the frozen check."""
     table = np.full((F.N_SENSORS, _N_LIMIT_COLUMNS), np.nan)
     table[:, L_FROZEN_STEPS] = 0.0
-    pressure = [gauge_mmhg_to_abs_pa(v) for v in
-                (*limits.pressure_sensor_mmHg, *limits.pressure_warn_mmHg, *limits.pressure_trip_mmHg)]
-    level = [mm_to_m(v) for v in (*limits.level_sensor_mm, *limits.level_warn_mm, *limits.level_trip_mm)]
-    flow_sensor = [lmin_to_m3s(v) for v in limits.flow_sensor_L_min]
-    pump_flow = [lmin_to_m3s(v) for v in (*limits.pump_flow_warn_L_min, *limits.pump_flow_trip_L_min)]
+    to_si = {F.S_P_LV: gauge_mmhg_to_abs_pa, F.S_P_AO: gauge_mmhg_to_abs_pa, F.S_H_LV: mm_to_m, F.S_H_AO: mm_to_m,
+             F.S_Q_PUMP: lmin_to_m3s, F.S_TEMP: celsius_to_kelvin}
+    sensor_spans = {F.S_P_LV: limits.pressure_sensor_mmHg, F.S_P_AO: limits.pressure_sensor_mmHg,
+                    F.S_H_LV: limits.level_sensor_mm, F.S_H_AO: limits.level_sensor_mm,
+                    F.S_Q_PUMP: limits.flow_sensor_L_min, F.S_TEMP: limits.temperature_sensor_C}
+    for index, (warn, trip) in signal_bands(limits).items():
+        table[index, :6] = [to_si[index](v) for v in (*sensor_spans[index], *warn, *trip)]
     for index in (F.S_P_LV, F.S_P_AO):
-        table[index, :6] = pressure
         table[index, L_MAX_STEP] = mmhg_to_pa(limits.pressure_max_step_mmHg)
         table[index, L_FROZEN_STEPS] = limits.frozen_steps
     for index in (F.S_H_LV, F.S_H_AO):
-        table[index, :6] = level
         table[index, L_MAX_STEP] = mm_to_m(limits.level_max_step_mm)
         table[index, L_FROZEN_STEPS] = limits.frozen_steps
-    table[F.S_Q_PUMP, :2] = flow_sensor
-    table[F.S_Q_PUMP, 2:6] = pump_flow
-    table[F.S_Q_BACK, :2] = flow_sensor
+    table[F.S_Q_BACK, :2] = [lmin_to_m3s(v) for v in limits.flow_sensor_L_min]
     table[F.S_X_HV, :2] = (PINCH_VALVE_STEPS.low, PINCH_VALVE_STEPS.high)
     table[F.S_SPEED, :2] = (rpm_to_hz(PUMP_SPEED_RPM.low), rpm_to_hz(PUMP_SPEED_RPM.high))
-    if limits.blood_mode:
-        table[F.S_TEMP, :6] = [celsius_to_kelvin(v) for v in
-                               (*limits.temperature_sensor_C, *limits.temperature_warn_C, *limits.temperature_trip_C)]
     return table
 
 
@@ -198,131 +223,223 @@ class Trip:
     sensors: tuple = field(repr=False)
 
 
+class SupervisorArrays(NamedTuple):
+    """Every array the compiled supervisor works on (module docstring)."""
+
+    state: np.ndarray
+    """Scalars, SV_* slots: missing periods, time of the last frame, warn bits, frame usable, E-stop requested,
+    held pinch-valve slide, the latched trip (code, signal index, time, value), required signals, watchdog."""
+    table: np.ndarray
+    """Per-sensor limits, SI (_limit_table)."""
+    previous: np.ndarray
+    """Last value of each sensor (rate and frozen checks)."""
+    frozen: np.ndarray
+    """Repeats of each sensor's value, int64."""
+    low: np.ndarray
+    """Lowest allowed value of each actuator (Table 3.1)."""
+    high: np.ndarray
+    """Highest allowed value of each actuator (Table 3.1)."""
+    clamp_counts: np.ndarray
+    """Clamps per actuator, int64."""
+    last_good: np.ndarray
+    """The last command that passed the clamp: the safe state holds its pinch valve and pump speed."""
+    snapshot: np.ndarray
+    """The sensor frame of the step a trip latched in (NaN where the trip had none)."""
+
+
+@njit(cache=True)
+def _latch(sv, code, signal, t_s, value, sensors):
+    """Latch a trip unless one is latched; sensors: the frame it saw, or an empty array."""
+    state = sv.state
+    if state[SV_TRIP] != TRIP_NONE:
+        return
+    state[SV_TRIP], state[SV_TRIP_SIGNAL], state[SV_TRIP_T], state[SV_TRIP_VALUE] = code, signal, t_s, value
+    if sensors.shape[0] == sv.snapshot.shape[0]:
+        sv.snapshot[:] = sensors
+    else:
+        sv.snapshot[:] = np.nan
+
+
+@njit(cache=True)
+def supervise_frame(sv, t_s, sensors, validity, have_frame):
+    """Check this step's sensor frame (have_frame False: none arrived) and the E-stop request; returns whether the
+    frame may reach the controller. A signal invalid for fewer periods than the watchdog allows is not usable
+    (the last command holds); the watchdog trips at SV_WATCHDOG periods."""
+    state = sv.state
+    no_frame = sensors[:0]
+    if state[SV_ESTOP] != 0.0:
+        _latch(sv, TRIP_ESTOP, -1, t_s, np.nan, sensors if have_frame else no_frame)
+    state[SV_USABLE] = 0.0
+    if not have_frame:
+        state[SV_MISSING] += 1.0
+        if state[SV_MISSING] >= state[SV_WATCHDOG]:
+            _latch(sv, TRIP_WATCHDOG, -1, t_s, state[SV_MISSING], no_frame)
+        return False
+    elapsed = sensors[F.S_T] - state[SV_T_PREVIOUS]  # the target's clock: what the plant lived through
+    periods = max(1.0, np.round(elapsed / ENGINE_STEP_S)) if math.isfinite(elapsed) else 1.0
+    state[SV_T_PREVIOUS] = sensors[F.S_T]
+    code, culprit, warn_mask = check_sensors(sensors, validity, sv.previous, sv.frozen, sv.table,
+                                             int(state[SV_REQUIRED]), periods)
+    state[SV_WARN_MASK] = warn_mask
+    state[SV_MISSING] = state[SV_MISSING] + 1.0 if code == INVALID else 0.0
+    usable = code == OK
+    state[SV_USABLE] = 1.0 if usable else 0.0
+    if sensors[F.S_ESTOP] >= 0.5:
+        _latch(sv, TRIP_ESTOP_INPUT, F.S_ESTOP, t_s, sensors[F.S_ESTOP], sensors)
+    if code >= NOT_FINITE:
+        _latch(sv, code, culprit, t_s, sensors[culprit], sensors)
+    elif code == INVALID and state[SV_MISSING] >= state[SV_WATCHDOG]:
+        _latch(sv, TRIP_WATCHDOG, culprit, t_s, state[SV_MISSING], sensors)
+    if math.isfinite(sensors[F.S_X_HV]):
+        state[SV_HELD_X_HV] = sensors[F.S_X_HV]
+    return usable
+
+
+@njit(cache=True)
+def guard_command(sv, t_s, command):
+    """Make the actuator frame safe in place: clamp to Table 3.1, or the safe state while a trip is latched.
+
+    A non-finite command is a controller fault: it trips, and the same step goes out in the safe state. In the
+    safe state the pinch valve holds its measured position (else the last good command) and the blood-pump
+    speed its last good set-point."""
+    state = sv.state
+    if state[SV_TRIP] == TRIP_NONE:
+        if clamp_commands(command, sv.low, sv.high, sv.clamp_counts):
+            command[F.A_SAFE] = 0.0
+            sv.last_good[:] = command
+            return
+        bad = 0
+        while math.isfinite(command[bad]):
+            bad += 1
+        _latch(sv, TRIP_COMMAND, bad, t_s, np.nan, command[:0])
+    command[:] = sv.last_good
+    if math.isfinite(state[SV_HELD_X_HV]):
+        command[F.A_X_HV] = state[SV_HELD_X_HV]
+    make_safe(command)
+
+
 class SafetySupervisor:
-    """Per-step safety layer with latched trips; owned and called by the engine thread only (except `estop`)."""
+    """Owner of the compiled supervisor's arrays (module docstring). The step runs the checks; `check` and `apply`
+    call the same kernels for one frame from Python. Other threads only call `estop`."""
 
     def __init__(self, limits: SafetyLimits = SafetyLimits(), required_signals=None) -> None:
         self.limits = limits
-        self._table = _limit_table(limits)
         if required_signals is None:
             required_signals = (F.S_P_LV, F.S_P_AO, F.S_H_LV, F.S_H_AO, F.S_Q_PUMP)
-        self._required = sum(1 << i for i in required_signals)
-        if limits.blood_mode:
-            self._required |= 1 << F.S_TEMP
-        self._previous = np.full(F.N_SENSORS, np.nan)
-        self._frozen = np.zeros(F.N_SENSORS, dtype=np.int64)
-        self._low = np.array([-1.0, -1.0, GEAR_PUMP_VOLTAGE_V.low, PINCH_VALVE_STEPS.low, 0.0,
-                              rpm_to_hz(PUMP_SPEED_RPM.low), 0.0])
-        self._high = np.array([1.0, 1.0, GEAR_PUMP_VOLTAGE_V.high, PINCH_VALVE_STEPS.high, 1.0,
-                               rpm_to_hz(PUMP_SPEED_RPM.high), 1.0])
-        self.clamp_counts = np.zeros(F.N_ACTUATORS, dtype=np.int64)
-        self.warn_mask = 0
-        self.trip: Trip | None = None
-        self._missing_periods = 0
-        self.frame_usable = False
-        """Whether the frame of the last check() may reach the controller: it came and every signal passed. A
-        signal invalid for fewer periods than the watchdog allows holds the last command instead."""
-        self._t_previous_frame_s = math.nan
-        """Sensor time (the frame's own timestamp) of the last frame checked, s: the rate check allows its per-step
-        limit for every period of the target's clock since then (lost frames, or a stall the target ran through)."""
+        required = sum(1 << i for i in required_signals) | ((1 << F.S_TEMP) if limits.blood_mode else 0)
+        state = np.zeros(N_SV)
+        state[SV_T_PREVIOUS] = state[SV_HELD_X_HV] = np.nan
+        state[SV_REQUIRED], state[SV_WATCHDOG] = required, limits.watchdog_periods
+        self.arrays = SupervisorArrays(
+            state=state, table=_limit_table(limits), previous=np.full(F.N_SENSORS, np.nan),
+            frozen=np.zeros(F.N_SENSORS, dtype=np.int64),
+            low=np.array([-1.0, -1.0, GEAR_PUMP_VOLTAGE_V.low, PINCH_VALVE_STEPS.low, 0.0,
+                          rpm_to_hz(PUMP_SPEED_RPM.low), 0.0]),
+            high=np.array([1.0, 1.0, GEAR_PUMP_VOLTAGE_V.high, PINCH_VALVE_STEPS.high, 1.0,
+                           rpm_to_hz(PUMP_SPEED_RPM.high), 1.0]),
+            clamp_counts=np.zeros(F.N_ACTUATORS, dtype=np.int64), last_good=np.zeros(F.N_ACTUATORS),
+            snapshot=np.full(F.N_SENSORS, np.nan))
         self._estop_source: str | None = None
-        self._held_x_hv = math.nan
-        self._last_good = np.zeros(F.N_ACTUATORS)
-        """The last command that passed the clamp: the safe state holds its pinch valve and pump speed."""
+        self._external: tuple[str, str] | None = None
+        """(cause, detail) of a trip latched from outside the step (TRIP_EXTERNAL)."""
+        self._trip: Trip | None = None
 
-    def warm_up(self) -> None:
-        """Load the check and clamp kernels now, on scratch arrays (a live link's first step must not wait for them)."""
-        check_sensors(np.zeros(F.N_SENSORS), 0, np.full(F.N_SENSORS, np.nan), np.zeros(F.N_SENSORS, dtype=np.int64),
-                      self._table, self._required, 1.0)
-        clamp_commands(np.zeros(F.N_ACTUATORS), self._low, self._high, np.zeros(F.N_ACTUATORS, dtype=np.int64))
+    @property
+    def clamp_counts(self) -> np.ndarray:
+        """Clamps per actuator since the start."""
+        return self.arrays.clamp_counts
+
+    @property
+    def warn_mask(self) -> int:
+        """Bit i: sensor i was in its warning band in the last checked frame."""
+        return int(self.arrays.state[SV_WARN_MASK])
+
+    @property
+    def frame_usable(self) -> bool:
+        """Whether the frame of the last check may reach the controller (supervise_frame)."""
+        return bool(self.arrays.state[SV_USABLE])
 
     @property
     def tripped(self) -> bool:
         """True while a trip is latched."""
-        return self.trip is not None
+        return self.arrays.state[SV_TRIP] != TRIP_NONE
+
+    @property
+    def trip(self) -> Trip | None:
+        """The latched trip, worded for the operator, or None."""
+        if not self.tripped:
+            return None
+        if self._trip is None:
+            self._trip = self._word_trip()
+        return self._trip
+
+    def _word_trip(self) -> Trip:
+        state = self.arrays.state
+        code, index, t_s, value = int(state[SV_TRIP]), int(state[SV_TRIP_SIGNAL]), state[SV_TRIP_T], state[SV_TRIP_VALUE]
+        snapshot = tuple(float(v) for v in self.arrays.snapshot) if np.isfinite(self.arrays.snapshot).any() else ()
+        sensor = F.SENSOR_SIGNALS[index][0] if 0 <= index < F.N_SENSORS and code != TRIP_COMMAND else None
+        if code == TRIP_EXTERNAL:
+            cause, detail = self._external
+            return Trip(t_s=t_s, cause=cause, signal=None, detail=detail, sensors=snapshot)
+        if code == TRIP_ESTOP:
+            detail = f"pressed by {self._estop_source or 'an operator'}"
+        elif code == TRIP_ESTOP_INPUT:
+            detail, sensor = "hardware E-stop input", "estop_in"
+        elif code == TRIP_WATCHDOG:
+            detail = (f"{sensor} invalid for {value:.0f} periods" if sensor is not None
+                      else f"no valid frame for {value:.0f} periods")
+        elif code == TRIP_COMMAND:
+            sensor = F.ACTUATOR_SIGNALS[index][0]
+            detail = f"non-finite command for {sensor}"
+        else:
+            detail = _display_value(index, value)
+        return Trip(t_s=t_s, cause=CAUSES[code], signal=sensor, detail=detail, sensors=snapshot)
+
+    def warm_up(self) -> None:
+        """Load the kernels now on scratch copies (a live link's first step must not wait for them)."""
+        scratch = SupervisorArrays(*(np.copy(a) for a in self.arrays))
+        supervise_frame(scratch, 0.0, np.zeros(F.N_SENSORS), 0, True)
+        guard_command(scratch, 0.0, np.zeros(F.N_ACTUATORS))
 
     def estop(self, source: str) -> None:
-        """Request an E-stop (any thread, any client); it takes effect at the start of the next step."""
+        """Request an E-stop (any thread, any client); it latches at the start of the next step."""
         self._estop_source = source
+        self.arrays.state[SV_ESTOP] = 1.0
 
     def acknowledge(self) -> Trip | None:
         """Clear the latched trip (an operator's acknowledgement); return the trip that was cleared.
 
         With no trip latched it does nothing and returns None: an acknowledgement must never reset the
         watchdog, the frozen-sensor counters or an E-stop request that has not latched yet."""
-        if self.trip is None:
+        cleared = self.trip
+        if cleared is None:
             return None
-        cleared, self.trip = self.trip, None
-        self._estop_source = None
-        self._missing_periods = 0
-        self._frozen[:] = 0
-        self._previous[:] = np.nan
-        self._t_previous_frame_s = math.nan
+        state = self.arrays.state
+        state[SV_TRIP] = TRIP_NONE
+        state[SV_ESTOP] = state[SV_MISSING] = 0.0
+        state[SV_T_PREVIOUS] = np.nan
+        self.arrays.frozen[:] = 0
+        self.arrays.previous[:] = np.nan
+        self._trip = self._external = self._estop_source = None
         return cleared
 
     def trip_external(self, t_s: float, cause: str, detail: str) -> None:
         """Latch a trip found outside the sensor checks (the engine's overrun policy, an engine error)."""
-        self._latch(t_s, cause, None, detail, None)
-
-    def _latch(self, t_s: float, cause: str, signal: str | None, detail: str, sensors) -> None:
-        if self.trip is None:
-            snapshot = tuple(float(v) for v in sensors) if sensors is not None else ()
-            self.trip = Trip(t_s=t_s, cause=cause, signal=signal, detail=detail, sensors=snapshot)
+        if not self.tripped:
+            self._external = (cause, detail)
+            _latch(self.arrays, TRIP_EXTERNAL, -1, t_s, np.nan, np.empty(0))
 
     def check(self, t_s: float, sensors, validity: int) -> Trip | None:
-        """Check this step's sensor frame (None: no frame arrived). Returns the trip latched by this step, if any."""
-        before = self.trip
-        if self._estop_source is not None:
-            self._latch(t_s, "E-stop", None, f"pressed by {self._estop_source}", sensors)
-        self.frame_usable = False
-        if sensors is None:
-            self._missing_periods += 1
-            if self._missing_periods >= self.limits.watchdog_periods:
-                self._latch(t_s, "watchdog", None,
-                            f"no valid frame for {self._missing_periods} periods", None)
-        else:
-            elapsed = sensors[F.S_T] - self._t_previous_frame_s  # the target's clock: what the plant lived through
-            periods = max(1.0, round(elapsed / ENGINE_STEP_S)) if math.isfinite(elapsed) else 1.0
-            self._t_previous_frame_s = sensors[F.S_T]
-            code, culprit, self.warn_mask = check_sensors(
-                sensors, validity, self._previous, self._frozen, self._table, self._required, periods)
-            self._missing_periods = self._missing_periods + 1 if code == INVALID else 0
-            self.frame_usable = code == OK
-            if sensors[F.S_ESTOP] >= 0.5:
-                self._latch(t_s, "E-stop", "estop_in", "hardware E-stop input", sensors)
-            if code in (NOT_FINITE, SENSOR_RANGE, FROZEN, RATE, TRIP_LIMIT):
-                self._latch(t_s, CAUSES[code], F.SENSOR_SIGNALS[culprit][0],
-                            _display_value(culprit, sensors[culprit]), sensors)
-            elif code == INVALID and self._missing_periods >= self.limits.watchdog_periods:
-                self._latch(t_s, "watchdog", F.SENSOR_SIGNALS[culprit][0],
-                            f"{F.SENSOR_SIGNALS[culprit][0]} invalid for {self._missing_periods} periods", sensors)
-            if math.isfinite(sensors[F.S_X_HV]):
-                self._held_x_hv = sensors[F.S_X_HV]
-        return self.trip if before is None else None
+        """Check one sensor frame (None: no frame arrived), as the step does. Returns the trip it latched, if any."""
+        before = self.tripped
+        have = sensors is not None
+        supervise_frame(self.arrays, t_s, sensors if have else np.zeros(F.N_SENSORS), int(validity), have)
+        return self.trip if not before else None
 
     def warnings(self) -> list[str]:
         """Names of the signals currently in their warning band."""
         return [F.SENSOR_SIGNALS[i][0] for i in range(F.N_SENSORS) if (self.warn_mask >> i) & 1]
 
     def apply(self, t_s: float, command) -> None:
-        """Make the actuator frame safe in place: clamp to Table 3.1, or the safe state while a trip is latched.
-
-        A non-finite command is a controller fault: it trips, and the same step goes out in the safe state.
-        In the safe state the pinch valve holds its measured position (else the last good command) and the
-        blood-pump speed its last good set-point.
-        """
-        if self.trip is None:
-            if clamp_commands(command, self._low, self._high, self.clamp_counts):
-                command[F.A_SAFE] = 0.0
-                self._last_good[:] = command
-                return
-            bad = [F.ACTUATOR_SIGNALS[i][0] for i in range(F.N_ACTUATORS) if not math.isfinite(command[i])]
-            self._latch(t_s, "controller fault", bad[0], f"non-finite command for {', '.join(bad)}", None)
-        command[:] = self._last_good
-        if math.isfinite(self._held_x_hv):
-            command[F.A_X_HV] = self._held_x_hv
-        command[F.A_X_PV_LV] = 0.0
-        command[F.A_X_PV_AO] = 0.0
-        command[F.A_U_GP] = 0.0
-        command[F.A_SAFETY_OPEN] = 0.0
-        command[F.A_SAFE] = 1.0
+        """Make the actuator frame safe in place, as the step does (guard_command)."""
+        guard_command(self.arrays, t_s, command)

@@ -20,6 +20,11 @@ H held from the start of the step; the levels take the new flows (one increment,
 and taken from the other, so the fluid volume is conserved to rounding); the air pressures follow
 from the air mass balance at the new volumes with the valve flow linearised implicitly in p
 (pneumatics.air_pressure_step_Pa). Stable at dt = 0.5 ms for any valve opening.
+
+The rig's physical edges bound the state (EDGES): each level stays within [0, height], so each air volume stays
+at least the pneumatic line's (V0 − A·height > 0) and each absolute pressure positive; the levels' change is
+one increment, so A (h_LV + h_AO) + the spilled volumes is conserved to rounding. The safety supervisor trips
+on the levels (15-55 mm) long before a normal run meets an edge.
 """
 
 import numpy as np
@@ -36,10 +41,22 @@ DESIGN_SOTA = 0
 DESIGN_ATRAUMATIC = 1
 """Atraumatic design: pinch valve in the backflow path; backflow command is x_hv in steps (use PINCH_VALVE_RIG)."""
 
-I_H_LV, I_H_AO, I_P_LV, I_P_AO, I_Q_P, I_Q_BACK, I_X_LV, I_X_AO, I_MDOT_LV, I_MDOT_AO = range(10)
-"""Indices into the rig state array."""
-STATE_SIZE = 10
+I_H_LV, I_H_AO, I_P_LV, I_P_AO, I_Q_P, I_Q_BACK, I_X_LV, I_X_AO, I_MDOT_LV, I_MDOT_AO, I_EDGES, I_SPILLED_LV, \
+    I_SPILLED_AO = range(13)
+"""Indices into the rig state array (I_EDGES: the EDGE_* bits reached so far; I_SPILLED_*: fluid volume that left a
+full reservoir through its pneumatic port, m³)."""
+STATE_SIZE = 13
 """Length of the rig state array."""
+
+EDGES = ("lv_drained", "ao_drained", "lv_flooded", "ao_flooded", "lv_relief", "ao_relief")
+"""Physical edges of the rig, bit i of I_EDGES: a drained reservoir's outlet draws air (the flow out of it stops); a
+full one floods its pneumatic port (the excess fluid spills out of it); the pneumatic network's relief valves vent
+an air pressure beyond the supply's +510 or the vacuum's −380 mmHg gauge (section 2.1) while the safety valves
+connect the reservoir."""
+EDGE_LV_DRAINED, EDGE_AO_DRAINED, EDGE_LV_FLOODED, EDGE_AO_FLOODED, EDGE_LV_RELIEF, EDGE_AO_RELIEF = (
+    1 << i for i in range(len(EDGES)))
+DESIGNS = {"sota": DESIGN_SOTA, "atraumatic": DESIGN_ATRAUMATIC}
+"""Rig design name -> kernel code."""
 
 _U_GP_LOW_V, _U_GP_HIGH_V = GEAR_PUMP_VOLTAGE_V
 """The motor driver passes only Table 3.1's voltage range to the gear pump."""
@@ -100,11 +117,46 @@ def _spool_step(x_spool, x_cmd, params, dt_s):
 
 @njit(cache=True)
 def _air_step(state, params, i_p, i_x, i_mdot, v_old, v_new, valves_open, dt_s):
-    """Air pressure and valve mass flow of one reservoir over the step (2.6)-(2.10); safety valve shut: ṁ = 0."""
+    """Air pressure and valve mass flow of one reservoir over the step (2.6)-(2.10); safety valve shut: ṁ = 0, the
+    air sealed. Returns True when the network's relief valves held the pressure within [p−, p+] (EDGES)."""
     mdot, slope = 0.0, 0.0
     if valves_open:
         mdot, slope = valve_mass_flow_and_slope(params, state[i_x], state[i_p])
-    state[i_p], state[i_mdot] = air_pressure_step_Pa(params, state[i_p], v_old, v_new, mdot, slope, dt_s)
+    p_new, state[i_mdot] = air_pressure_step_Pa(params, state[i_p], v_old, v_new, mdot, slope, dt_s)
+    relieved = valves_open and not params.p_vacuum_Pa <= p_new <= params.p_supply_Pa
+    state[i_p] = min(max(p_new, params.p_vacuum_Pa), params.p_supply_Pa) if relieved else p_new
+    return relieved
+
+
+@njit(cache=True)
+def _bounded_flows(state, params, q_p, q_back, dt_s):
+    """(Q_p, Q_back, level increment dh_LV m, edge bits) after the reservoirs' floors: a reservoir that drains this
+    step passes the fluid it still holds, then draws air into its outlets, so every flow out of it stops (the
+    pump's, or the backflow line's)."""
+    edges = 0
+    dh = dt_s * (q_back - q_p) / params.area_m2
+    if state[I_H_LV] + dh < 0.0:
+        edges |= EDGE_LV_DRAINED
+        dh = -state[I_H_LV]
+        q_p, q_back = min(q_p, 0.0), max(q_back, 0.0)
+    if state[I_H_AO] - dh < 0.0:
+        edges |= EDGE_AO_DRAINED
+        dh = state[I_H_AO]
+        q_p, q_back = max(q_p, 0.0), min(q_back, 0.0)
+    return q_p, q_back, dh, edges
+
+
+@njit(cache=True)
+def _fill(state, params, i_h, i_spilled, dh_m):
+    """Add dh_m to one level, at most to the reservoir's height: the excess spills out of the pneumatic port
+    (counted in i_spilled, m³). Returns True if it spilled."""
+    h = max(state[i_h] + dh_m, 0.0)
+    if h <= params.height_m:
+        state[i_h] = h
+        return False
+    state[i_spilled] += (h - params.height_m) * params.area_m2
+    state[i_h] = params.height_m
+    return True
 
 
 @njit(cache=True)
@@ -123,14 +175,21 @@ def rig_step(state, params, design, x_pv_lv, x_pv_ao, safety_valves_open, backfl
         q_back = gear_pump_flow_m3_s(params, u_gp, head)
     else:
         q_back = pinch_line_step_m3_s(params, backflow_command, state[I_Q_BACK], head, dt_s)
-    dh = dt_s * (q_back - q_p) / params.area_m2
+    q_p, q_back, dh, edges = _bounded_flows(state, params, q_p, q_back, dt_s)
     v_lv = params.v0_m3 - params.area_m2 * state[I_H_LV]
     v_ao = params.v0_m3 - params.area_m2 * state[I_H_AO]
-    state[I_H_LV] += dh
-    state[I_H_AO] -= dh
+    if _fill(state, params, I_H_LV, I_SPILLED_LV, dh):
+        edges |= EDGE_LV_FLOODED
+    if _fill(state, params, I_H_AO, I_SPILLED_AO, -dh):
+        edges |= EDGE_AO_FLOODED
     state[I_Q_P] = q_p
     state[I_Q_BACK] = q_back
     state[I_X_LV] = _spool_step(state[I_X_LV], x_pv_lv, params, dt_s)
     state[I_X_AO] = _spool_step(state[I_X_AO], x_pv_ao, params, dt_s)
-    _air_step(state, params, I_P_LV, I_X_LV, I_MDOT_LV, v_lv, v_lv - params.area_m2 * dh, safety_valves_open, dt_s)
-    _air_step(state, params, I_P_AO, I_X_AO, I_MDOT_AO, v_ao, v_ao + params.area_m2 * dh, safety_valves_open, dt_s)
+    if _air_step(state, params, I_P_LV, I_X_LV, I_MDOT_LV, v_lv, params.v0_m3 - params.area_m2 * state[I_H_LV],
+                 safety_valves_open, dt_s):
+        edges |= EDGE_LV_RELIEF
+    if _air_step(state, params, I_P_AO, I_X_AO, I_MDOT_AO, v_ao, params.v0_m3 - params.area_m2 * state[I_H_AO],
+                 safety_valves_open, dt_s):
+        edges |= EDGE_AO_RELIEF
+    state[I_EDGES] = float(int(state[I_EDGES]) | edges)

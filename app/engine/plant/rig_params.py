@@ -145,6 +145,13 @@ class RigParams(NamedTuple):
     """Pinch-valve slide at which the tube is sealed (a = 0, no flow), steps (calibrated, MODEL.md §2.5)."""
     hm3: HeartMate3Params = HEARTMATE3
     """HeartMate 3 between the reservoirs (Table 2.2, MODEL.md §3); perturb with `_replace` like the rest."""
+    height_m: float = RESERVOIR_HEIGHT_M
+    """Inner height of a reservoir, m (appendix B.3: 73.0 mm): above it the fluid reaches the pneumatic port."""
+
+
+def rig_for_design(design: str) -> "RigParams":
+    """The nominal RigParams of a design (the atraumatic line runs through the pinch valve, section 2.1)."""
+    return NOMINAL_RIG if design == "sota" else PINCH_VALVE_RIG
 
 
 NOMINAL_RIG = RigParams()

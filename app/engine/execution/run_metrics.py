@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 from app.engine.execution import metrics
-from app.engine.execution.loop import telemetry_signals
+from app.engine.execution.step import telemetry_signals
 from app.engine.execution.program import PROGRAM_SIGNALS
 
 _COLUMNS = ("w_lv_Pa", "sensor_p_lv_Pa", "y_ref_lv_Pa", "w_ao_Pa", "sensor_p_ao_Pa", "y_ref_ao_Pa", "sensor_h_ao_m",

@@ -1,0 +1,105 @@
+"""A protocol on the simulated rig, unpaced: the engine's one step in compiled chunks (`hmcl run --fast`, pre-flight).
+
+`run_fast` builds what the engine process builds for a run on the sim driver (the protocol's step program,
+the simulated rig at the program's initial state, the safety supervisor) and runs `loop.Engine` with
+`chunked=True`: the same `step.engine_step` as a paced run, N periods per compiled call. Its telemetry rows
+go to `RunMetrics`, the metrics of a recorded run, and, if asked, are kept; the run ends as the engine's
+would (`stopped`, or `faulted` with the supervisor's cause). Same seed, same protocol: the same rows as
+`hmcl run --driver sim`.
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+
+from app.engine.execution.loop import Engine
+from app.engine.execution.metrics import segment_schema
+from app.engine.execution.program import ProtocolProgram
+from app.engine.execution.run_metrics import RunMetrics
+from app.engine.execution.safety import SafetyLimits, SafetySupervisor, Trip
+from app.engine.execution.step import telemetry_signals
+from app.engine.limits import ENGINE_STEP_S
+from app.engine.plant.simulated import SimulatedRig
+
+
+class RunResult(NamedTuple):
+    """A protocol run on the simulated rig."""
+
+    protocol: str
+    design: str
+    controller: str
+    state: str
+    """How the run ended: stopped, or faulted (the engine's RunState value)."""
+    trip: Trip | None
+    """The supervisor's latched trip, if the run faulted."""
+    windows: list
+    """{name, start_s, end_s, metrics} of every analysis window (RunMetrics.windows)."""
+    events: list
+    """(kind, fields) of every event the engine emitted (state, fault, warning)."""
+    signals: tuple
+    """(name, unit) of the telemetry columns (step.telemetry_signals)."""
+    rows: np.ndarray | None
+    """Every step's telemetry row (keep_rows), else None."""
+    edges: list
+    """Physical edges of the rig the plant reached (rig.EDGES names)."""
+    plant_params: tuple
+    """The mismatched RigParams the simulated rig ran with."""
+
+    def column(self, name: str) -> np.ndarray:
+        """One telemetry column of the kept rows by name."""
+        return self.rows[:, [n for n, _ in self.signals].index(name)]
+
+    @property
+    def fault_cause(self) -> str | None:
+        """'cause: detail' of the trip, as the run record states it, or None."""
+        return None if self.trip is None else f"{self.trip.cause}: {self.trip.detail}"
+
+
+class _RowSink:
+    """Where the chunks' rows go: the run's metrics, and the kept rows."""
+
+    def __init__(self, metrics: RunMetrics, keep_rows: bool) -> None:
+        self.metrics, self.blocks = metrics, [] if keep_rows else None
+
+    def write_block(self, rows: np.ndarray) -> None:
+        self.metrics.feed(rows)
+        if self.blocks is not None:
+            self.blocks.append(rows.copy())
+
+    def write(self, row: np.ndarray) -> None:
+        self.write_block(row[np.newaxis, :])
+
+
+def run_fast(protocol, design: str | None = None, controller: str | None = None, seed: int | None = None,
+             keep_rows: bool = True, paced: bool = False, limits: SafetyLimits = SafetyLimits(),
+             dt_s: float = ENGINE_STEP_S) -> RunResult:
+    """Run a validated protocol (protocol.Protocol) on the simulated rig; design, controller and seed override its
+    own. paced: hold simulated time to wall-clock time (one step per period, as the engine process does)."""
+    program = ProtocolProgram(protocol, design, controller, seed, dt_s)
+    rig = SimulatedRig(program.design, program.seed, program.realism, dt_s=dt_s)
+    rig.plant[:] = program.initial_plant_state()
+    metrics = RunMetrics(program.design, dt_s, [s.name for s in protocol.segments],
+                         program.rig_nominal.level_target_m)
+    sink = _RowSink(metrics, keep_rows)
+    events: list = []
+    engine = Engine(rig, program, SafetySupervisor(limits), sink, dt_s,
+                    emit=lambda kind, **fields: events.append((kind, fields)), chunked=True)
+    report = engine.run(paced=paced)
+    metrics.close()
+    signals = telemetry_signals(program.signals)
+    rows = np.concatenate(sink.blocks) if keep_rows and sink.blocks else (
+        np.empty((0, len(signals))) if keep_rows else None)
+    return RunResult(protocol.name, program.design, program.controller, report.state.value, report.trip,
+                     metrics.windows, events, signals, rows, rig.edges(), rig.plant_params)
+
+
+def run_summary(result: RunResult) -> dict:
+    """The run as `hmcl run --json` prints it: protocol, design, controller, state, fault_cause, segments (each
+    analysis window's metrics in the run schema), the rig's physical edges reached."""
+    return {
+        "protocol": result.protocol, "design": result.design, "controller": result.controller,
+        "state": result.state, "fault_cause": result.fault_cause,
+        "segments": [{"name": w["name"], "start_s": w["start_s"], "end_s": w["end_s"],
+                      "metrics": segment_schema(w["metrics"])} for w in result.windows],
+        "rig_edges": result.edges,
+    }

@@ -1,0 +1,84 @@
+"""The engine's one step, compiled: read -> safety check -> program -> safety guard -> actuator frame -> telemetry row.
+
+As ros2_control runs one controller manager against mock or real hardware, every run of hmcl runs this step:
+
+- the paced engine (execution/loop.py) calls `engine_step` once per period for any driver, between the
+  driver's read and write;
+- an unpaced run on the simulated rig calls `sim_chunk`: the same `engine_step` between the simulated rig's
+  own read and write kernels (plant/simulated.py), N periods at a time with no Python in between. `hmcl run
+  --fast`, pre-flight and every batch computation run it (execution/fast.py).
+
+So both paths produce the same telemetry rows from the same seed, to rounding. The row's layout,
+`telemetry_signals(program_signals)`: the engine's columns (ENGINE_SIGNALS), the sensor frame as read (NaN when
+none arrived), the actuator frame as sent, then the program's columns (program.PROGRAM_SIGNALS).
+"""
+
+import numpy as np
+from numba import njit
+
+from app.engine import frames as F
+from app.engine.execution.program import program_step
+from app.engine.execution.safety import SV_TRIP, SV_WARN_MASK, TRIP_NONE, guard_command, supervise_frame
+from app.engine.plant.simulated import sim_read, sim_write
+
+ENGINE_SIGNALS = (("t_s", "s"), ("exec_s", "s"), ("late_s", "s"), ("tripped", "1"), ("warn_mask", "1"))
+"""Columns the engine itself writes at the start of every telemetry row (exec_s and late_s: 0 unpaced)."""
+E_T, E_EXEC, E_LATE, E_TRIPPED, E_WARN = range(len(ENGINE_SIGNALS))
+SENSOR_COLUMN0 = len(ENGINE_SIGNALS)
+ACTUATOR_COLUMN0 = SENSOR_COLUMN0 + F.N_SENSORS
+PROGRAM_COLUMN0 = ACTUATOR_COLUMN0 + F.N_ACTUATORS
+
+
+def telemetry_signals(program_signals) -> tuple:
+    """Full telemetry schema: engine columns, the sensor frame, the actuator frame, then the program's."""
+    sensors = tuple((f"sensor_{name}", unit) for name, unit in F.SENSOR_SIGNALS)
+    actuators = tuple((f"command_{name}", unit) for name, unit in F.ACTUATOR_SIGNALS)
+    return ENGINE_SIGNALS + sensors + actuators + tuple(program_signals)
+
+
+@njit(cache=True)
+def engine_step(t_s, late_s, sensors, validity, have_frame, supervisor, setpoints, program, command, row):
+    """One period (module docstring); returns whether the frame reached the program.
+
+    supervisor: safety.SupervisorArrays; setpoints, program: ProtocolProgram.setpoints and .arrays. The command
+    is written in place: the program's, clamped, or the safe state when a trip is latched (in this step or
+    before). A frame the supervisor does not pass leaves the last command and the program's columns as they were."""
+    usable = supervise_frame(supervisor, t_s, sensors, validity, have_frame)
+    if have_frame:
+        row[SENSOR_COLUMN0:ACTUATOR_COLUMN0] = sensors
+    else:
+        row[SENSOR_COLUMN0:ACTUATOR_COLUMN0] = np.nan
+    if usable:
+        program_step(setpoints, sensors, program, command, row[PROGRAM_COLUMN0:])
+    guard_command(supervisor, t_s, command)
+    row[E_T] = t_s
+    row[E_EXEC] = 0.0
+    row[E_LATE] = late_s
+    row[E_TRIPPED] = 0.0 if supervisor.state[SV_TRIP] == TRIP_NONE else 1.0
+    row[E_WARN] = supervisor.state[SV_WARN_MASK]
+    row[ACTUATOR_COLUMN0:PROGRAM_COLUMN0] = command
+    return usable
+
+
+@njit(cache=True)
+def sim_chunk(n_steps, k0, dt_s, rig, supervisor, setpoints, program, command, row, rows):
+    """n_steps periods of engine_step on the simulated rig from step k0 (engine time k dt), rows[i] getting step
+    k0 + i's row; stops after a step that latched a trip. Returns (steps run, whether the last frame reached the
+    program).
+
+    rig: plant/simulated.SimulatedRig.kernel_state() (plant, plant params, height, realism, offsets, noise,
+    applied frame, fault table, delay ring and its validity, frame buffer, design code), its noise drawn for
+    every step of the chunk."""
+    plant, plant_params, height_m, realism, offsets, noise, applied, faults, ring, ring_valid, frame, design = rig
+    usable = False
+    for i in range(n_steps):
+        k = k0 + i
+        validity = sim_read(k, plant, height_m, realism, offsets, noise, applied, dt_s, faults, ring, ring_valid,
+                            frame)
+        tripped_before = supervisor.state[SV_TRIP] != TRIP_NONE
+        usable = engine_step(k * dt_s, 0.0, frame, validity, True, supervisor, setpoints, program, command, row)
+        sim_write(plant, plant_params, design, command, applied, dt_s)
+        rows[i] = row
+        if not tripped_before and supervisor.state[SV_TRIP] != TRIP_NONE:
+            return i + 1, usable
+    return n_steps, usable
