@@ -1,25 +1,34 @@
-"""Speed of the whole closed loop unpaced (issue 3): real-time factor and µs per 0.5 ms step.
+"""Speed of the whole closed loop unpaced on the one path (issue 12): real-time factor and µs per 0.5 ms step.
 
-Runs protocols/partial-91.yaml (20 s) with each design and controller through closed_loop.run_protocol —
-patient, controller, simulated rig, realism (noise, delay, valve lag, mismatch) and streaming metrics,
-the noise drawn and every step recorded — best of 3 after a warm-up that compiles. Then it splits one
-step's cost into its kernels (each in its own numba loop over the same number of steps) and prints
-what one `loop_step` (patient + controller: what the engine thread calls per step) costs when called
-from Python instead of from the compiled loop. The whole-loop figure is given on the wall clock and on
-the process's CPU time (the latter is what the loop costs when other processes share the cores).
+Runs protocols/partial-91.yaml (20 s) with each design and controller through `fast.run_fast` — set-up,
+patient, HeartMate 3, controller, safety supervisor, simulated rig with realism (noise, delay, valve lag,
+mismatch), a telemetry row per step and the run's streaming metrics — best of 3 after a warm-up that
+compiles. Then it splits one step's cost into its kernels (each in its own numba loop over the same number
+of steps) and prints what the engine's per-period path costs (one compiled step called from Python with
+the sim driver's read and write around it, as a paced run does). Wall clock and process CPU time (the
+latter is what the loop costs when other processes share the cores).
 
-    python3 benchmarks/closed_loop_speed.py [--protocol protocols/partial-91.yaml]
+    python3 benchmarks/closed_loop_speed.py [--protocol protocols/partial-91.yaml] [--json]
+
+--json prints only {"real_time_factor": …, "us_per_step": …} of the atraumatic design with mimo (wall clock).
 """
 
 import argparse
+import json
 import time
 from pathlib import Path
 
 import numpy as np
 from numba import njit
 
-from app.engine.execution import closed_loop as CL
+from app.drivers.sim import SimDriver
 from app.engine import frames as F
+from app.engine.execution.fast import run_fast
+from app.engine.execution.loop import Engine
+from app.engine.execution.program import ProtocolProgram
+from app.engine.execution.program_state import gains_for
+from app.engine.execution.safety import SafetySupervisor
+from app.engine.plant.rig_params import rig_for_design
 from app.engine.physiology import patient
 from app.engine.plant import realism as R, rig
 from app.engine.control import controller as C
@@ -74,16 +83,26 @@ def per_step_us(wall_s: float, steps: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--protocol", default=str(ROOT / "protocols" / "partial-91.yaml"))
+    parser.add_argument("--json", action="store_true", help="print only the headline figures as JSON")
     args = parser.parse_args()
     protocol = load_protocol(args.protocol)
     steps = int(round(protocol.duration_s / ENGINE_STEP_S))
+
+    def whole_loop(design, controller):
+        return lambda: run_fast(protocol, design, controller, keep_rows=False)
+
+    if args.json:
+        whole_loop("atraumatic", "mimo")()
+        wall = best_of(3, whole_loop("atraumatic", "mimo"))
+        print(json.dumps({"real_time_factor": protocol.duration_s / wall, "us_per_step": per_step_us(wall, steps)}))
+        return
     print(f"{protocol.name}: {protocol.duration_s:g} s simulated = {steps} steps of {ENGINE_STEP_S * 1e3:g} ms, "
           "best of 3 after a compiling warm-up")
     for design in ("sota", "atraumatic"):
         for controller in C.CONTROLLERS:
-            CL.run_protocol(protocol, design, controller)
-            wall = best_of(3, lambda: CL.run_protocol(protocol, design, controller))
-            cpu = best_of(3, lambda: CL.run_protocol(protocol, design, controller), time.process_time)
+            whole_loop(design, controller)()
+            wall = best_of(3, whole_loop(design, controller))
+            cpu = best_of(3, whole_loop(design, controller), time.process_time)
             print(f"  whole closed loop  {design:10s} {controller:7s} {per_step_us(wall, steps):7.3f} µs/step  "
                   f"{protocol.duration_s / wall:7.0f}× real time (wall clock)  {protocol.duration_s / cpu:7.0f}× "
                   "(process CPU time)")
@@ -97,8 +116,8 @@ def main() -> None:
     _patient_only(x, p, 4e-5, 91.0, dt, y, 10)
     t_patient = best_of(3, lambda: _patient_only(partial.initial_state(), p, 4e-5, 91.0, dt, y, n))
 
-    rig_nominal = CL.rig_for_design("atraumatic")
-    gains = CL.gains_for(protocol.controller, rig_nominal)
+    rig_nominal = rig_for_design("atraumatic")
+    gains = gains_for(protocol.controller, rig_nominal)
     sensors = np.zeros(F.N_SENSORS)
     plant = rig.initial_state(rig_nominal, rig_nominal.level_target_m, 1e4)
     sensors[F.S_P_LV], sensors[F.S_P_AO] = plant[rig.I_P_LV], plant[rig.I_P_AO] + 6e3
@@ -134,20 +153,18 @@ def main() -> None:
     print(f"    realism.measure                {per_step_us(t_measure, n):7.3f} µs/step")
     print(f"    noise draw (numpy Generator)   {per_step_us(t_noise, n):7.3f} µs/step")
 
-    state, history = C.new_controller_state()
-    x = partial.initial_state()
+    program = ProtocolProgram(protocol, "atraumatic", "mimo")
+    driver = SimDriver(design="atraumatic", seed=program.seed, realism=program.realism)
+    driver.plant[:] = program.initial_plant_state()
+    sink = type("Sink", (), {"write": lambda self, row: None})()
+    engine = Engine(driver, program, SafetySupervisor(), sink, ENGINE_STEP_S)
+    engine.warm_up()
     python_steps = 20000
-    no_refs = np.full(3, np.nan)
-
-    def python_loop():
-        for _ in range(python_steps):
-            CL.loop_step(C.MIMO, rig.DESIGN_ATRAUMATIC, gains, rig_nominal, True, p, 91.0, no_refs, dt, sensors, x, y,
-                         refs, state, history, acts)
-
-    python_loop()
-    t_python = best_of(3, python_loop)
-    print(f"  loop_step (patient + controller) called from Python: {per_step_us(t_python, python_steps):7.3f} µs/step "
-          f"(dispatch overhead of a per-step engine thread)")
+    started = time.perf_counter()
+    engine.run(paced=False, max_steps=python_steps)
+    t_python = time.perf_counter() - started
+    print(f"  the engine's per-period path (Python around engine_step, sim driver read and write): "
+          f"{per_step_us(t_python, python_steps):7.3f} µs/step")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,8 @@
 
 app/runtime/engine_process.py does this work before it opens the driver, so that a UDP target does not wait it
 out in its watchdog's safe state. Prints, in a fresh process (numba's cache warm after the first run), the time
-of: the safety supervisor, its first check (kernel load), the program's first step (kernel load) and gc.collect.
+of: the safety supervisor, its first check (kernel load), the engine's step kernel (Engine.warm_up: loaded, or
+compiled on a cold cache) and gc.collect.
 
     python3 benchmarks/engine_setup.py
 """
@@ -13,11 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
+from app.drivers.sim import SimDriver
 from app.engine import frames as F
-from app.engine.plant import rig
+from app.engine.execution.loop import Engine
 from app.engine.execution.program import ProtocolProgram
-from app.engine.protocols.protocol import parse_protocol
 from app.engine.execution.safety import SafetySupervisor
+from app.engine.limits import ENGINE_STEP_S
+from app.engine.plant import rig
+from app.engine.protocols.protocol import parse_protocol
 
 PROTOCOL = Path(__file__).resolve().parents[1] / "protocols" / "partial-91.yaml"
 
@@ -34,11 +38,11 @@ def main() -> None:
     marks.append(time.perf_counter())
     supervisor.check(0.0, sensors, F.ALL_VALID)
     marks.append(time.perf_counter())
-    program.step(0.0, sensors, np.zeros(F.N_ACTUATORS), np.zeros(len(program.signals)))
+    Engine(SimDriver(design="sota"), program, supervisor, None, ENGINE_STEP_S).warm_up()
     marks.append(time.perf_counter())
     gc.collect()
     marks.append(time.perf_counter())
-    names = ("supervisor", "first safety check", "first program step", "gc.collect")
+    names = ("supervisor", "first safety check", "step kernel", "gc.collect")
     print(", ".join(f"{name} {1e3 * (b - a):.1f} ms" for name, a, b in zip(names, marks, marks[1:])))
 
 

@@ -56,7 +56,7 @@ def run_in_thread(text: str) -> dict:
     """The engine as a thread of this process; returns its timing summary."""
     protocol = parse_protocol(text, "<benchmark>")
     program = ProtocolProgram(protocol)
-    driver = SimDriver(program.design, program.seed, program.loop.realism)
+    driver = SimDriver(program.design, program.seed, program.realism)
     driver.plant[:] = program.initial_plant_state()
     telemetry = TelemetryBuffer(telemetry_signals(program.signals), int(10 / ENGINE_STEP_S))
     engine = Engine(driver, program, SafetySupervisor(), telemetry, ENGINE_STEP_S, TOLERANT)

@@ -42,11 +42,11 @@ def test_held_pressures_are_predicted_at_their_set_points(server):
     report = clients["operator"].preflight(yaml=hold(20, 100), points=500)
     assert report.verdict == "pass" and not [w for w in report.warnings if w.level == "trip"]
     columns, units = report.waveforms.columns, report.waveforms.units
-    assert units["y_ao_mmHg"] == "mmHg" and units["h_ao_mm"] == "mm" and units["q_pump_L_min"] == "L/min"
+    assert (units["sensor_p_ao_mmHg"], units["sensor_h_ao_mm"], units["sensor_q_pump_L_min"]) == ("mmHg", "mm", "L/min")
     assert all(len(values) <= 500 for values in columns.values())
     assert columns["t_s"][0] == 0.0 and columns["t_s"][-1] == pytest.approx(3.0, abs=1e-3)
-    assert np.mean(columns["y_ao_mmHg"][-100:]) == pytest.approx(100.0, abs=1.0)  # the set-point, gauge
-    assert np.mean(columns["y_lv_mmHg"][-100:]) == pytest.approx(20.0, abs=1.0)
+    assert np.mean(columns["sensor_p_ao_mmHg"][-100:]) == pytest.approx(100.0, abs=1.0)  # the set-point, gauge
+    assert np.mean(columns["sensor_p_lv_mmHg"][-100:]) == pytest.approx(20.0, abs=1.0)
     assert report.protocol == "hold" and report.revision is None and report.design == "sota"
 
 
@@ -55,8 +55,8 @@ def test_a_trip_band_crossing_fails(server):
     report = clients["operator"].preflight(yaml=hold(250, 100))
     assert report.verdict == "fail"
     trips = [w for w in report.warnings if w.level == "trip"]
-    assert [(w.signal, w.band_high, w.unit) for w in trips] == [("y_lv_mmHg", 250.0, "mmHg")]
-    assert any("y_lv_mmHg leaves the trip band" in reason for reason in report.reasons)
+    assert [(w.signal, w.band_high, w.unit) for w in trips] == [("sensor_p_lv_mmHg", 250.0, "mmHg")]
+    assert any("the safety supervisor trips" in reason and "p_lv_Pa" in reason for reason in report.reasons)
 
 
 def test_saturation_per_segment_matches_the_window_metrics(server):

@@ -115,23 +115,41 @@ def _siso_rig_gain_at(frequency_Hz, gains, chunk_steps=1, cycles=6):
 
     Both references carry the same sine around 60 mmHg, so the head stays zero and no fluid moves: the
     pressure loop alone, on the rig's own ISO 6358 valves and air (rig.rig_step), the spool lagging by the
-    MPYE's 2 ms, no noise, no mismatch. References are updated every chunk_steps steps.
+    MPYE's 2 ms, no noise, no mismatch, through the engine's one step. References are updated every chunk_steps
+    steps.
     """
-    from app.engine.execution import closed_loop as CL
-    from app.engine.plant import realism
+    from app.engine import frames as F
+    from app.engine.control import controller as C
+    from app.engine.execution.program_state import ProgramState
+    from app.engine.execution.safety import SafetyLimits, SafetySupervisor
+    from app.engine.execution.step import engine_step, telemetry_signals
+    from app.engine.execution.program import PROGRAM_SIGNALS
     from app.engine.physiology.patient_params import load_patient_set
+    from app.engine.plant import realism, rig
+    from app.engine.plant.simulated import SimulatedRig
 
-    poles = ReferencePoles()
     plant_realism = realism.IDEAL._replace(valve_time_constant_s=siso.MPYE_LAG_S)
-    loop = CL.ClosedLoop("sota", "siso", gains, RIG, poles, plant_realism, seed=0)
+    program = ProgramState("sota", "siso", gains, RIG, ReferencePoles())
+    plant = SimulatedRig("sota", seed=0, realism=plant_realism, rig_nominal=RIG)
     p0 = gauge_mmhg_to_abs_pa(60.0)
-    loop.set_rig_pressures(p0, p0)
+    plant.plant[rig.I_P_LV] = plant.plant[rig.I_P_AO] = p0
+    supervisor = SafetySupervisor(SafetyLimits(frozen_steps=0))  # a noise-free level sensor repeats its value
     params = load_patient_set("partial").kernel_params()
+    command, row = np.zeros(F.N_ACTUATORS), np.zeros(len(telemetry_signals(PROGRAM_SIGNALS)))
     n = int(round(cycles / frequency_Hz / ENGINE_STEP_S))
-    for k in range(0, n, chunk_steps):
-        w = p0 + mmhg_to_pa(10.0) * math.sin(2 * math.pi * frequency_Hz * k * ENGINE_STEP_S)
-        loop.run(chunk_steps, params, 60.0, 0.0, False, (w, w, RIG.level_target_m))
-    y = loop.record()["p_lv_true_Pa"][n // 2:]
+    y = np.empty(n)
+    for k in range(n):
+        t_ref = (k - k % chunk_steps) * ENGINE_STEP_S
+        w = p0 + mmhg_to_pa(10.0) * math.sin(2 * math.pi * frequency_Hz * t_ref)
+        setpoints = (C.SISO, rig.DESIGN_SOTA, gains, RIG, False, params, 60.0, 0.0,
+                     np.array([w, w, RIG.level_target_m]), 0.0, 0.0, ENGINE_STEP_S)
+        frame, validity = plant.read()
+        engine_step(k * ENGINE_STEP_S, 0.0, frame, validity, True, supervisor.arrays, setpoints, program.arrays,
+                    command, row)
+        plant.write(command)
+        y[k] = plant.plant[rig.I_P_LV]
+    assert not supervisor.tripped, supervisor.trip
+    y = y[n // 2:]
     return float(np.ptp(y) / 2.0 / mmhg_to_pa(10.0))
 
 

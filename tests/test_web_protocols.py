@@ -131,7 +131,7 @@ def test_operator_cannot_save_but_runs_preflight_and_sees_the_prediction(browser
     assert {"Pressures (mmHg)", "Levels (mm)", "Flows (L/min)"} <= set(captions)
     pressures = page.locator("#pl-plots .chart", has_text="Pressures (mmHg)")
     legend = pressures.locator(".chart-legend").inner_text()
-    assert all(name in legend for name in ("w_lv", "y_lv", "w_ao", "y_ao"))
+    assert all(name in legend for name in ("w_lv", "sensor_p_lv", "w_ao", "sensor_p_ao"))
     points = pressures.locator("polyline").first.get_attribute("points").split()
     assert len(points) > 500  # the decimated 20 s of beats, not a stub
     heights = [float(p.split(",")[1]) for p in points]

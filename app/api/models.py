@@ -144,7 +144,7 @@ class LimitWarning(BaseModel):
     """A predicted signal outside a band of the safety supervisor (warn: alarm; trip: the run would fault)."""
 
     model_config = ConfigDict(json_schema_extra={"examples": [{
-        "signal": "h_ao_mm", "segment": "full", "level": "warn", "unit": "mm", "band_low": 25.0,
+        "signal": "sensor_h_ao_mm", "segment": "full", "level": "warn", "unit": "mm", "band_low": 25.0,
         "band_high": 45.0, "min": 23.8, "max": 36.1, "first_s": 5.12, "fraction": 0.013}]})
 
     signal: str

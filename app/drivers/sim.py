@@ -14,8 +14,8 @@ from app.engine.plant.simulated import FaultSpec, SimulatedRig, parse_fault  # n
 class SimDriver(Driver):
     """The simulated rig (SimulatedRig's arguments). Starts at rest; `plant` may be set before the first read."""
 
-    def __init__(self, **options) -> None:
-        self.simulated_rig = SimulatedRig(**options)
+    def __init__(self, *args, **options) -> None:
+        self.simulated_rig = SimulatedRig(*args, **options)
         self.name = "sim"
 
     @property

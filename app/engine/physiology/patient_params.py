@@ -6,6 +6,7 @@ their names (mmHg gauge, mL, s, bpm, rpm) and a physically plausible range; the 
 goes through `app.units` once, in `PatientSet.kernel_params`.
 """
 
+import functools
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal, Union
@@ -247,8 +248,10 @@ def load_patient_file(path: str | Path) -> PatientSet:
     return _validate(data, str(path))
 
 
+@functools.lru_cache(maxsize=None)
 def load_patient_set(name: str) -> PatientSet:
-    """One of the shipped sets, by name (PATIENT_SET_NAMES)."""
+    """One of the shipped sets, by name (PATIENT_SET_NAMES); each file is read and validated once per process (the
+    sets are frozen models; parsing the YAML cost ~30 ms a set, more than a pre-flight's 60 s of simulation)."""
     if name not in PATIENT_SET_NAMES:
         raise ValueError(f"patient set '{name}' is unknown (allowed: {', '.join(PATIENT_SET_NAMES)})")
     resource = resources.files(_DATA_PACKAGE).joinpath(*_DATA_DIR, f"{name}.yaml")

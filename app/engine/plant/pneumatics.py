@@ -35,6 +35,22 @@ FESTO_FLOW_FRACTION = np.array(
 
 
 @njit(cache=True)
+def interp_scalar(x, xp, fp):
+    """np.interp for one x on an increasing table (clamped at its ends), the same formula, without the
+    array it allocates per call (~90 ns of a ~100 ns call)."""
+    if x <= xp[0]:
+        return fp[0]
+    n = xp.shape[0]
+    if x >= xp[n - 1]:
+        return fp[n - 1]
+    j = 0
+    while xp[j + 1] < x:
+        j += 1
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]
+
+
+@njit(cache=True)
 def flow_function(r, b, r_lam):
     """ISO 6358 flow function ψ(r) of the pressure ratio r = p_down/p_up ∈ [0, 1] (2.10), dimensionless."""
     if r <= b:
@@ -85,7 +101,7 @@ def port_mass_flow_and_slope(params, c_m3_s_Pa, p_port_Pa, p_res_Pa):
 def sonic_conductance_m3_s_Pa(params, x):
     """Sonic conductance C(x) of the installed valve path x selects, m³/(s·Pa) (Fig. 2.7; module docstring)."""
     c_path = params.valve_c_supply_m3_s_Pa if x >= 0.0 else params.valve_c_exhaust_m3_s_Pa
-    return c_path * np.interp(min(abs(x), 1.0), FESTO_SLIDE, FESTO_FLOW_FRACTION)
+    return c_path * interp_scalar(min(abs(x), 1.0), FESTO_SLIDE, FESTO_FLOW_FRACTION)
 
 
 @njit(cache=True)
@@ -120,7 +136,7 @@ def slide_for_mass_flow(params, mdot_kg_s, p_res_Pa):
         full = valve_mass_flow_kg_s(params, -1.0, p_res_Pa)
     if sign * full <= 0.0 or mdot_kg_s / full >= 1.0:
         return sign
-    return sign * np.interp(mdot_kg_s / full, FESTO_FLOW_FRACTION, FESTO_SLIDE)
+    return sign * interp_scalar(mdot_kg_s / full, FESTO_FLOW_FRACTION, FESTO_SLIDE)
 
 
 @njit(cache=True)
