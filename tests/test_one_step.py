@@ -40,11 +40,21 @@ class _Rows:
         self.rows.append(row.copy())
 
 
-def per_period_rows(protocol, design: str) -> tuple[np.ndarray, str]:
+class _AsHardware:
+    """The sim driver seen as hardware: read and write only, so the engine takes its path for a real rig (the
+    compiled step between the driver's read and write calls) instead of the simulated rig's one-period kernel."""
+
+    def __init__(self, driver: SimDriver) -> None:
+        self.read, self.write, self.safe_state = driver.read, driver.write, driver.safe_state
+
+
+def per_period_rows(protocol, design: str, as_hardware: bool = False) -> tuple[np.ndarray, str]:
     """The protocol stepped once per period from Python on the sim driver, as the engine process does."""
     program = ProtocolProgram(protocol, design)
     driver = SimDriver(design=design, seed=program.seed, realism=program.realism)
     driver.plant[:] = program.initial_plant_state()
+    if as_hardware:
+        driver = _AsHardware(driver)
     sink = _Rows()
     report = Engine(driver, program, SafetySupervisor(), sink, ENGINE_STEP_S).run(paced=False)
     return np.array(sink.rows), report.state.value
@@ -69,6 +79,16 @@ def test_chunked_and_per_period_steps_give_the_same_rows(path, design):
     assert fast.rows.shape == stepped.shape
     np.testing.assert_allclose(_simulation(fast.rows), _simulation(stepped), rtol=1e-9, atol=0.0, equal_nan=True)
     assert fast.rows[-1, 0] == pytest.approx(protocol.duration_s - ENGINE_STEP_S) or fast.state == "faulted"
+
+
+@pytest.mark.parametrize("design", ["sota", "atraumatic"])
+def test_the_hardware_path_runs_the_same_step(design):
+    """The engine's path for any other driver (read, engine_step, write as three calls) gives the same rows."""
+    protocol = load_protocol(PROTOCOLS[0].parent / "partial-to-full-step.yaml")
+    fast = run_fast(protocol, design)
+    stepped, state = per_period_rows(protocol, design, as_hardware=True)
+    assert state == fast.state == "stopped"
+    np.testing.assert_allclose(_simulation(fast.rows), _simulation(stepped), rtol=1e-9, atol=0.0, equal_nan=True)
 
 
 def test_the_engine_process_records_the_rows_of_the_fast_run(tmp_path):

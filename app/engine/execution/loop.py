@@ -37,7 +37,7 @@ from app.engine import frames as F
 from app.engine.compiled import entry_point
 from app.engine.execution.run_state import RunState, transition
 from app.engine.execution.safety import SafetySupervisor
-from app.engine.execution.step import E_EXEC, PROGRAM_COLUMN0, SENSOR_COLUMN0, engine_step, sim_chunk
+from app.engine.execution.step import E_EXEC, E_LATE, PROGRAM_COLUMN0, SENSOR_COLUMN0, engine_step, sim_chunk
 from app.engine.execution.timing import LoopTiming, OverrunPolicy
 from app.engine.plant.simulated import SimulatedRig
 
@@ -129,22 +129,30 @@ class Engine:
         """Set when the overrun policy asks for a fault: the next step latches it before it writes anything."""
         self._overrun_warned = False
         self._simulated_rig = driver if isinstance(driver, SimulatedRig) else getattr(driver, "simulated_rig", None)
+        self._rig_state = None if self._simulated_rig is None else self._simulated_rig.kernel_state()
         self._chunked = chunked and self._simulated_rig is not None
         self._row = np.zeros(PROGRAM_COLUMN0 + len(program.signals))
         self._row[SENSOR_COLUMN0 + F.S_Q_PUMP] = math.nan
         self._command = np.zeros(F.N_ACTUATORS)
         self._no_frame = np.zeros(F.N_SENSORS)
         self._block = np.zeros((CHUNK_ROWS, len(self._row))) if self._chunked else None
-        self._step_kernel = None
+        self._step_kernel = self._period_kernel = None
+        self._one_row = np.zeros((1, len(self._row)))
 
     def warm_up(self) -> None:
         """Load the step kernel now (from numba's cache, or compiled on a cold one) on scratch copies of every
-        array, so that a live link's first step does not wait for it; keep its compiled entry point."""
-        scratch = [np.copy(a) for a in self.supervisor.arrays], [np.copy(a) for a in self.program.arrays]
-        supervisor, program = type(self.supervisor.arrays)(*scratch[0]), type(self.program.arrays)(*scratch[1])
-        self._step_kernel = entry_point(engine_step, 0.0, 0.0, self._no_frame.copy(), 0, False, supervisor,
-                                        self.program.setpoints, program, np.zeros(F.N_ACTUATORS),
-                                        np.zeros_like(self._row))
+        array, so that a live link's first step does not wait for it; keep its compiled entry point. With the
+        simulated rig that kernel is `sim_chunk` of one period (its read and write inside: one call, not three)."""
+        supervisor = type(self.supervisor.arrays)(*(np.copy(a) for a in self.supervisor.arrays))
+        program = type(self.program.arrays)(*(np.copy(a) for a in self.program.arrays))
+        command, row = np.zeros(F.N_ACTUATORS), np.zeros_like(self._row)
+        if self._simulated_rig is not None:
+            rig = tuple(np.copy(a) if isinstance(a, np.ndarray) else a for a in self._simulated_rig.kernel_state())
+            self._period_kernel = entry_point(sim_chunk, 0, 0, self.dt_s, rig, supervisor, self.program.setpoints,
+                                              program, command, row, np.zeros((1, len(row))))
+        else:
+            self._step_kernel = entry_point(engine_step, 0.0, 0.0, self._no_frame.copy(), 0, False, supervisor,
+                                            self.program.setpoints, program, command, row)
 
     def estop(self, source: str) -> None:
         """E-stop from any thread: the next step trips before it does anything else."""
@@ -160,6 +168,8 @@ class Engine:
         self._emit("state", t_s=t_s, source=source, old=old.value, new=target.value, message=reason)
 
     def _apply_commands(self, t_s: float) -> None:
+        if self.commands.empty():  # the common case, without raising queue.Empty
+            return
         for _ in range(MAX_COMMANDS_PER_STEP):
             try:
                 command = self.commands.get_nowait()
@@ -217,12 +227,21 @@ class Engine:
         non-finite command) makes this step's one actuator frame the safe state and its row says so."""
         started = time.perf_counter()
         tripped_before = self._before_step(t_s)
-        sensors, validity = self.driver.read()
-        have_frame = sensors is not None
-        usable = self._step_kernel(t_s, late_s, sensors if have_frame else self._no_frame, validity, have_frame,
-                                   self.supervisor.arrays, self.program.setpoints, self.program.arrays,
-                                   self._command, self._row)
-        self.driver.write(self._command)
+        rig = self._simulated_rig
+        if rig is not None:
+            rig.noise_steps_left()
+            _, usable = self._period_kernel(1, rig.k, self.dt_s, self._rig_state, self.supervisor.arrays,
+                                            self.program.setpoints, self.program.arrays, self._command, self._row,
+                                            self._one_row)
+            rig.advanced(1)
+            self._row[E_LATE] = late_s
+        else:
+            sensors, validity = self.driver.read()
+            have_frame = sensors is not None
+            usable = self._step_kernel(t_s, late_s, sensors if have_frame else self._no_frame, validity, have_frame,
+                                       self.supervisor.arrays, self.program.setpoints, self.program.arrays,
+                                       self._command, self._row)
+            self.driver.write(self._command)
         self._after_step(t_s, tripped_before, usable)
         self._row[E_EXEC] = time.perf_counter() - started
         self.telemetry.write(self._row)
@@ -235,7 +254,7 @@ class Engine:
         n = min(self.program.steps_until_refresh(t_s), rig.noise_steps_left(), CHUNK_ROWS)
         if max_steps is not None:
             n = min(n, max_steps - steps)
-        done, usable = sim_chunk(n, steps, self.dt_s, rig.kernel_state(), self.supervisor.arrays,
+        done, usable = sim_chunk(n, steps, self.dt_s, self._rig_state, self.supervisor.arrays,
                                  self.program.setpoints, self.program.arrays, self._command, self._row, self._block)
         rig.advanced(done)
         self.telemetry.write_block(self._block[:done])
@@ -264,7 +283,7 @@ class Engine:
 
     def run(self, paced: bool = True, max_steps: int | None = None) -> EngineReport:
         """Run until the program completes (stopping -> stopped), an abort, a fault, or max_steps."""
-        if self._step_kernel is None:
+        if self._step_kernel is None and self._period_kernel is None:
             self.warm_up()
         self._set_state(RunState.RUNNING, 0.0, "engine", "run started")
         self.timing.watch_gc()
