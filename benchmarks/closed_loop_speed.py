@@ -117,7 +117,7 @@ def main() -> None:
     t_patient = best_of(3, lambda: _patient_only(partial.initial_state(), p, 4e-5, 91.0, dt, y, n))
 
     rig_nominal = rig_for_design("atraumatic")
-    gains = gains_for(protocol.controller, rig_nominal)
+    gains = gains_for(protocol.controller, rig_nominal, "mimo")
     sensors = np.zeros(F.N_SENSORS)
     plant = rig.initial_state(rig_nominal, rig_nominal.level_target_m, 1e4)
     sensors[F.S_P_LV], sensors[F.S_P_AO] = plant[rig.I_P_LV], plant[rig.I_P_AO] + 6e3

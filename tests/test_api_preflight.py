@@ -114,3 +114,11 @@ def test_client_protocol_calls_and_problem_errors(server):
     assert forbidden.value.status == 403
     assert clients["viewer"].system().engine == "no engine" and clients["viewer"].health()
     assert clients["admin"].whoami().role == "admin"
+
+
+def test_the_system_state_says_when_the_simulation_kernels_are_ready(server):
+    """The worker warms its kernels at start (compiling them on a fresh cache); /system reports it, and once a
+    pre-flight has been answered they are ready, with the seconds the warm-up took."""
+    _, clients = server
+    kernels = clients["viewer"].system().kernels
+    assert kernels.state == "ready" and kernels.seconds > 0.0 and "ready" in kernels.message

@@ -134,9 +134,20 @@ function showRun(detail) {
                             + fmt(m.p_ao && m.p_ao.e_star_rmse_mmHg, 2, "mmHg");
 }
 
+// The simulation kernels load (or, the first time a version starts, compile) in the background at server start.
+function showKernels(kernels) {
+  const note = $("kernels");
+  note.hidden = kernels.state === "ready";
+  note.className = kernels.state === "failed" ? "faulted" : "";
+  note.textContent = kernels.state === "compiling"
+    ? `Preparing the simulation (${Math.round(kernels.seconds)} s so far): ${kernels.message}.`
+    : kernels.message;
+}
+
 async function poll() {
   try {
     const system = await api("GET", "/system");
+    showKernels(system.kernels);
     runId = system.details.run_id || runId;
     if (!runId) {  // a page opened between runs shows the latest run
       const latest = await api("GET", "/runs?limit=1");

@@ -270,13 +270,24 @@ class Version(BaseModel):
     python: str
 
 
+class KernelStatus(BaseModel):
+    """The simulation kernels: compiled (first start of a version) or loaded by the pre-flight worker at start."""
+
+    state: Literal["not started", "compiling", "ready", "failed"]
+    seconds: float | None
+    """Seconds the warm-up has taken (compiling: so far), s."""
+    message: str
+
+
 class SystemState(BaseModel):
-    """Engine and driver state as the run manager reports it, or `no engine` without one."""
+    """Engine and driver state as the run manager reports it, or `no engine` without one; the kernels' state."""
 
     model_config = ConfigDict(json_schema_extra={"examples": [{
-        "engine": "no engine", "driver": "sim", "data_dir": "data", "details": {}}]})
+        "engine": "no engine", "driver": "sim", "data_dir": "data", "details": {},
+        "kernels": {"state": "ready", "seconds": 1.2, "message": "simulation kernels ready"}}]})
 
     engine: str
     driver: str
     data_dir: str
     details: dict
+    kernels: KernelStatus

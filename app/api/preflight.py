@@ -11,7 +11,11 @@ min/max-envelope waveforms in clinical units, and a verdict, the supervisor's ow
 
 `PreflightWorker` runs evaluations in one worker process. The numba kernels hold the GIL for a whole
 chunk (measured: 0.33 s with the 60 s protocol), so a worker *thread* would stall the server's event
-loop; a process keeps it free. The process starts with the server and keeps its compiled kernels.
+loop; a process keeps it free. The process starts with the server and at once runs a 0.1 s protocol
+(`WARM_UP_PROTOCOL`): on a fresh compile cache that compiles the step kernels (tens of seconds, once per
+software version; the engine process then loads them from numba's disk cache), on a warm one it loads
+them. `kernel_status()` says which (GET /api/v1/system and the dashboard show it); pre-flights queue
+behind it.
 """
 
 import asyncio
@@ -154,8 +158,25 @@ class WorkerDied(RuntimeError):
     """The worker process ended (killed, out of memory); the next evaluation starts a new one."""
 
 
-def _warm() -> None:
-    """Import the engine in the worker so that the first pre-flight does not pay for it."""
+WARM_UP_PROTOCOL = """name: warm-up
+rig: atraumatic
+controller: {kind: mimo}
+segments:
+  - {name: warm-up, duration_s: 0.1, condition: partial, hr_bpm: 91, analysis: {start_s: 0.0, end_s: 0.1}}
+"""
+"""What the worker runs at its start: every kernel of a patient protocol's step, metrics and pre-flight report."""
+
+
+def _warm() -> float:
+    """Compile (fresh cache: on both cores, kernels.compile_in_parallel) or load the step kernels, then evaluate
+    WARM_UP_PROTOCOL; returns the seconds it took."""
+    from app.engine.execution.kernels import compile_in_parallel
+    from app.engine.protocols.protocol import parse_protocol
+
+    started = time.perf_counter()
+    compile_in_parallel()
+    evaluate(parse_protocol(WARM_UP_PROTOCOL, "<warm-up>"), revision=None, sha256="", points=10)
+    return time.perf_counter() - started
 
 
 class PreflightWorker:
@@ -163,6 +184,8 @@ class PreflightWorker:
 
     def __init__(self) -> None:
         self._executor: ProcessPoolExecutor | None = None
+        self._warm_up = None
+        self._warm_up_started = 0.0
 
     def _pool(self) -> ProcessPoolExecutor:
         if self._executor is None:
@@ -170,8 +193,23 @@ class PreflightWorker:
         return self._executor
 
     def start(self) -> None:
-        """Start the worker process now (it imports the engine while the server starts)."""
-        self._pool().submit(_warm)
+        """Start the worker process now; it compiles or loads the step kernels while the server starts."""
+        self._warm_up_started = time.monotonic()
+        self._warm_up = self._pool().submit(_warm)
+
+    def kernel_status(self) -> dict:
+        """{state: not started | compiling | ready | failed, seconds, message} of the start-up warm-up."""
+        future = self._warm_up
+        if future is None:
+            return {"state": "not started", "seconds": None, "message": "the pre-flight worker has not started"}
+        if not future.done():
+            return {"state": "compiling", "seconds": time.monotonic() - self._warm_up_started,
+                    "message": "loading the simulation kernels (compiled once per software version: the first "
+                               "start takes up to a minute); pre-flights and runs wait for them"}
+        error = future.exception()
+        if error is not None:
+            return {"state": "failed", "seconds": None, "message": f"{type(error).__name__}: {error}"}
+        return {"state": "ready", "seconds": future.result(), "message": "simulation kernels ready"}
 
     async def evaluate(self, protocol: Protocol, **options) -> dict:
         """`evaluate(protocol, **options)` in the worker (the protocol travels pickled); WorkerDied if the process ended, RuntimeError with the

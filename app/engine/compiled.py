@@ -1,4 +1,14 @@
-"""Calling compiled kernels from Python at the cost of a C call."""
+"""Small compiled helpers the kernels share, and calling a kernel from Python at the cost of a C call."""
+
+from numba import njit
+
+
+@njit(cache=True)
+def copy_into(dst, offset, src):
+    """dst[offset:offset + len(src)] = src, as a loop: numba's slice assignment of one array to another compiles
+    its broadcasting and shape-error machinery (about 2 s of a cold start) for what is a copy of known length."""
+    for i in range(src.shape[0]):
+        dst[offset + i] = src[i]
 
 
 def entry_point(kernel, *args):

@@ -28,8 +28,10 @@ async def version() -> Version:
 @router.get("/system", summary="Engine and driver state", responses=responses(401))
 async def system_state(request: Request, _: Viewer) -> SystemState:
     context = request.app.state.context
+    kernels = context.preflight.kernel_status()
     if context.run_manager is None:
-        return SystemState(engine=NO_ENGINE, driver=context.driver, data_dir=str(context.data_dir), details={})
+        return SystemState(engine=NO_ENGINE, driver=context.driver, data_dir=str(context.data_dir), details={},
+                           kernels=kernels)
     details = context.run_manager.system_state()
     return SystemState(engine=str(details.get("engine", "unknown")), driver=context.driver,
-                       data_dir=str(context.data_dir), details=details)
+                       data_dir=str(context.data_dir), details=details, kernels=kernels)

@@ -93,13 +93,16 @@ class ControlGains(NamedTuple):
 
 
 def control_gains(poles: ReferencePoles, rig, ilc_kp: float, ilc_ki: float, siso_design_head_Pa: float,
-                  dt_s: float = ENGINE_STEP_S) -> ControlGains:
-    """Gains for the poles (Table 3.2) and level-law gains; the SISO loops tuned to the same bandwidths."""
+                  dt_s: float = ENGINE_STEP_S, siso_tuned: bool = True) -> ControlGains:
+    """Gains for the poles (Table 3.2) and level-law gains; the SISO loops tuned to the same bandwidths.
+
+    siso_tuned False (a run of another controller, which never reads them): the SISO PI gains are NaN, and
+    neither their sine-test tuning nor its kernel is computed or compiled."""
     a32, a31, a30 = level_coefficients(poles)
     a10 = pressure_coefficient(poles)
     pressure_bw = 2.0 * math.pi * response_figures(pressure_filter(poles, dt_s)).bandwidth_Hz
     level_bw = 2.0 * math.pi * response_figures(level_filter(poles, dt_s)).bandwidth_Hz
-    kp, ki = siso.pressure_pi_gains(rig, pressure_bw, dt_s)
+    kp, ki = siso.pressure_pi_gains(rig, pressure_bw, dt_s) if siso_tuned else (math.nan, math.nan)
     kp_h, ki_h = siso.level_pi_gains(rig, level_bw)
     q_open = pinch_flow_max_m3_s(rig, siso_design_head_Pa)
     return ControlGains(a10, a10, a30, a31, a32, kp, ki, kp_h, ki_h, siso_design_head_Pa, q_open, ilc_kp, ilc_ki)

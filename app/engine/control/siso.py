@@ -38,6 +38,7 @@ error pushes (conditional integration, `pi_integrate`); a slide is also cut wher
 Table 3.1.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -152,9 +153,11 @@ def _bandwidth_matched_kp(bandwidth_rad_s, omega_z, plant, k_guess):
     return math.exp(optimize.brentq(excess, log_guess - 5.0, log_guess + 5.0, xtol=1e-10))
 
 
+@functools.lru_cache(maxsize=64)
 def pressure_pi_gains(rig, bandwidth_rad_s, dt_s, valve_lag_s=MPYE_LAG_S):
     """(k_p in 1/Pa, k_i in 1/(Pa·s)) of the pressure PI, error -> slide: −3 dB at bandwidth_rad_s in the sine
-    test, started from the linearised plant's k_p (module docstring)."""
+    test, started from the linearised plant's k_p (module docstring); tuned once per process for a rig and
+    bandwidth (the sine tests take ~5 ms)."""
     from scipy import optimize  # see _bandwidth_matched_kp
 
     b = rig.r_air_J_kg_K * rig.t_air_K * valve_slide_gain_kg_s(rig) / (rig.v0_m3 - rig.area_m2 * rig.level_target_m)

@@ -117,13 +117,13 @@ def accumulate(acc, w_lv, y_lv, y_ref_lv, w_ao, y_ao, y_ref_ao, h_ao, x_hv, q_pu
     """Add one step's samples (SI, see MetricSignals) to the accumulator in place; allocation-free."""
     n = acc[N] + 1.0
     acc[N] = n
-    _add_pressure(acc, LV_E2, w_lv, y_lv, y_ref_lv)
-    _add_pressure(acc, AO_E2, w_ao, y_ao, y_ref_ao)
-    _welford(acc, H_MEAN, H_M2, n, h_ao)
+    _add_pressure(acc, np.int64(LV_E2), w_lv, y_lv, y_ref_lv)  # np.int64: one specialisation, not one per slot
+    _add_pressure(acc, np.int64(AO_E2), w_ao, y_ao, y_ref_ao)
+    _welford(acc, np.int64(H_MEAN), np.int64(H_M2), n, h_ao)
     acc[H_MAX] = max(acc[H_MAX], h_ao)
     acc[H_MIN] = min(acc[H_MIN], h_ao)
-    _welford(acc, XHV_MEAN, XHV_M2, n, x_hv)
-    _welford(acc, QP_MEAN, QP_M2, n, q_pump)
+    _welford(acc, np.int64(XHV_MEAN), np.int64(XHV_M2), n, x_hv)
+    _welford(acc, np.int64(QP_MEAN), np.int64(QP_M2), n, q_pump)
     acc[QP_MIN] = min(acc[QP_MIN], q_pump)
     acc[QB_MEAN] += (q_back - acc[QB_MEAN]) / n
     acc[SAT] += 1.0 if sat_lv else 0.0

@@ -122,7 +122,7 @@ class ProtocolProgram:
         self.rig_nominal = rig_for_design(self.design)
         self.poles = protocol.controller.reference_poles
         self.state = PS.ProgramState(self.design, self.controller, PS.gains_for(protocol.controller, self.rig_nominal,
-                                     dt_s), self.rig_nominal, self.poles, dt_s)
+                                     self.controller, dt_s), self.rig_nominal, self.poles, dt_s)
         self.arrays = self.state.arrays
         self.schedule = Schedule(protocol)
         self.duration_s = self.schedule.duration_s
@@ -250,7 +250,7 @@ class ProtocolProgram:
             settings = self.protocol.controller.model_copy(update={"reference_poles": poles})
             old = self.poles.pressure_pole_rad_s
             self.poles = poles
-            self.state.gains = PS.gains_for(settings, self.rig_nominal, self.dt_s)
+            self.state.gains = PS.gains_for(settings, self.rig_nominal, self.controller, self.dt_s)
         else:
             raise ValueError(f"{name!r} cannot be changed live; allowed: hr_bpm, pump_speed_rpm, condition, "
                              "pressure_pole_rad_s")

@@ -231,7 +231,8 @@ PREDICT_BEATS = 3
 """Beats the level-law feedforward runs the patient ahead at a new set-point (`predict_operating_point`)."""
 
 
-def gains_for(settings, rig_nominal, dt_s: float = ENGINE_STEP_S) -> C.ControlGains:
-    """ControlGains from a protocol's ControllerSettings (Table 3.2 poles, level law, SISO head)."""
+def gains_for(settings, rig_nominal, controller: str, dt_s: float = ENGINE_STEP_S) -> C.ControlGains:
+    """ControlGains of a controller (CONTROLLERS name) from a protocol's ControllerSettings (Table 3.2 poles, level
+    law, SISO head); the SISO pressure PI is tuned only for siso."""
     return C.control_gains(settings.reference_poles, rig_nominal, settings.level_law.kp, settings.level_law.ki,
-                           mmhg_to_pa(settings.siso.design_head_mmHg), dt_s)
+                           mmhg_to_pa(settings.siso.design_head_mmHg), dt_s, siso_tuned=controller == "siso")

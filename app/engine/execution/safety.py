@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit
 
 from app.engine import frames as F
+from app.engine.compiled import copy_into
 from app.engine.frames import make_safe
 from app.engine.plant.rig_params import RESERVOIR_HEIGHT_M
 from app.engine.limits import ENGINE_STEP_S, GEAR_PUMP_VOLTAGE_V, LEVEL_WARN_MM, PINCH_VALVE_STEPS, PUMP_SPEED_RPM
@@ -249,13 +250,16 @@ class SupervisorArrays(NamedTuple):
 
 @njit(cache=True)
 def _latch(sv, code, signal, t_s, value, sensors):
-    """Latch a trip unless one is latched; sensors: the frame it saw, or an empty array."""
+    """Latch a trip unless one is latched; sensors: the frame it saw, or an empty array.
+
+    Callers pass code and signal as np.int64: an int constant would make numba compile one specialisation of
+    this function per value (Literal[int]), seconds of a cold start each."""
     state = sv.state
     if state[SV_TRIP] != TRIP_NONE:
         return
     state[SV_TRIP], state[SV_TRIP_SIGNAL], state[SV_TRIP_T], state[SV_TRIP_VALUE] = code, signal, t_s, value
     if sensors.shape[0] == sv.snapshot.shape[0]:
-        sv.snapshot[:] = sensors
+        copy_into(sv.snapshot, 0, sensors)
     else:
         sv.snapshot[:] = np.nan
 
@@ -268,12 +272,12 @@ def supervise_frame(sv, t_s, sensors, validity, have_frame):
     state = sv.state
     no_frame = sensors[:0]
     if state[SV_ESTOP] != 0.0:
-        _latch(sv, TRIP_ESTOP, -1, t_s, np.nan, sensors if have_frame else no_frame)
+        _latch(sv, np.int64(TRIP_ESTOP), np.int64(-1), t_s, np.nan, sensors if have_frame else no_frame)
     state[SV_USABLE] = 0.0
     if not have_frame:
         state[SV_MISSING] += 1.0
         if state[SV_MISSING] >= state[SV_WATCHDOG]:
-            _latch(sv, TRIP_WATCHDOG, -1, t_s, state[SV_MISSING], no_frame)
+            _latch(sv, np.int64(TRIP_WATCHDOG), np.int64(-1), t_s, state[SV_MISSING], no_frame)
         return False
     elapsed = sensors[F.S_T] - state[SV_T_PREVIOUS]  # the target's clock: what the plant lived through
     periods = max(1.0, np.round(elapsed / ENGINE_STEP_S)) if math.isfinite(elapsed) else 1.0
@@ -285,11 +289,11 @@ def supervise_frame(sv, t_s, sensors, validity, have_frame):
     usable = code == OK
     state[SV_USABLE] = 1.0 if usable else 0.0
     if sensors[F.S_ESTOP] >= 0.5:
-        _latch(sv, TRIP_ESTOP_INPUT, F.S_ESTOP, t_s, sensors[F.S_ESTOP], sensors)
+        _latch(sv, np.int64(TRIP_ESTOP_INPUT), np.int64(F.S_ESTOP), t_s, sensors[F.S_ESTOP], sensors)
     if code >= NOT_FINITE:
         _latch(sv, code, culprit, t_s, sensors[culprit], sensors)
     elif code == INVALID and state[SV_MISSING] >= state[SV_WATCHDOG]:
-        _latch(sv, TRIP_WATCHDOG, culprit, t_s, state[SV_MISSING], sensors)
+        _latch(sv, np.int64(TRIP_WATCHDOG), culprit, t_s, state[SV_MISSING], sensors)
     if math.isfinite(sensors[F.S_X_HV]):
         state[SV_HELD_X_HV] = sensors[F.S_X_HV]
     return usable
@@ -306,13 +310,13 @@ def guard_command(sv, t_s, command):
     if state[SV_TRIP] == TRIP_NONE:
         if clamp_commands(command, sv.low, sv.high, sv.clamp_counts):
             command[F.A_SAFE] = 0.0
-            sv.last_good[:] = command
+            copy_into(sv.last_good, 0, command)
             return
         bad = 0
         while math.isfinite(command[bad]):
             bad += 1
-        _latch(sv, TRIP_COMMAND, bad, t_s, np.nan, command[:0])
-    command[:] = sv.last_good
+        _latch(sv, np.int64(TRIP_COMMAND), bad, t_s, np.nan, command[:0])
+    copy_into(command, 0, sv.last_good)
     if math.isfinite(state[SV_HELD_X_HV]):
         command[F.A_X_HV] = state[SV_HELD_X_HV]
     make_safe(command)

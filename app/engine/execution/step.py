@@ -17,6 +17,7 @@ import numpy as np
 from numba import njit
 
 from app.engine import frames as F
+from app.engine.compiled import copy_into
 from app.engine.execution.program import program_step
 from app.engine.execution.safety import SV_TRIP, SV_WARN_MASK, TRIP_NONE, guard_command, supervise_frame
 from app.engine.plant.simulated import sim_read, sim_write
@@ -45,9 +46,10 @@ def engine_step(t_s, late_s, sensors, validity, have_frame, supervisor, setpoint
     before). A frame the supervisor does not pass leaves the last command and the program's columns as they were."""
     usable = supervise_frame(supervisor, t_s, sensors, validity, have_frame)
     if have_frame:
-        row[SENSOR_COLUMN0:ACTUATOR_COLUMN0] = sensors
+        copy_into(row, SENSOR_COLUMN0, sensors)
     else:
-        row[SENSOR_COLUMN0:ACTUATOR_COLUMN0] = np.nan
+        for i in range(SENSOR_COLUMN0, ACTUATOR_COLUMN0):
+            row[i] = np.nan
     if usable:
         program_step(setpoints, sensors, program, command, row[PROGRAM_COLUMN0:])
     guard_command(supervisor, t_s, command)
@@ -56,7 +58,7 @@ def engine_step(t_s, late_s, sensors, validity, have_frame, supervisor, setpoint
     row[E_LATE] = late_s
     row[E_TRIPPED] = 0.0 if supervisor.state[SV_TRIP] == TRIP_NONE else 1.0
     row[E_WARN] = supervisor.state[SV_WARN_MASK]
-    row[ACTUATOR_COLUMN0:PROGRAM_COLUMN0] = command
+    copy_into(row, ACTUATOR_COLUMN0, command)
     return usable
 
 
@@ -78,7 +80,7 @@ def sim_chunk(n_steps, k0, dt_s, rig, supervisor, setpoints, program, command, r
         tripped_before = supervisor.state[SV_TRIP] != TRIP_NONE
         usable = engine_step(k * dt_s, 0.0, frame, validity, True, supervisor, setpoints, program, command, row)
         sim_write(plant, plant_params, design, command, applied, dt_s)
-        rows[i] = row
+        copy_into(rows[i], 0, row)
         if not tripped_before and supervisor.state[SV_TRIP] != TRIP_NONE:
             return i + 1, usable
     return n_steps, usable

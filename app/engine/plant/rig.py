@@ -178,18 +178,18 @@ def rig_step(state, params, design, x_pv_lv, x_pv_ao, safety_valves_open, backfl
     q_p, q_back, dh, edges = _bounded_flows(state, params, q_p, q_back, dt_s)
     v_lv = params.v0_m3 - params.area_m2 * state[I_H_LV]
     v_ao = params.v0_m3 - params.area_m2 * state[I_H_AO]
-    if _fill(state, params, I_H_LV, I_SPILLED_LV, dh):
+    if _fill(state, params, np.int64(I_H_LV), np.int64(I_SPILLED_LV), dh):  # np.int64: one specialisation
         edges |= EDGE_LV_FLOODED
-    if _fill(state, params, I_H_AO, I_SPILLED_AO, -dh):
+    if _fill(state, params, np.int64(I_H_AO), np.int64(I_SPILLED_AO), -dh):
         edges |= EDGE_AO_FLOODED
     state[I_Q_P] = q_p
     state[I_Q_BACK] = q_back
     state[I_X_LV] = _spool_step(state[I_X_LV], x_pv_lv, params, dt_s)
     state[I_X_AO] = _spool_step(state[I_X_AO], x_pv_ao, params, dt_s)
-    if _air_step(state, params, I_P_LV, I_X_LV, I_MDOT_LV, v_lv, params.v0_m3 - params.area_m2 * state[I_H_LV],
+    if _air_step(state, params, np.int64(I_P_LV), np.int64(I_X_LV), np.int64(I_MDOT_LV), v_lv, params.v0_m3 - params.area_m2 * state[I_H_LV],
                  safety_valves_open, dt_s):
         edges |= EDGE_LV_RELIEF
-    if _air_step(state, params, I_P_AO, I_X_AO, I_MDOT_AO, v_ao, params.v0_m3 - params.area_m2 * state[I_H_AO],
+    if _air_step(state, params, np.int64(I_P_AO), np.int64(I_X_AO), np.int64(I_MDOT_AO), v_ao, params.v0_m3 - params.area_m2 * state[I_H_AO],
                  safety_valves_open, dt_s):
         edges |= EDGE_AO_RELIEF
     state[I_EDGES] = float(int(state[I_EDGES]) | edges)

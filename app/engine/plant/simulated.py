@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 
 from app.engine import frames as F
-from app.engine.compiled import entry_point
+from app.engine.compiled import copy_into, entry_point
 from app.engine.frames import make_safe
 from app.engine.limits import ENGINE_STEP_S
 from app.engine.plant import realism as R
@@ -168,7 +168,7 @@ def sim_read(k, plant, height_m, realism, offsets_Pa, noise, applied, dt_s, faul
         validity &= ~(1 << F.S_H_AO)
     ring_valid[k % n_ring] = _apply_faults(fresh, validity, k, faults)
     seen = (k - realism.delay_steps) % n_ring if k >= realism.delay_steps else k % n_ring
-    out[:] = ring[seen]
+    copy_into(out, 0, ring[seen])
     return ring_valid[seen]
 
 
@@ -184,7 +184,7 @@ def sim_write(plant, params, design, command, applied, dt_s):
         if command[F.A_SAFE] >= 0.5:
             make_safe(applied)
         else:
-            applied[:] = command
+            copy_into(applied, 0, command)
     backflow = applied[F.A_U_GP] if design == rig.DESIGN_SOTA else applied[F.A_X_HV]
     rig.rig_step(plant, params, design, applied[F.A_X_PV_LV], applied[F.A_X_PV_AO], applied[F.A_SAFETY_OPEN] >= 0.5,
                  backflow, applied[F.A_SPEED], dt_s)

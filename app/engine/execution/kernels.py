@@ -1,0 +1,71 @@
+"""Compiling the step's kernels on both cores at the first start of a software version.
+
+On a fresh numba cache the step kernels take ~25 s of CPU to compile, one function after another (measured:
+112 compilations, none above 2 s; the time is numba's per-function typing and lowering, not LLVM). Numba
+caches each function on disk and a caller's compilation loads a callee it finds there, so the work splits in
+two: a second process compiles the program and supervisor kernels (`compile_step_kernels`: patient,
+controller, references, safety checks) while this one compiles the plant and set-up kernels
+(`compile_plant_kernels`: settling the patient, the simulated rig, the metrics); then this one compiles
+`sim_chunk`, which finds the rest cached. `benchmarks/cold_start.py` measures the effect.
+
+Each function runs its kernels once on scratch state, with the argument types a run gives them.
+"""
+
+import multiprocessing
+
+import numpy as np
+
+from app.engine import frames as F
+from app.engine.execution.program import PROGRAM_SIGNALS, program_step
+from app.engine.execution.program_state import ProgramState, gains_for
+from app.engine.execution.run_metrics import RunMetrics
+from app.engine.execution.safety import SafetySupervisor
+from app.engine.execution.step import telemetry_signals
+from app.engine.limits import ENGINE_STEP_S
+from app.engine.physiology.patient_params import load_patient_set
+from app.engine.plant.rig_params import rig_for_design
+from app.engine.plant.simulated import SimulatedRig
+from app.engine.protocols.protocol import ControllerSettings
+
+WARM_UP_DESIGN = "atraumatic"
+
+
+def compile_step_kernels() -> None:
+    """The program's and the supervisor's kernels (every controller: the kind is a run-time argument)."""
+    rig = rig_for_design(WARM_UP_DESIGN)
+    settings = ControllerSettings()
+    state = ProgramState(WARM_UP_DESIGN, "mimo", gains_for(settings, rig, "mimo"), rig, settings.reference_poles)
+    patient_set = load_patient_set("partial")
+    sensors = np.zeros(F.N_SENSORS)
+    sensors[F.S_P_LV] = sensors[F.S_P_AO] = 1.1e5
+    setpoints = (state.kind, state.design_code, state.gains, rig, True, patient_set.kernel_params(), 91.0, 70.0,
+                 np.full(3, np.nan), 0.0, 0.0, ENGINE_STEP_S)
+    row = np.zeros(len(telemetry_signals(PROGRAM_SIGNALS)))
+    program_step(setpoints, sensors, state.arrays, np.zeros(F.N_ACTUATORS), row[len(row) - len(PROGRAM_SIGNALS):])
+    SafetySupervisor().warm_up()
+
+
+def compile_plant_kernels() -> None:
+    """The set-up's, the simulated rig's and the metrics' kernels."""
+    rig = rig_for_design(WARM_UP_DESIGN)
+    settings = ControllerSettings()
+    state = ProgramState(WARM_UP_DESIGN, "mimo", gains_for(settings, rig, "mimo"), rig, settings.reference_poles)
+    patient_set = load_patient_set("partial")
+    params = patient_set.kernel_params()
+    state.start_patient(patient_set, params, 91.0, 4450.0, settle_beats=1)
+    state.prepare_set_points(params, 91.0, 5000.0, True)
+    SimulatedRig(WARM_UP_DESIGN)
+    metrics = RunMetrics(WARM_UP_DESIGN, ENGINE_STEP_S, ["warm-up"], rig.level_target_m)
+    metrics.feed(np.zeros((4, len(telemetry_signals(PROGRAM_SIGNALS)))))
+    metrics.close()
+
+
+def compile_in_parallel() -> None:
+    """compile_step_kernels in a second process while this one runs compile_plant_kernels; wait for both."""
+    other = multiprocessing.get_context("spawn").Process(target=compile_step_kernels, name="hmcl-compile",
+                                                         daemon=True)
+    other.start()
+    try:
+        compile_plant_kernels()
+    finally:
+        other.join()

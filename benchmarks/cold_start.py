@@ -1,0 +1,96 @@
+"""First start on a fresh compile cache (issue 12): from the launch of `hmcl serve` to the first pre-flight's
+answer, and to a first run started right after it running.
+
+Launches `python -m app serve --driver sim` on 127.0.0.1 with a new data directory and a new, empty numba cache
+(XDG_CACHE_HOME in a temporary folder), reads the admin token it prints, then as soon as /health answers: POST
+/preflight for partial-91, then POST /runs for it and waits for the run to be `running`. Prints the seconds of
+each, counted from the launch, and the kernels' state /system reported while the first pre-flight waited.
+--warm runs it again on the cache the first run left (the cost of every later start).
+
+    python3 benchmarks/cold_start.py [--json] [--warm]
+"""
+
+import argparse
+import json
+import os
+import re
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+import httpx
+
+TOKEN_LINE = re.compile(r"admin token \(shown once, store it now\): (\S+)")
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def first_start(cache_home: str) -> dict:
+    """One launch of the server on this numba cache; the seconds of its milestones from the launch."""
+    port = _free_port()
+    env = {**os.environ, "XDG_CACHE_HOME": cache_home}
+    env.pop("NUMBA_CACHE_DIR", None)
+    with tempfile.TemporaryDirectory() as data_dir:
+        launched = time.monotonic()
+        server = subprocess.Popen([sys.executable, "-m", "app", "serve", "--driver", "sim", "--data-dir", data_dir,
+                                   "--port", str(port)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                  text=True)
+        try:
+            token = None
+            while token is None:
+                line = server.stdout.readline()
+                if not line:
+                    raise RuntimeError("the server ended before it printed its admin token")
+                match = TOKEN_LINE.search(line)
+                token = match.group(1) if match else None
+            base = f"http://127.0.0.1:{port}/api/v1"
+            headers = {"Authorization": f"Bearer {token}"}
+            with httpx.Client(base_url=base, headers=headers, timeout=600) as http:
+                while True:
+                    try:
+                        http.get("/health").raise_for_status()
+                        break
+                    except httpx.TransportError:
+                        time.sleep(0.05)
+                health_s = time.monotonic() - launched
+                kernels = http.get("/system").json()["kernels"]["state"]
+                http.post("/preflight", json={"name": "partial-91", "points": 200}).raise_for_status()
+                preflight_s = time.monotonic() - launched
+                run_id = http.post("/runs", json={"protocol": "partial-91"}).json()["run_id"]
+                while http.get(f"/runs/{run_id}").json()["state"] != "running":
+                    time.sleep(0.02)
+                running_s = time.monotonic() - launched
+                http.post(f"/runs/{run_id}/abort")
+        finally:
+            server.terminate()
+            server.wait(30)
+    return {"health_s": health_s, "kernels_at_health": kernels, "first_preflight_s": preflight_s,
+            "first_run_running_s": running_s, "run_after_preflight_s": running_s - preflight_s}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print the figures as one JSON object")
+    parser.add_argument("--warm", action="store_true", help="also start again on the cache the first start left")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as cache_home:
+        figures = {"cold": first_start(cache_home)}
+        if args.warm:
+            figures["warm"] = first_start(cache_home)
+    if args.json:
+        print(json.dumps(figures))
+        return
+    for name, f in figures.items():
+        print(f"{name:4s} start: /health {f['health_s']:.1f} s (kernels {f['kernels_at_health']}), first pre-flight "
+              f"answered at {f['first_preflight_s']:.1f} s, a run started right after running at "
+              f"{f['first_run_running_s']:.1f} s ({f['run_after_preflight_s']:.1f} s after the pre-flight)")
+
+
+if __name__ == "__main__":
+    main()
