@@ -10,10 +10,8 @@ from app.drivers.sim import FaultSpec, SimDriver, parse_fault
 from app.drivers.udp import UdpDriver
 from app.engine import frames as F
 from app.engine.plant import rig
-from app.engine.physiology.patient_params import load_patient_set
-from app.engine.protocols.protocol import ControllerSettings
-from app.engine.plant.realism import DEFAULT_REALISM, IDEAL
-from app.units import gauge_mmhg_to_abs_pa, mm_to_m, rpm_to_hz
+from app.engine.plant.realism import IDEAL
+from app.units import rpm_to_hz
 
 SPEED_RPM = 5000.0
 

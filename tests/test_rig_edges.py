@@ -6,11 +6,10 @@ import numpy as np
 import pytest
 
 from app.engine import frames as F
-from app.engine.plant import rig
 from app.engine.plant.rig import (DESIGN_ATRAUMATIC, DESIGN_SOTA, EDGE_AO_DRAINED, EDGE_AO_FLOODED, EDGE_LV_DRAINED,
                                   EDGE_LV_FLOODED, EDGE_LV_RELIEF, I_EDGES, I_H_AO, I_H_LV, I_P_AO, I_P_LV, I_Q_P,
                                   I_SPILLED_AO, I_SPILLED_LV, initial_state, rig_step)
-from app.engine.plant.rig_params import NOMINAL_RIG, PINCH_CLOSED_STEPS, PINCH_VALVE_RIG
+from app.engine.plant.rig_params import NOMINAL_RIG, PINCH_VALVE_RIG
 from app.engine.plant.simulated import SimulatedRig
 from app.engine.plant.realism import IDEAL
 from app.units import gauge_mmhg_to_abs_pa, mm_to_m, rpm_to_hz

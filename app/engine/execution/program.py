@@ -24,7 +24,6 @@ from numba import njit
 from app.engine.execution import program_state as PS
 from app.engine import frames as F
 from app.engine.physiology import patient
-from app.engine.plant import rig
 from app.engine.control import controller as C
 from app.engine.control.reference import ReferencePoles
 from app.engine.limits import CONDITION_RAMP_S, ENGINE_STEP_S, HEART_RATE_BPM, LIVE_RATES, PUMP_SPEED_RPM
