@@ -146,3 +146,19 @@ def test_no_page_scrolls_sideways_and_the_estop_is_always_on_screen(browser, ser
         box = page.locator("#estop").bounding_box()
         assert box["x"] >= 0 and box["x"] + box["width"] <= width and box["y"] + box["height"] <= height, name
     page.close()
+
+
+def test_api_docs_render_with_the_network_blocked(browser, server):
+    """/api/v1/docs is Swagger UI from the server itself (web/vendor/swagger-ui): with every request that is not to
+    the server aborted, it renders the operations of the OpenAPI document."""
+    live, _ = server
+    page = browser.new_page()
+    page.route("**/*", lambda route: route.continue_() if route.request.url.startswith(live.url)
+               else route.abort())
+    page.goto(live.url + "/api/v1/docs")
+    page.wait_for_selector(".opblock", timeout=TIMEOUT_MS)
+    assert page.locator(".opblock").count() >= 20
+    assert "hmcl API" in page.title()
+    assert any("/api/v1/estop" in summary for summary in page.locator(".opblock-summary").all_inner_texts())
+    page.screenshot(path=str(ARTIFACTS / "api_docs_offline.png"))
+    page.close()

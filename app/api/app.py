@@ -14,7 +14,9 @@ from contextlib import asynccontextmanager
 
 import anyio
 from fastapi import FastAPI
+from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.openapi.utils import get_openapi
+from fastapi.responses import HTMLResponse
 
 from app import __version__
 from app.api.auth import AuditLog, require_role
@@ -87,6 +89,22 @@ def _live_view(run_manager):
     return LiveView(active_telemetry)
 
 
+SWAGGER_UI = "/vendor/swagger-ui"
+"""Where the dashboard's static files hold Swagger UI (web/vendor/swagger-ui: its README says which release)."""
+
+
+def _mount_docs(app: FastAPI) -> None:
+    """The browsable API docs at /api/v1/docs from the vendored Swagger UI: FastAPI's default page loads it from a
+    CDN and is blank on a lab network without one."""
+
+    @app.get(f"{API_PREFIX}/docs", include_in_schema=False)
+    async def docs() -> HTMLResponse:
+        return get_swagger_ui_html(openapi_url=app.openapi_url, title=f"{app.title} API",
+                                   swagger_js_url=f"{SWAGGER_UI}/swagger-ui-bundle.js",
+                                   swagger_css_url=f"{SWAGGER_UI}/swagger-ui.css",
+                                   swagger_favicon_url=f"{SWAGGER_UI}/favicon-32x32.png")
+
+
 def create_app(context: AppContext, live_view: bool = False) -> FastAPI:
     """The API application over `context` (which the caller opens and closes).
 
@@ -108,8 +126,9 @@ def create_app(context: AppContext, live_view: bool = False) -> FastAPI:
             await anyio.to_thread.run_sync(context.run_manager.close)
 
     app = FastAPI(title="hmcl", version=__version__, description=DESCRIPTION, lifespan=lifespan,
-                  openapi_url=f"{API_PREFIX}/openapi.json", docs_url=f"{API_PREFIX}/docs", redoc_url=None)
+                  openapi_url=f"{API_PREFIX}/openapi.json", docs_url=None, redoc_url=None)
     app.state.context = context
+    _mount_docs(app)
     install_problem_handlers(app)
     routers = [importlib.import_module(f"app.api.routes.{name}").router for name in ROUTE_MODULES]
     for router in routers:
