@@ -95,12 +95,17 @@ def test_operator_runs_watches_estops_and_acknowledges(browser, server):
     page.wait_for_function("() => document.getElementById('fault-cause').textContent.includes('E-stop')",
                            timeout=TIMEOUT_MS)
     assert "FAULT LATCHED" in text(page, "#safety-state") and "safe state" in text(page, "#message")
+    assert "success" not in page.get_attribute("#message", "class")  # the E-stop is danger, in red
     assert page.locator("#start").is_disabled() and page.locator("#stop").is_disabled()
+    assert page.locator("#alarm").is_visible() and "FAULT LATCHED" in text(page, "#alarm")
+    assert "E-stop" in text(page, "#alarm-cause") and "latched" in page.get_attribute("#estop", "class")
     page.screenshot(path=str(ARTIFACTS / "web_live_faulted.png"))
     page.click("#ack")
     page.wait_for_function("() => document.getElementById('fault-cause').textContent === 'none'",
                            timeout=TIMEOUT_MS)
     assert text(page, "#safety-state") == "normal"
+    assert not page.locator("#alarm").is_visible() and "latched" not in page.get_attribute("#estop", "class")
+    assert "success" in page.get_attribute("#message", "class")
 
     page.click("#start")
     page.wait_for_function("() => document.getElementById('run-state').textContent === 'running'",
@@ -161,4 +166,29 @@ def test_api_docs_render_with_the_network_blocked(browser, server):
     assert "hmcl API" in page.title()
     assert any("/api/v1/estop" in summary for summary in page.locator(".opblock-summary").all_inner_texts())
     page.screenshot(path=str(ARTIFACTS / "api_docs_offline.png"))
+    page.close()
+
+
+def test_an_estop_pressed_on_a_phone_scrolled_down_shows_its_alarm_in_sight(browser, server):
+    """390 px wide, scrolled to the bottom of the Live page: E-STOP is on screen, and once pressed the alarm
+    banner with its cause and Acknowledge is in sight too (it sits in the sticky header), in red."""
+    page = signed_in_at(browser, server[0].url, server[1]["operator"], "operator")
+    page.set_viewport_size({"width": 390, "height": 844})
+    page.wait_for_function("() => document.getElementById('safety-state').textContent !== '—'", timeout=TIMEOUT_MS)
+    if page.locator("#alarm").is_visible():  # a fault latched by an earlier test
+        page.click("#alarm-ack")
+        page.wait_for_selector("#alarm", state="hidden", timeout=TIMEOUT_MS)
+    page.wait_for_selector("#protocol option[value=partial-91]", state="attached", timeout=TIMEOUT_MS)
+    assert page.input_value("#protocol") == "partial-91"  # the start form's default: no engineering test
+    page.evaluate("() => window.scrollTo(0, document.body.scrollHeight)")
+    page.click("#estop")
+    page.wait_for_selector("#alarm", state="visible", timeout=TIMEOUT_MS)
+    assert "operator" in text(page, "#alarm-cause")  # this E-stop's, pressed by the operator's token
+    box = page.locator("#alarm").bounding_box()
+    assert box["y"] >= 0 and box["y"] + box["height"] <= 844
+    assert page.evaluate("() => getComputedStyle(document.getElementById('alarm')).backgroundColor") == "rgb(187, 0, 0)"
+    assert page.locator("#alarm-ack").is_visible()
+    page.screenshot(path=str(ARTIFACTS / "web_estop_390_scrolled.png"))
+    page.click("#alarm-ack")
+    page.wait_for_selector("#alarm", state="hidden", timeout=TIMEOUT_MS)
     page.close()

@@ -6,13 +6,16 @@
 const API = "/api/v1";
 const TOKEN_KEY = "hmcl_token";
 const POLL_MS = 500;
+// The start form's first choice: the thesis's partial-support condition, not an engineering test.
+const DEFAULT_PROTOCOL = "partial-91";
 const $ = (id) => document.getElementById(id);
 let role = null, runId = null, pollTimer = null, socket = null;
 let samples = { t: [], plv: [], pao: [], hr: [], speed: [] };
 
+// A message in the header: danger in red (failures, the E-stop), success in green, never the other way round.
 function say(text, ok) {
   $("message").textContent = text || "";
-  $("message").style.color = ok ? "#070" : "";
+  $("message").classList.toggle("success", !!ok);
 }
 
 function fmt(value, digits, unit) {
@@ -94,6 +97,7 @@ async function loadProtocols() {
       option.textContent = `${p.name} (rev ${p.revision}, ${p.duration_s} s) — ${p.description || ""}`;
       return option;
     }));
+    if (protocols.some((p) => p.name === DEFAULT_PROTOCOL)) $("protocol").value = DEFAULT_PROTOCOL;
   } catch (error) {
     say(`Could not load the protocol library: ${error.message}`);
   }
@@ -110,6 +114,19 @@ function showSafety(system, detail) {
     ? `${fault.cause} (at ${fmt(fault.t_s, 2, "s")} of run ${fault.run_id})` : fault.cause;
   $("ack").disabled = !fault && !system.details.estop;
   $("start").disabled = !!fault || !!(detail && detail.active);
+  showAlarm(fault, system.details.estop);
+}
+
+// The banner of every page: what is latched, since when, and the acknowledge (operators); E-STOP looks latched.
+function showAlarm(fault, estop) {
+  const latched = !!fault || !!estop;
+  $("alarm").hidden = !latched;
+  $("estop").classList.toggle("latched", latched);
+  $("estop").textContent = latched ? "E-STOP (latched)" : "E-STOP";
+  if (!latched) return;
+  $("alarm-title").textContent = fault ? "FAULT LATCHED — the rig is in its safe state." : "E-STOP PRESSED.";
+  $("alarm-cause").textContent = !fault ? "No run starts until it is acknowledged."
+    : fault.run_id ? `${fault.cause} (at ${fmt(fault.t_s, 2, "s")} of run ${fault.run_id}).` : `${fault.cause}.`;
 }
 
 function showRun(detail) {
@@ -413,8 +430,18 @@ $("signin-form").addEventListener("submit", (event) => {
   signIn($("token").value.trim());
 });
 $("signout").addEventListener("click", signOut);
-$("estop").addEventListener("click", () => action("E-stop", "E-stop sent: the rig goes to its safe state.", "POST", "/estop"));
-$("ack").addEventListener("click", () => action("Acknowledge", "Fault acknowledged: runs may start again.", "POST", "/faults/acknowledge"));
+$("estop").addEventListener("click", async () => {
+  try {
+    await api("POST", "/estop");
+    say("E-stop sent: the rig goes to its safe state.");  // danger, in red
+    poll();
+  } catch (error) {
+    say(`E-stop failed: ${error.message}`);
+  }
+});
+const acknowledge = () => action("Acknowledge", "Fault acknowledged: runs may start again.", "POST", "/faults/acknowledge");
+$("ack").addEventListener("click", acknowledge);
+$("alarm-ack").addEventListener("click", acknowledge);
 $("stop").addEventListener("click", () => runId && action("Stop", "Stop requested: the run ends at the next step.", "POST", `/runs/${runId}/stop`));
 $("start-form").addEventListener("submit", async (event) => {
   event.preventDefault();
