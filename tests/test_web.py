@@ -80,6 +80,14 @@ def test_operator_runs_watches_estops_and_acknowledges(browser, server):
     page.wait_for_function("b => document.getElementById('m-beat').textContent !== b", arg=first, timeout=TIMEOUT_MS)
     page.wait_for_function("e => parseFloat(document.getElementById('run-elapsed').textContent) > e", arg=elapsed,
                            timeout=TIMEOUT_MS)
+    # protocol progress: one mark per segment, the fill grows and the time remaining falls with the run
+    page.wait_for_function("() => document.querySelectorAll('#progress-marks .mark').length === 1", timeout=TIMEOUT_MS)
+    fill = page.evaluate("() => parseFloat(document.getElementById('progress-fill').style.width)")
+    remaining = float(text(page, "#run-remaining").split(" s of ")[0])
+    assert text(page, "#run-remaining").endswith("of 20 s") and "(1 of 1)" in text(page, "#run-segment")
+    page.wait_for_function("f => parseFloat(document.getElementById('progress-fill').style.width) > f", arg=fill,
+                           timeout=TIMEOUT_MS)
+    assert float(text(page, "#run-remaining").split(" s of ")[0]) < remaining
     page.wait_for_function("() => document.getElementById('m-pao').textContent.endsWith('mmHg')", timeout=TIMEOUT_MS)
     mean_ao = float(text(page, "#m-pao").removesuffix(" mmHg"))
     lv_max, lv_min = (float(v.removesuffix(" mmHg")) for v in text(page, "#m-plv").split(" / "))

@@ -137,6 +137,7 @@ function showRun(detail) {
                                      + `${detail.rig_design})` : "—";
   $("run-segment").textContent = detail && detail.segment ? detail.segment : "—";
   $("run-elapsed").textContent = detail ? fmt(detail.elapsed_s, 1, "s") : "—";
+  showProgress(detail);
   const active = !!(detail && detail.active);
   $("stop").disabled = !active;
   showChangeControls(detail);
@@ -149,6 +150,54 @@ function showRun(detail) {
   $("m-xhv").textContent = m.x_hv ? fmt(m.x_hv.mean_steps, 0, "steps") : "no pinch valve (gear-pump design)";
   $("m-erms").textContent = `${fmt(m.p_lv && m.p_lv.e_star_rmse_mmHg, 2, "mmHg")} / `
                             + fmt(m.p_ao && m.p_ao.e_star_rmse_mmHg, 2, "mmHg");
+}
+
+// Protocol progress: the run's elapsed time against its protocol's segments (read once per protocol revision),
+// a mark at each segment's start, the time remaining and the current segment's place in the protocol.
+const protocolSegments = {};
+
+async function segmentsOf(detail) {
+  const key = `${detail.protocol_name}@${detail.protocol_revision}`;
+  if (!(key in protocolSegments)) {
+    protocolSegments[key] = null;  // one request at a time
+    try {
+      const stored = await api("GET", `/protocols/${encodeURIComponent(detail.protocol_name)}`
+                                      + `?revision=${encodeURIComponent(detail.protocol_revision)}`);
+      protocolSegments[key] = stored.protocol.segments.map((s) => ({ name: s.name, duration_s: s.duration_s }));
+    } catch (error) {
+      delete protocolSegments[key];
+      say(`Could not read the run's protocol: ${error.message}`);
+    }
+  }
+  return protocolSegments[key];
+}
+
+async function showProgress(detail) {
+  const segments = detail ? await segmentsOf(detail) : null;
+  const total = segments ? segments.reduce((sum, s) => sum + s.duration_s, 0) : 0;
+  const elapsed = detail && Number.isFinite(detail.elapsed_s) ? Math.min(detail.elapsed_s, total) : 0;
+  $("progress-fill").style.width = total ? `${(100 * elapsed / total).toFixed(2)}%` : "0";
+  $("run-remaining").textContent = !total ? "—" : detail.active ? `${fmt(total - elapsed, 1, "s")} of ${fmt(total, 0, "s")}`
+                                                                : `run ended (protocol ${fmt(total, 0, "s")})`;
+  if (detail && detail.segment && segments && Number.isInteger(detail.segment_index)) {
+    $("run-segment").textContent = `${detail.segment} (${detail.segment_index + 1} of ${segments.length})`;
+  }
+  const marks = [];
+  let start = 0;
+  for (const segment of segments || []) {
+    const mark = document.createElement("div");
+    mark.className = "mark";
+    mark.style.left = `${(100 * start / total).toFixed(2)}%`;
+    mark.title = `${segment.name}: from ${fmt(start, 1, "s")}`;
+    if (segments.length <= 6) mark.append(Object.assign(document.createElement("span"), { textContent: segment.name }));
+    marks.push(mark);
+    start += segment.duration_s;
+  }
+  const key = marks.map((m) => m.title).join("|");
+  if ($("progress-marks").dataset.key !== key) {
+    $("progress-marks").replaceChildren(...marks);
+    $("progress-marks").dataset.key = key;
+  }
 }
 
 // The simulation kernels load (or, the first time a version starts, compile) in the background at server start.
