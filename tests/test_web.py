@@ -115,7 +115,14 @@ def test_operator_runs_watches_estops_and_acknowledges(browser, server):
     assert not page.locator("#alarm").is_visible() and "latched" not in page.get_attribute("#estop", "class")
     assert "success" in page.get_attribute("#message", "class")
 
+    # the run that ended keeps its last values, marked as such; the next run shows none of them under its id
+    assert "ended" in text(page, "#beat-note") and "stale" in page.get_attribute("#lastbeat", "class")
+    ended = text(page, "#run-id").split(" ")[0]
     page.click("#start")
+    page.wait_for_function("r => !document.getElementById('run-id').textContent.startsWith(r)", arg=ended,
+                           timeout=TIMEOUT_MS)
+    assert all(text(page, f"#{field}") == "—" for field in ("m-beat", "m-pao", "m-plv", "m-qp", "m-erms"))
+    assert ended not in text(page, "#beat-note")
     page.wait_for_function("() => document.getElementById('run-state').textContent === 'running'",
                            timeout=TIMEOUT_MS)
     page.click("#stop")

@@ -141,6 +141,23 @@ function showRun(detail) {
   const active = !!(detail && detail.active);
   $("stop").disabled = !active;
   showChangeControls(detail);
+  showLastBeat(detail);
+}
+
+// The last beat belongs to one run: a new run clears the panel (no value of the previous run under its id), and a
+// run that has ended shows its last values marked as such.
+const BEAT_FIELDS = ["m-pao", "m-plv", "m-hr", "m-qp", "m-hao", "m-xhv", "m-erms", "m-beat"];
+let beatRunId = null;
+
+function showLastBeat(detail) {
+  if (!detail || detail.id !== beatRunId) {
+    beatRunId = detail ? detail.id : null;
+    for (const id of BEAT_FIELDS) $(id).textContent = "—";
+    samples = { t: [], plv: [], pao: [], hr: [], speed: [] };
+  }
+  const ended = !!detail && !detail.active;
+  $("lastbeat").classList.toggle("stale", ended);
+  $("beat-note").textContent = !detail ? "" : ended ? `— run ${detail.id} ended: its last values` : `— run ${detail.id}`;
   const beat = detail && detail.latest_beat;
   const m = beat && beat.metrics;
   if (!m) return;
@@ -253,6 +270,7 @@ function openStream(token) {
 }
 
 function showPressures() {
+  if (!changeRunActive()) return;  // the stream's samples belong to the active run only
   const n = samples.t.length;
   const hr = samples.hr[n - 1];
   if (!n || !(hr > 0) || samples.t[n - 1] - samples.t[0] < 60 / hr) return;
