@@ -128,11 +128,12 @@ def test_every_write_is_audited_with_who_and_status(api):
     viewer_id = context.api.token_for(tokens["viewer"]).id
     admin_id = context.api.token_for(tokens["admin"]).id
     operator_id = context.api.token_for(tokens["operator"]).id
-    assert [(e["method"], e["path"], e["status"], e["token_id"], e["role"]) for e in entries[:4]] == [
-        ("PUT", "/api/v1/protocols/x", 413, operator_id, "operator"),  # refused before any route ran
-        ("POST", "/api/v1/protocols/no-such/archive", 401, None, None),
-        ("POST", "/api/v1/protocols/no-such/archive", 403, viewer_id, "viewer"),
-        ("POST", "/api/v1/protocols/no-such/archive", 404, admin_id, "admin"),
+    assert [(e["method"], e["path"], e["status"], e["token_id"], e["role"], e["count"]) for e in entries[:4]] == [
+        # rejected (401, 403) requests are counted at the writer's flush, after the rows stored one by one
+        ("POST", "/api/v1/protocols/no-such/archive", 401, None, None, 1),
+        ("POST", "/api/v1/protocols/no-such/archive", 403, viewer_id, "viewer", 1),
+        ("PUT", "/api/v1/protocols/x", 413, operator_id, "operator", 1),  # refused before any route ran
+        ("POST", "/api/v1/protocols/no-such/archive", 404, admin_id, "admin", 1),
     ]
     assert all(e["method"] != "GET" for e in entries)
 

@@ -2,7 +2,7 @@
 
 Routers live one per module in app/api/routes (ROUTE_MODULES, each exposing `router`), so the run
 and stream endpoints plug in as further modules. Middleware, outermost first: the audit log of
-writes (app/api/auth.py), then the body guard (413 over 1 MiB, 422 for invalid or non-finite
+writes (app/api/audit.py), then the body guard (413 over 1 MiB, 422 for invalid or non-finite
 JSON; app/api/problems.py). Every error is problem+json. The OpenAPI document
 (/api/v1/openapi.json, browsable at /api/v1/docs) marks each route's bearer security and the
 role it needs, and gives every 4xx/5xx response as application/problem+json. Shutting the app down
@@ -17,7 +17,8 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
 from app import __version__
-from app.api.auth import AuditLog, require_role
+from app.api.audit import AuditLog
+from app.api.auth import require_role
 from app.api.context import AppContext
 from app.api.problems import PROBLEM_MEDIA_TYPE, BodyGuard, install_problem_handlers
 from app.api.web import mount_web
@@ -118,6 +119,6 @@ def create_app(context: AppContext, live_view: bool = False) -> FastAPI:
         mount_view(app, view, require_role("viewer"))
     mount_web(app)
     app.add_middleware(BodyGuard, max_bytes=context.max_body_bytes)
-    app.add_middleware(AuditLog, store=context.api)
+    app.add_middleware(AuditLog, writer=context.audit)
     app.openapi = lambda: _openapi(app, routers)
     return app

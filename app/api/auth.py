@@ -15,16 +15,13 @@ and on a WebSocket raises WebSocketException 1008 before the handshake is accept
 refuses the upgrade with HTTP 403). The token lookup is one indexed SQLite read on the event loop,
 so authentication never waits for the thread pool (E-stop must not queue behind other requests).
 
-`AuditLog` (ASGI middleware) writes every POST, PUT, PATCH and DELETE to the audit table with the
-token (or none), method, path and final status, before the response leaves, whatever the outcome
-(the insert runs in a worker thread of its own quota, never behind the busy default pool).
+A route that authenticates leaves its Principal in `scope[AUDIT_KEY]` for the audit log (app/api/audit.py).
 """
 
 import os
 from collections.abc import Callable
 from typing import Annotated, NamedTuple
 
-import anyio
 from fastapi import Depends, WebSocketException
 from starlette.requests import HTTPConnection
 
@@ -38,8 +35,8 @@ WS_TOKEN_PREFIX = "bearer."
 ADMIN_TOKEN_ENV = "HMCL_ADMIN_TOKEN"
 MIN_ENV_TOKEN_CHARS = 32
 """Shortest HMCL_ADMIN_TOKEN accepted (32 characters of URL-safe base64 carry 192 bits)."""
-WRITE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
-_AUDIT_KEY = "hmcl.audit"
+AUDIT_KEY = "hmcl.audit"
+"""Scope key of the dict where require_role leaves the request's Principal for the audit log."""
 
 
 class Principal(NamedTuple):
@@ -90,7 +87,7 @@ def require_role(minimum: str, *, query_token: bool = False) -> Callable:
         if info is None:
             raise _deny(connection, 401, "Unauthorized", "the token is unknown or revoked")
         principal = Principal(info.id, info.role, info.label)
-        audit = connection.scope.get(_AUDIT_KEY)
+        audit = connection.scope.get(AUDIT_KEY)
         if audit is not None:
             audit["principal"] = principal
         if ROLE_RANK[info.role] < ROLE_RANK[minimum]:
@@ -131,51 +128,3 @@ def ensure_admin_token(api: ApiStore, environ=os.environ) -> str | None:
         return None
     token, _ = api.create_token("admin", label="first start", created_by="first start")
     return token
-
-
-class AuditLog:
-    """ASGI middleware: every write request goes to the audit table with its final status."""
-
-    def __init__(self, app, store: ApiStore) -> None:
-        self.app, self._store = app, store
-        self._limiter: anyio.CapacityLimiter | None = None
-        """Thread quota of the audit inserts (made in the event loop on the first request)."""
-
-    async def __call__(self, scope, receive, send):
-        if scope["type"] != "http" or scope["method"] not in WRITE_METHODS:
-            await self.app(scope, receive, send)
-            return
-        audit = scope[_AUDIT_KEY] = {}
-        written = False
-        if self._limiter is None:
-            self._limiter = anyio.CapacityLimiter(2)
-
-        def insert(status: int) -> None:
-            store = self._store
-            principal = audit.get("principal")
-            if principal is None:  # refused before a route authenticated it (413, invalid JSON): look it up
-                token = token_from(HTTPConnection(scope))
-                info = store.token_for(token) if token else None
-                principal = Principal(info.id, info.role, info.label) if info else None
-            client = scope.get("client")
-            store.audit(token_id=principal.token_id if principal else None, role=principal.role if principal else None,
-                        method=scope["method"], path=scope["path"], status=status,
-                        client=f"{client[0]}:{client[1]}" if client else None)
-
-        async def write(status: int) -> None:
-            nonlocal written
-            written = True
-            await anyio.to_thread.run_sync(insert, status, limiter=self._limiter)
-
-        async def audited_send(message):
-            if message["type"] == "http.response.start" and not written:
-                await write(message["status"])
-            await send(message)
-
-        try:
-            await self.app(scope, receive, audited_send)
-        except BaseException:
-            if not written:
-                with anyio.CancelScope(shield=True):
-                    await write(500)
-            raise

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from app.api.audit import AuditWriter
 from app.api.library import LoadReport, ProtocolLibrary
 from app.api.preflight import PreflightWorker
 from app.api.problems import MAX_BODY_BYTES
@@ -40,6 +41,11 @@ class AppContext:
     max_body_bytes: int = MAX_BODY_BYTES
     library_report: LoadReport | None = None
     """What loading the protocols directory did at start."""
+    audit: AuditWriter = field(init=False)
+    """The audit log's writer thread (app/api/audit.py)."""
+
+    def __post_init__(self) -> None:
+        self.audit = AuditWriter(self.api)
 
     @classmethod
     def open(cls, data_dir: str | Path, *, driver: str = "sim", protocols_dir: str | Path | None = None,
@@ -69,8 +75,9 @@ class AppContext:
         return self.recordings_dir / run_id
 
     def close(self) -> None:
-        """Stop the pre-flight worker, abort and wait for a run still active, close the databases."""
+        """Stop the pre-flight worker and the audit writer, abort and wait for a run still active, close the databases."""
         self.preflight.close()
+        self.audit.close()
         if self.run_manager is not None:
             self.run_manager.close()
         else:

@@ -5,10 +5,15 @@ SHA-256). Its name is its URL path segment, so it must match NAME_PATTERN. `load
 the YAML files of `protocols/` at start: a file whose text some revision already has adds nothing,
 so loading twice, or restarting, changes nothing; a changed file adds a revision; a bad file is
 reported and skipped, never fatal.
+
+Revisions are immutable, so each is parsed once: `parsed` keeps the last PARSED_CACHE_SIZE protocols by
+(name, revision, SHA-256); listing the library costs a query, not a parse per protocol.
 """
 
 import logging
 import re
+import threading
+from collections import OrderedDict
 from pathlib import Path
 from typing import NamedTuple
 
@@ -18,6 +23,8 @@ from app.store.api_db import ApiStore, Conflict, RevisionRecord
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 """Allowed protocol names: a letter or digit, then up to 63 letters, digits, '.', '_' or '-'."""
 LIBRARY_AUTHOR = "library"
+PARSED_CACHE_SIZE = 1024
+"""Parsed revisions kept in memory (least recently used dropped first)."""
 
 _log = logging.getLogger("hmcl.api")
 
@@ -52,11 +59,14 @@ class ProtocolLibrary:
 
     def __init__(self, store: ApiStore) -> None:
         self.store = store
+        self._parsed: OrderedDict[tuple[str, int, str], Protocol | None] = OrderedDict()
+        self._parsed_lock = threading.Lock()
 
     def create(self, text: str, *, author: str, source: str = "api") -> tuple[RevisionRecord, Protocol]:
         """Store a new protocol as revision 1; ProtocolError if invalid, Conflict if the name exists."""
         protocol = validate(text)
         record, _ = self.store.add_revision(protocol.name, text, author=author, source=source, create=True)
+        self._remember((record.name, record.revision, record.sha256), protocol)
         return record, protocol
 
     def revise(self, name: str, text: str, *, author: str, source: str = "api") -> tuple[
@@ -72,16 +82,31 @@ class ProtocolLibrary:
             raise ProtocolError("<request>", [(_name_line(text), "name", f"'{protocol.name}' differs from the "
                                                f"protocol revised, '{name}' (a revision keeps its name)")])
         record, added = self.store.add_revision(name, text, author=author, source=source, create=False)
+        self._remember((record.name, record.revision, record.sha256), protocol)
         return record, protocol, added
 
-    @staticmethod
-    def parsed(record: RevisionRecord) -> Protocol | None:
-        """The protocol of a stored revision, or None if it no longer validates (the schema changed since)."""
+    def parsed(self, record: RevisionRecord) -> Protocol | None:
+        """The protocol of a stored revision, or None if it no longer validates (the schema changed since);
+        parsed once per revision (module docstring)."""
+        key = (record.name, record.revision, record.sha256)
+        with self._parsed_lock:
+            if key in self._parsed:
+                self._parsed.move_to_end(key)
+                return self._parsed[key]
         try:
-            return parse_protocol(record.text, f"{record.name}@{record.revision}")
+            protocol = parse_protocol(record.text, f"{record.name}@{record.revision}")
         except ProtocolError as error:
             _log.warning("stored protocol revision no longer validates: %s", error)
-            return None
+            protocol = None
+        self._remember(key, protocol)
+        return protocol
+
+    def _remember(self, key: tuple[str, int, str], protocol: Protocol | None) -> None:
+        with self._parsed_lock:
+            self._parsed[key] = protocol
+            self._parsed.move_to_end(key)
+            while len(self._parsed) > PARSED_CACHE_SIZE:
+                self._parsed.popitem(last=False)
 
     def get(self, name: str, revision: int | None = None) -> tuple[RevisionRecord, Protocol | None]:
         """A stored revision (latest when None) and its protocol (see `parsed`); KeyError if missing."""

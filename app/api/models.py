@@ -256,6 +256,7 @@ class AuditOut(BaseModel):
     path: str
     status: int
     client: str | None
+    count: int = Field(1, description="requests this row stands for (anonymous or rejected ones are counted)")
 
 
 class Health(BaseModel):

@@ -23,7 +23,7 @@ from app.store.sqlite import SqliteFile
 from app.store.db import utc_now
 
 COMPONENT = "api"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 """Version of the API tables this code writes."""
 
 _MIGRATIONS = (
@@ -66,6 +66,9 @@ _MIGRATIONS = (
            BEGIN SELECT RAISE(ABORT, 'protocol revisions are immutable'); END""",
         """CREATE TRIGGER protocol_revisions_no_delete BEFORE DELETE ON protocol_revisions
            BEGIN SELECT RAISE(ABORT, 'protocol revisions are immutable'); END""",
+    ),
+    (
+        "ALTER TABLE audit_log ADD COLUMN count INTEGER NOT NULL DEFAULT 1",  # requests a counted row stands for
     ),
 )
 """_MIGRATIONS[i]: the statements that take the API tables from version i to i + 1."""
@@ -110,6 +113,8 @@ class AuditEntry:
     path: str
     status: int
     client: str | None
+    count: int = 1
+    """Requests this row stands for (more than 1 for counted anonymous or rejected requests)."""
 
 
 @dataclass(frozen=True)
@@ -211,17 +216,22 @@ class ApiStore(SqliteFile):
     # Audit log.
 
     def audit(self, *, token_id: int | None, role: str | None, method: str, path: str, status: int,
-              client: str | None) -> None:
-        """Append one write request to the audit log."""
+              client: str | None, count: int = 1) -> None:
+        """Append one row to the audit log: a write request, or `count` alike ones."""
         self._conn().execute(
-            "INSERT INTO audit_log (wall_utc, token_id, role, method, path, status, client) VALUES (?, ?, ?, ?, ?, ?, ?)",
-            (utc_now(), token_id, role, method, path, status, client))
+            "INSERT INTO audit_log (wall_utc, token_id, role, method, path, status, client, count) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?, ?)", (utc_now(), token_id, role, method, path, status, client, count))
+
+    def prune_audit(self, keep_rows: int) -> int:
+        """Delete all but the newest keep_rows audit rows; returns how many were deleted."""
+        return self._conn().execute("DELETE FROM audit_log WHERE id <= (SELECT MAX(id) FROM audit_log) - ?",
+                                    (keep_rows,)).rowcount
 
     def audit_log(self, *, limit: int = 100, before_id: int | None = None) -> list[AuditEntry]:
         """The newest audit entries first (those with id < before_id when given)."""
         where, args = ("WHERE id < ?", (before_id,)) if before_id is not None else ("", ())
         rows = self._conn().execute(
-            f"SELECT id, wall_utc, token_id, role, method, path, status, client FROM audit_log {where} "
+            f"SELECT id, wall_utc, token_id, role, method, path, status, client, count FROM audit_log {where} "
             "ORDER BY id DESC LIMIT ?", (*args, limit))
         return [AuditEntry(*row) for row in rows.fetchall()]
 

@@ -3,14 +3,13 @@
 import hashlib
 
 from fastapi import APIRouter, Request
-from starlette.concurrency import run_in_threadpool
 
 from app.api.auth import Operator
 from app.api.library import validate
 from app.api.models import FieldProblem, PreflightReport, PreflightRequest
 from app.api.preflight import WorkerDied, check_duration
 from app.api.problems import ApiProblem, responses
-from app.api.routes.protocols import not_found, protocol_problem
+from app.api.routes.protocols import not_found, off_loop, protocol_problem
 from app.engine.protocols.protocol import ProtocolError
 
 router = APIRouter(tags=["pre-flight"])
@@ -34,12 +33,12 @@ async def preflight(request: Request, body: PreflightRequest, _: Operator) -> Pr
             raise _invalid("body.revision", "a revision goes with name, not with inline yaml")
         text, revision, field = body.yaml, None, "body.yaml"
         try:
-            protocol = validate(text)
+            protocol = await off_loop(request, validate, text)
         except ProtocolError as error:
             raise protocol_problem(error) from None
     else:
         try:
-            record, protocol = await run_in_threadpool(context.library.get, body.name, body.revision)
+            record, protocol = await off_loop(request, context.library.get, body.name, body.revision)
         except KeyError as error:
             raise not_found(error) from None
         if protocol is None:

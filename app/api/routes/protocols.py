@@ -3,20 +3,25 @@
 A protocol body is its YAML document: `Content-Type: text/yaml` (or application/yaml) with the text,
 or `application/json` with `{"yaml": "..."}`. Revisions are immutable and numbered from 1; each has
 the SHA-256 of its text. Creating and revising need the admin role, validating the operator role.
+
+Parsing and validating run in one worker thread of their own (`off_loop`), never on the event loop, so
+an E-stop never waits behind a protocol; a text over MAX_PROTOCOL_BYTES is 413, one nested deeper than
+MAX_NESTING_DEPTH or with more than MAX_SEGMENTS segments 422 (app/engine/protocols/protocol.py).
 """
 
+import functools
 import hashlib
 import json
 
+import anyio
 from fastapi import APIRouter, Query, Request, Response
 from pydantic import ValidationError
-from starlette.concurrency import run_in_threadpool
 
 from app.api.auth import Admin, Operator, Viewer
 from app.api.library import validate
 from app.api.models import FieldProblem, ProtocolRevision, ProtocolSummary, ProtocolText, ValidationResult
 from app.api.problems import ApiProblem, responses
-from app.engine.protocols.protocol import Protocol, ProtocolError
+from app.engine.protocols.protocol import Protocol, ProtocolError, ProtocolTooLarge
 from app.store.api_db import Conflict, RevisionRecord
 
 router = APIRouter(tags=["protocols"])
@@ -35,6 +40,17 @@ YAML_BODY = {"requestBody": {"required": True, "content": {
     "application/json": {"schema": ProtocolText.model_json_schema(), "example": {"yaml": _EXAMPLE_YAML}},
 }}}
 """OpenAPI request body of the routes that take a protocol document."""
+PARSE_THREADS = 1
+"""Worker threads that parse protocols: the work is CPU-bound under the GIL, so more threads would only take
+more turns from the event loop."""
+
+
+async def off_loop(request: Request, function, *args, **kwargs):
+    """function(*args, **kwargs) in the app's protocol-parsing thread (PARSE_THREADS), off the event loop."""
+    state = request.app.state
+    if getattr(state, "parse_limiter", None) is None:  # made in the event loop that uses it
+        state.parse_limiter = anyio.CapacityLimiter(PARSE_THREADS)
+    return await anyio.to_thread.run_sync(functools.partial(function, *args, **kwargs), limiter=state.parse_limiter)
 
 
 async def protocol_text(request: Request) -> str:
@@ -67,8 +83,10 @@ async def protocol_text(request: Request) -> str:
 
 
 def protocol_problem(error: ProtocolError) -> ApiProblem:
-    """A 422 problem listing each (line, field, message) of a ProtocolError."""
+    """A 422 problem listing each (line, field, message) of a ProtocolError (413 for one too large)."""
     errors = [FieldProblem(field=field or "body", message=message, line=line) for line, field, message in error.problems]
+    if isinstance(error, ProtocolTooLarge):
+        return ApiProblem(413, "content-too-large", "Content Too Large", errors[0].message, errors=errors)
     count = len(errors)
     return ApiProblem(422, "protocol-invalid", "Invalid protocol",
                       f"the protocol has {count} problem{'s' if count != 1 else ''}: "
@@ -100,7 +118,7 @@ async def list_protocols(request: Request, _: Viewer,
                          include_archived: bool = Query(False, description="also list archived protocols")
                          ) -> list[ProtocolSummary]:
     library = request.app.state.context.library
-    rows = await run_in_threadpool(library.latest, include_archived=include_archived)
+    rows = await off_loop(request, library.latest, include_archived=include_archived)
     return [summary(record, protocol) for record, protocol in rows]
 
 
@@ -117,7 +135,7 @@ async def get_protocol(request: Request, name: str, _: Viewer,
                        ) -> ProtocolRevision:
     library = request.app.state.context.library
     try:
-        record, protocol = await run_in_threadpool(library.get, name, revision)
+        record, protocol = await off_loop(request, library.get, name, revision)
     except KeyError as error:
         raise not_found(error) from None
     return revision_out(record, protocol)
@@ -127,7 +145,7 @@ async def get_protocol(request: Request, name: str, _: Viewer,
             responses=responses(401, s404="No such protocol"))
 async def list_revisions(request: Request, name: str, _: Viewer) -> list[ProtocolSummary]:
     library = request.app.state.context.library
-    rows = await run_in_threadpool(library.revisions, name)
+    rows = await off_loop(request, library.revisions, name)
     if not rows:
         raise ApiProblem(404, "not-found", "Not Found", f"no protocol '{name}'")
     return [summary(record, protocol) for record, protocol in rows]
@@ -139,7 +157,7 @@ async def create_protocol(request: Request, response: Response, principal: Admin
     text = await protocol_text(request)
     library = request.app.state.context.library
     try:
-        record, protocol = await run_in_threadpool(library.create, text, author=principal.author)
+        record, protocol = await off_loop(request, library.create, text, author=principal.author)
     except ProtocolError as error:
         raise protocol_problem(error) from None
     except Conflict as error:
@@ -156,7 +174,7 @@ async def revise_protocol(request: Request, response: Response, name: str, princ
     text = await protocol_text(request)
     library = request.app.state.context.library
     try:
-        record, protocol, added = await run_in_threadpool(library.revise, name, text, author=principal.author)
+        record, protocol, added = await off_loop(request, library.revise, name, text, author=principal.author)
     except ProtocolError as error:
         raise protocol_problem(error) from None
     except KeyError as error:
@@ -173,7 +191,7 @@ async def revise_protocol(request: Request, response: Response, name: str, princ
 async def validate_protocol(request: Request, _: Operator) -> ValidationResult:
     text = await protocol_text(request)
     try:
-        protocol = validate(text)
+        protocol = await off_loop(request, validate, text)
     except ProtocolError as error:
         raise protocol_problem(error) from None
     return ValidationResult(name=protocol.name, rig=protocol.rig, duration_s=protocol.duration_s,
@@ -186,7 +204,7 @@ async def validate_protocol(request: Request, _: Operator) -> ValidationResult:
 async def archive_protocol(request: Request, name: str, _: Admin) -> ProtocolSummary:
     library = request.app.state.context.library
     try:
-        record, protocol = await run_in_threadpool(library.archive, name)
+        record, protocol = await off_loop(request, library.archive, name)
     except KeyError as error:
         raise not_found(error) from None
     return summary(record, protocol)

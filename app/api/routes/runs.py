@@ -17,7 +17,7 @@ from starlette.concurrency import run_in_threadpool
 from app.api.auth import Operator, Principal, Viewer
 from app.api.models import FieldProblem
 from app.api.problems import ApiProblem, responses
-from app.api.routes.protocols import not_found
+from app.api.routes.protocols import not_found, off_loop
 from app.api.run_models import (
     Acknowledged, EstopAccepted, EventOut, RunAccepted, RunChanges, RunCreate, RunDetail, RunPatch, RunStateName,
     BeatMetrics, RunSummary, SegmentMetrics, finite,
@@ -78,7 +78,8 @@ def _active_id(manager) -> str | None:
 
 @router.post("/runs", status_code=202, summary="Start a run of a stored protocol revision (202 + Location)",
              responses=responses(401, 403, 413, 422, s404="No such protocol or revision",
-                                 s409="Another run is active, or a fault is latched (acknowledge it first)",
+                                 s409="Another run is active, a fault is latched (acknowledge it first), or "
+                                      "the protocol is archived",
                                  s503="No engine"))
 async def start_run(request: Request, body: RunCreate, principal: Operator, response: Response) -> RunAccepted:
     manager = _manager(request)
@@ -90,10 +91,13 @@ async def start_run(request: Request, body: RunCreate, principal: Operator, resp
     if not body.paced and (body.driver or manager.driver) != "sim":
         raise _invalid("body.paced", "an unpaced run needs the sim driver (allowed: true with a rig)")
     try:
-        record, protocol = await run_in_threadpool(request.app.state.context.library.get, body.protocol,
-                                                   body.revision)
+        record, protocol = await off_loop(request, request.app.state.context.library.get, body.protocol,
+                                          body.revision)
     except KeyError as error:
         raise not_found(error) from None
+    if record.archived_utc is not None:
+        raise _conflict("protocol-archived", f"protocol '{record.name}' was archived at {record.archived_utc} "
+                        "and takes no new run")
     if protocol is None:
         raise _conflict("conflict", f"revision {record.revision} of '{record.name}' no longer validates")
     try:

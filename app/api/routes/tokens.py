@@ -46,6 +46,7 @@ async def revoke_token(request: Request, _: Admin, token_id: int = Path(ge=1, le
 async def audit_log(request: Request, _: Admin, limit: int = Query(100, ge=1, le=1000),
                     before_id: int | None = Query(None, ge=1, le=2**63 - 1, description="only entries older than this id")
                     ) -> list[AuditOut]:
-    api = request.app.state.context.api
-    entries = await run_in_threadpool(lambda: api.audit_log(limit=limit, before_id=before_id))
+    context = request.app.state.context
+    await run_in_threadpool(context.audit.flush)  # the log as of this request
+    entries = await run_in_threadpool(lambda: context.api.audit_log(limit=limit, before_id=before_id))
     return [AuditOut(**vars(e)) for e in entries]

@@ -285,16 +285,27 @@ class Protocol(_Strict):
     def _first_segment_steps(self):
         if self.segments[0].transition == "ramp":
             raise _field_error("segments.0.transition", "the first segment has nothing to ramp from")
-        names = [s.name for s in self.segments]
-        for i, name in enumerate(names):
-            if name in names[:i]:
-                raise _field_error(f"segments.{i}.name", f"segment name '{name}' is used twice")
+        seen: set[str] = set()  # a set: the check stays linear in the number of segments
+        for i, segment in enumerate(self.segments):
+            if segment.name in seen:
+                raise _field_error(f"segments.{i}.name", f"segment name '{segment.name}' is used twice")
+            seen.add(segment.name)
         return self
 
     @property
     def duration_s(self) -> float:
         """Total length, s."""
         return math.fsum(s.duration_s for s in self.segments)
+
+
+MAX_PROTOCOL_BYTES = 256 * 1024
+"""Largest protocol text accepted, bytes of UTF-8 (the shipped protocols are under 1 kB; a 500-segment plan
+is about 50 kB)."""
+MAX_SEGMENTS = 500
+"""Most segments a protocol may have (a day of 3-minute steps is 480)."""
+MAX_NESTING_DEPTH = 16
+"""Deepest nesting of YAML collections accepted (a protocol needs 5: segments, a segment, its patient set,
+its overrides, a value)."""
 
 
 class ProtocolError(ValueError):
@@ -306,6 +317,10 @@ class ProtocolError(ValueError):
         """(line or None, dotted field or '', message) per problem."""
         super().__init__("; ".join(f"{path}:{line}: {field}: {msg}" if field else f"{path}:{line}: {msg}"
                                    for line, field, msg in problems))
+
+
+class ProtocolTooLarge(ProtocolError):
+    """A protocol text over MAX_PROTOCOL_BYTES (the API answers 413)."""
 
 
 def _node_line(root, loc) -> int | None:
@@ -370,17 +385,57 @@ def _problem(root, error: dict) -> tuple[int | None, str, str]:
     return _node_line(root, loc), _dotted(loc), message
 
 
+def _check_structure(text: str, source: str, loader: type) -> None:
+    """ProtocolError unless the YAML nests at most MAX_NESTING_DEPTH collections deep and has no alias.
+
+    Walks the parser's events (a state machine, no recursion), so neither a deep nesting nor an alias
+    bomb reaches the recursive composer or the validator.
+    """
+    depth = 0
+    for event in yaml.parse(text, Loader=loader):
+        if isinstance(event, yaml.AliasEvent):
+            raise ProtocolError(source, [(event.start_mark.line + 1, "", "YAML aliases (*name) are not allowed in "
+                                          "a protocol (write each value out)")])
+        if isinstance(event, yaml.CollectionStartEvent):
+            depth += 1
+            if depth > MAX_NESTING_DEPTH:
+                raise ProtocolError(source, [(event.start_mark.line + 1, "", f"the YAML nests more than "
+                                              f"{MAX_NESTING_DEPTH} levels deep (allowed: at most "
+                                              f"{MAX_NESTING_DEPTH})")])
+        elif isinstance(event, yaml.CollectionEndEvent):
+            depth -= 1
+
+
 def parse_protocol(text: str, source: str = "<protocol>") -> Protocol:
-    """Validate protocol YAML text; ProtocolError naming source, line and field otherwise."""
+    """Validate protocol YAML text; ProtocolError naming source, line and field otherwise.
+
+    Bounded before any parse: at most MAX_PROTOCOL_BYTES of UTF-8 (ProtocolTooLarge), MAX_NESTING_DEPTH
+    levels, no aliases, at most MAX_SEGMENTS segments; parsed once (libyaml when present), checked in
+    linear time.
+    """
+    size = len(text.encode("utf-8", "surrogatepass"))
+    if size > MAX_PROTOCOL_BYTES:
+        raise ProtocolTooLarge(source, [(None, "", f"the protocol is {size} bytes of UTF-8 (allowed: at most "
+                                         f"{MAX_PROTOCOL_BYTES})")])
+    loader_class = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
+        _check_structure(text, source, loader_class)
+        loader = loader_class(text)
+        try:
+            root = loader.get_single_node()
+            data = None if root is None else loader.construct_document(root)
+        finally:
+            loader.dispose()
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         problem = getattr(error, "problem", None) or str(error).splitlines()[0]
         raise ProtocolError(source, [(mark.line + 1 if mark else None, "", f"invalid YAML: {problem}")]) from None
     if not isinstance(data, dict):
         raise ProtocolError(source, [(1, "", "a protocol is a mapping of fields (name, rig, segments, ...)")])
+    segments = data.get("segments")
+    if isinstance(segments, list) and len(segments) > MAX_SEGMENTS:
+        raise ProtocolError(source, [(_node_line(root, ["segments"]), "segments", f"{len(segments)} segments "
+                                      f"(allowed: at most {MAX_SEGMENTS})")])
     try:
         return Protocol.model_validate(data)
     except ValidationError as error:
