@@ -6,6 +6,7 @@ their names (mmHg gauge, mL, s, bpm, rpm) and a physically plausible range; the 
 goes through `app.units` once, in `PatientSet.kernel_params`.
 """
 
+import functools
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal, Union
@@ -248,9 +249,15 @@ def load_patient_file(path: str | Path) -> PatientSet:
 
 
 def load_patient_set(name: str) -> PatientSet:
-    """One of the shipped sets, by name (PATIENT_SET_NAMES)."""
+    """One of the shipped sets, by name (PATIENT_SET_NAMES); a copy of its file, read once per process."""
     if name not in PATIENT_SET_NAMES:
         raise ValueError(f"patient set '{name}' is unknown (allowed: {', '.join(PATIENT_SET_NAMES)})")
+    return _shipped_set(name).model_copy(deep=True)
+
+
+@functools.cache
+def _shipped_set(name: str) -> PatientSet:
+    """A shipped set as read from its file (a protocol names one per segment: parse each file once)."""
     resource = resources.files(_DATA_PACKAGE).joinpath(*_DATA_DIR, f"{name}.yaml")
     return _validate(yaml.safe_load(resource.read_text()), f"{name}.yaml")
 
