@@ -120,7 +120,7 @@ def test_estop_during_a_paced_run_reaches_the_safe_state_in_the_next_step(manage
     assert any("carol" in e.source for e in manager.store.events(run_id, kind="operator"))
 
 
-def test_engine_killed_mid_run_is_aborted_and_its_data_kept_to_within_a_second(manager):
+def test_engine_killed_mid_run_faults_latches_its_cause_and_keeps_its_data_to_within_a_second(manager):
     run_id = manager.start(protocol(60), paced=True)
     wait_for_state(manager, {"running"})
     time.sleep(2.5)
@@ -128,11 +128,15 @@ def test_engine_killed_mid_run_is_aborted_and_its_data_kept_to_within_a_second(m
     os.kill(manager.active.process.pid, signal.SIGKILL)
     assert manager.wait(run_id, 60)
     record = manager.store.run(run_id)
-    aborted = manager.store.events(run_id, kind="state")[-1]
-    assert record.state is RunState.ABORTED and "exit code -9" in aborted.message
+    ended = manager.store.events(run_id, kind="state")[-1]
+    cause = "the engine process ended with exit code -9 (killed by SIGKILL) during the run"
+    assert record.state is RunState.FAULTED and record.fault_cause == cause == ended.message
+    assert manager.latched_fault["cause"] == cause  # issue 15 item 11: the next run waits for an acknowledge
+    with pytest.raises(FaultLatched, match="killed by SIGKILL"):
+        manager.start(protocol(2), paced=False)
     t = recorded(manager, run_id, "t_s")[:, 0]
     assert t[-1] >= t_killed - 1.0
-    assert aborted.t_s == pytest.approx(t[-1], abs=0.5)  # the log says how far the run got (its length on the page)
+    assert ended.t_s == pytest.approx(t[-1], abs=0.5)  # the log says how far the run got (its length on the page)
 
 
 HOST_SCRIPT = """
@@ -204,6 +208,24 @@ def test_estop_while_a_run_is_being_created_trips_its_first_step(manager, monkey
     assert t_tripped[0, 1] == 1.0  # the first step already in the safe state
     with pytest.raises(FaultLatched):
         manager.start(protocol(2), paced=False)
+
+
+def test_an_acknowledge_during_start_up_cancels_no_estop(manager, monkeypatch):
+    """Issue 15 item 8: POST /runs, POST /estop, POST /faults/acknowledge let the run go on."""
+    create_run = manager.store.create_run
+
+    def create_run_then_estop_and_acknowledge(**fields):
+        run_id = create_run(**fields)
+        manager.estop("viewer hal")
+        assert manager.acknowledge("operator ivy") is None  # nothing is latched yet: nothing is cleared
+        return run_id
+
+    monkeypatch.setattr(manager.store, "create_run", create_run_then_estop_and_acknowledge)
+    run_id = manager.start(protocol(2), paced=False)
+    assert manager.wait(run_id, 120)
+    record = manager.store.run(run_id)
+    assert record.state is RunState.FAULTED and record.fault_cause.startswith("E-stop")
+    assert manager.latched_fault is not None
 
 
 def test_estop_as_a_run_ends_is_latched_for_the_next_start(manager, monkeypatch):

@@ -13,6 +13,7 @@ reads the buffered body as usual.
 import json
 import logging
 import math
+import sqlite3
 from http import HTTPStatus
 
 from fastapi import Request
@@ -85,6 +86,13 @@ async def _validation_error(request: Request, exc: RequestValidationError) -> JS
                             slug="validation", errors=errors)
 
 
+async def _store_refused(request: Request, exc: sqlite3.OperationalError) -> JSONResponse:
+    """The database refused a write (disk full, I/O error): 507 with its cause, nothing changed."""
+    _log.error("database error answering %s %s: %s", request.method, request.url.path, exc)
+    return problem_response(507, "Insufficient Storage", f"the database refused the change ({exc}); "
+                            "nothing was changed", instance=request.url.path, slug="storage")
+
+
 async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
     _log.exception("unexpected error answering %s %s", request.method, request.url.path)
     return problem_response(500, "Internal Server Error", "an unexpected error; the server log has the details",
@@ -96,6 +104,7 @@ def install_problem_handlers(app) -> None:
     app.add_exception_handler(ApiProblem, _api_problem)
     app.add_exception_handler(StarletteHTTPException, _http_exception)
     app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(sqlite3.OperationalError, _store_refused)
     app.add_exception_handler(Exception, _unexpected)
 
 

@@ -10,11 +10,24 @@ Listeners (the API's SSE stream) `subscribe()` to the run events as they arrive 
 (app/runtime/feed.py: bounded queues, the oldest dropped when a listener falls behind).
 `telemetry_since(seq)` reads the active run's ring buffer for live views, safe against the run
 ending under the reader.
+
+A write that fails (disk full, I/O error) never stops the manager: a failed store write waits in
+memory, in order, and is retried each monitor poll and before the next start; its first failure
+latches a fault with its real cause and drives the engine safe. The latched fault is also kept in
+the data directory's latch file (app/runtime/fault_latch.py), which needs no free space, so it
+survives a restart (and the crashed run's record gets its cause). A run starts only with at least
+`FreeSpace.start_bytes` free in the data directory; below `FreeSpace.run_bytes` during a run, the run
+faults before its recording fails. An engine process that dies latches a fault naming its exit code.
 """
 
+import collections
+import logging
 import multiprocessing as mp
 import os
 import queue
+import shutil
+import signal
+import sqlite3
 import threading
 import time
 from dataclasses import dataclass, field
@@ -31,6 +44,7 @@ from app.engine.execution.safety import SafetyLimits
 from app.engine.execution.telemetry import TelemetryBuffer
 from app.engine.execution.timing import OverrunPolicy
 from app.runtime.engine_process import RunSpec, engine_main, estop_source
+from app.runtime.fault_latch import FaultLatch
 from app.runtime.feed import EventFeed, Subscription
 from app.runtime.run_metrics import RunMetrics
 from app.store.db import RunStore
@@ -48,6 +62,25 @@ RECORDINGS_DIR = "runs"
 """Subdirectory of the data directory holding one recording directory per run id."""
 LIVE_TIMING_S = 1.0
 """Window of the newest telemetry rows the live timing health is computed over, s."""
+FREE_SPACE_POLL_S = 1.0
+"""How often the monitor looks at the data directory's free space during a run, s."""
+MAX_UNWRITTEN = 10_000
+"""Store writes kept in memory while the store refuses them; beyond, the oldest are dropped (and counted)."""
+MIB = 2**20
+
+_log = logging.getLogger("hmcl.runtime")
+
+
+@dataclass(frozen=True)
+class FreeSpace:
+    """Free space the data directory must have, bytes: to start a run, and all through it.
+
+    A paced run records about 0.4 MB/s (app/store/recording.py), so start_bytes holds 20 minutes and
+    run_bytes leaves room for the run's events and the closing of its recording.
+    """
+
+    start_bytes: int = 512 * MIB
+    run_bytes: int = 64 * MIB
 
 
 class RunActive(RuntimeError):
@@ -56,6 +89,20 @@ class RunActive(RuntimeError):
 
 class FaultLatched(RuntimeError):
     """A fault is latched and must be acknowledged before the next run."""
+
+
+class StorageFull(RuntimeError):
+    """The data directory cannot take a run: too little free space, or the store refuses writes."""
+
+
+def _exit_cause(exitcode: int | None) -> str:
+    """How an engine process ended, in words (a negative exit code is the signal that killed it)."""
+    if exitcode is not None and exitcode < 0:
+        try:
+            return f"exit code {exitcode} (killed by {signal.Signals(-exitcode).name})"
+        except ValueError:
+            pass
+    return f"exit code {exitcode}"
 
 
 @dataclass
@@ -83,19 +130,29 @@ class ActiveRun:
     """Events requested by callers that must not wait for the database (E-stop); the monitor logs them."""
     telemetry_lock: threading.Lock = field(default_factory=threading.Lock)
     """Held while live views read the telemetry and while the monitor closes it."""
-    recorder_fault_sent: bool = False
-    """The engine was told that the recorder failed (once)."""
+    faults_sent: set = field(default_factory=set)
+    """Causes of faults found outside the engine that it was told of (each once: recorder, store, disk)."""
+    free_checked: float = 0.0
+    """time.monotonic() of the last free-space check."""
 
 
 class RunManager:
     """Start, watch and end runs (module docstring)."""
 
     def __init__(self, data_dir: str | os.PathLike, driver: str = "sim", safety: SafetyLimits = SafetyLimits(),
-                 policy: OverrunPolicy = OverrunPolicy()) -> None:
+                 policy: OverrunPolicy = OverrunPolicy(), free_space: FreeSpace = FreeSpace()) -> None:
         self.data_dir = Path(data_dir)
         self.data_dir.mkdir(parents=True, exist_ok=True)
-        self.store = RunStore(self.data_dir / "hmcl.sqlite")
-        self.driver, self.safety, self.policy = driver, safety, policy
+        self._latch_file = FaultLatch(self.data_dir)
+        kept = self._latch_file.load()
+        self.store = RunStore(self.data_dir / "hmcl.sqlite",
+                              known_faults={kept["run_id"]: kept["cause"]} if kept and kept.get("run_id") else None)
+        self.driver, self.safety, self.policy, self.free_space = driver, safety, policy, free_space
+        self._unwritten: collections.deque = collections.deque()
+        """Store writes (description, RunStore method, args, kwargs) the store refused, oldest first."""
+        self._write_lock = threading.Lock()
+        self.unwritten_dropped = 0
+        """Store writes dropped because more than MAX_UNWRITTEN waited."""
         self._context = mp.get_context("spawn")
         self._estop = self._context.Value("b", 0, lock=False)
         self._estop_who = self._context.Array("c", ESTOP_WHO_BYTES, lock=False)
@@ -103,8 +160,8 @@ class RunManager:
         a fault it latches itself."""
         self._lock = threading.Lock()
         self.active: ActiveRun | None = None
-        self.latched_fault: dict | None = None
-        """The trip of the last faulted run until an operator acknowledges it."""
+        self.latched_fault: dict | None = kept
+        """The trip of the last faulted run until an operator acknowledges it (kept in the latch file too)."""
         self._feed = EventFeed()
         for run_id in self.store.recovered:
             self._log_recovered_extent(run_id)
@@ -117,7 +174,78 @@ class RunManager:
             t_last_s = None
         message = ("no recorded rows" if t_last_s is None
                    else f"recording kept up to {t_last_s:.3f} s of run time, read on recovery")
-        self.store.log_event(run_id, "recording", source="store", t_s=t_last_s, message=message)
+        self._write("recovered extent", "log_event", run_id, "recording", source="store", t_s=t_last_s,
+                    message=message)
+
+    # -- the store and the latch, whatever the disk does ------------------------------------------------
+
+    def _latch(self, fault: dict) -> None:
+        """Latch a fault (the first one stays until acknowledged) in memory and in the latch file."""
+        if self.latched_fault is not None:
+            return
+        self.latched_fault = fault
+        try:
+            self._latch_file.store(fault)
+        except OSError as error:
+            _log.error("the latch file %s cannot be written (%s); the fault is latched in memory only",
+                       self._latch_file.path, error)
+
+    def _write(self, what: str, method: str, *args, **kwargs) -> bool:
+        """store.<method>(*args, **kwargs), never raising: queued behind any the store refused, then tried
+        (module docstring). Returns True when everything queued, this write included, is in the store.
+        """
+        with self._write_lock:
+            if len(self._unwritten) >= MAX_UNWRITTEN:
+                self._unwritten.popleft()
+                self.unwritten_dropped += 1
+            self._unwritten.append((what, method, args, kwargs))
+        return self._flush_writes()
+
+    def _flush_writes(self) -> bool:
+        """Retry the writes the store refused, in order; True when none is left."""
+        with self._write_lock:
+            while self._unwritten:
+                what, method, args, kwargs = self._unwritten[0]
+                try:
+                    getattr(self.store, method)(*args, **kwargs)
+                except (sqlite3.Error, OSError) as error:
+                    self._store_failed(what, error)
+                    return False
+                except Exception as error:  # a write that can never succeed (a logic error) must not block the rest
+                    _log.error("store write '%s' dropped: %s: %s", what, type(error).__name__, error)
+                self._unwritten.popleft()
+        return True
+
+    def _store_failed(self, what: str, error: Exception) -> None:
+        """The store refused a write during a run: latch the cause and drive the run safe (once per run)."""
+        run = self.active
+        if run is None or run.finished.is_set():  # between runs the next start says so (StorageFull)
+            return
+        cause = f"the run database cannot be written ({what}: {error}); events are kept in memory until it can"
+        self._latch({"run_id": run.run_id, "t_s": run.t_s, "cause": cause, "signal": None})
+        self._tell_engine(run, "store", "run database write failed", str(error))
+
+    def _tell_engine(self, run: ActiveRun, source: str, cause: str, detail: str) -> None:
+        """Fault the run in the engine for a cause found outside it (once per cause): the rig goes safe."""
+        if cause not in run.faults_sent:
+            run.faults_sent.add(cause)
+            run.commands.put(Command("fault", source, cause, detail))
+
+    def free_bytes(self) -> int:
+        """Free space in the data directory, bytes (for an unprivileged writer)."""
+        return shutil.disk_usage(self.data_dir).free
+
+    def _check_free_space(self, run: ActiveRun) -> None:
+        """During a run, every FREE_SPACE_POLL_S: fault it while its recording can still be closed."""
+        now = time.monotonic()
+        if now - run.free_checked < FREE_SPACE_POLL_S:
+            return
+        run.free_checked = now
+        free = self.free_bytes()
+        if free < self.free_space.run_bytes:
+            self._tell_engine(run, "disk", "data directory nearly full",
+                              f"{free / MIB:.1f} MiB free in {self.data_dir}, below the "
+                              f"{self.free_space.run_bytes / MIB:.0f} MiB a run keeps free")
 
     def recording_dir(self, run_id: str) -> Path:
         """Where a run's recording lives."""
@@ -148,14 +276,24 @@ class RunManager:
                 self._latch_estop()
             if self.latched_fault is not None:
                 raise FaultLatched(f"fault latched: {self.latched_fault['cause']} — acknowledge it first")
+            free = self.free_bytes()
+            if free < self.free_space.start_bytes:
+                raise StorageFull(f"the data directory {self.data_dir} has {free / MIB:.1f} MiB free; a run needs "
+                                  f"at least {self.free_space.start_bytes / MIB:.0f} MiB")
+            if not self._flush_writes():
+                raise StorageFull(f"the run database still refuses writes ({len(self._unwritten)} waiting): "
+                                  f"free space in {self.data_dir} first")
             settings = {"design": design, "controller": controller, "seed": seed, "paced": paced,
                         "driver": driver, "notes": notes, "faults": list(faults), "dt_s": ENGINE_STEP_S,
                         "safety_limits": self.safety.__dict__, "overrun_policy": self.policy.__dict__,
                         "controller_settings": protocol.controller.model_dump(mode="json"),
                         "realism": protocol.realism.model_dump(mode="json")}
-            run_id = self.store.create_run(protocol_name=protocol_name or protocol.name, protocol_revision=revision,
-                                           protocol_text=protocol_text, settings=settings, rig_design=design,
-                                           driver=driver, operator=operator)
+            try:
+                run_id = self.store.create_run(protocol_name=protocol_name or protocol.name,
+                                               protocol_revision=revision, protocol_text=protocol_text,
+                                               settings=settings, rig_design=design, driver=driver, operator=operator)
+            except (sqlite3.Error, OSError) as error:
+                raise StorageFull(f"the run cannot be recorded: {error}") from None
             capacity = int(TELEMETRY_SECONDS / ENGINE_STEP_S)
             telemetry = TelemetryBuffer(telemetry_signals(PROGRAM_SIGNALS), capacity, shared=True)
             recorder = Recorder(telemetry, self.recording_dir(run_id), sample_period_s=ENGINE_STEP_S,
@@ -198,7 +336,8 @@ class RunManager:
                 pass  # its own failure is not the one to report
         telemetry.close()
         cause = f"the engine process could not start: {type(error).__name__}: {error}"
-        self.store.set_state(run_id, RunState.FAULTED, source="manager", message=cause, fault_cause=cause)
+        self._write("run faulted", "set_state", run_id, RunState.FAULTED, source="manager", message=cause,
+                    fault_cause=cause)
 
     # -- requests -------------------------------------------------------------------------------------------
 
@@ -223,8 +362,8 @@ class RunManager:
 
     def _latch_estop(self) -> None:
         """Latch an E-stop that no engine took (pressed between runs, or as a run ended)."""
-        self.latched_fault = {"run_id": None, "t_s": 0.0, "cause": f"E-stop pressed by {self._estop_source} "
-                              "while no run was active", "signal": None}
+        self._latch({"run_id": None, "t_s": 0.0, "cause": f"E-stop pressed by {self._estop_source} "
+                     "while no run was active", "signal": None})
 
     def _send(self, kind: str, source: str, name: str | None = None, value=None) -> None:
         run = self.active
@@ -245,14 +384,24 @@ class RunManager:
         self._send("change", source, name, value)
 
     def acknowledge(self, source: str) -> dict | None:
-        """Clear the latched fault and the E-stop flag; returns the fault that was cleared."""
-        cleared, self.latched_fault = self.latched_fault, None
-        self._estop.value = 0
+        """Clear the latched fault and the E-stop flag; returns the fault that was cleared.
+
+        With nothing latched it clears nothing (returns None): an E-stop pressed while a run starts is
+        not latched yet, and stays set for the engine's first step.
+        """
+        with self._lock:
+            cleared = self.latched_fault
+            if cleared is None:
+                return None
+            self._latch_file.store(None)
+            self.latched_fault = None
+            self._estop.value = 0
         run = self.active
         if run is not None and not run.finished.is_set():
             run.commands.put(Command("ack", source))
-        if cleared is not None and run is not None:
-            self.store.log_event(run.run_id, "operator", source=source, message=f"fault acknowledged: {cleared['cause']}")
+        if run is not None:
+            self._write("acknowledge", "log_event", run.run_id, "operator", source=source,
+                        message=f"fault acknowledged: {cleared['cause']}")
         self._feed.publish({"kind": "acknowledged", "run_id": None if cleared is None else cleared["run_id"],
                             "source": source, "cause": None if cleared is None else cleared["cause"]})
         return cleared
@@ -324,7 +473,10 @@ class RunManager:
         return {"engine": engine,
                 "driver": self.driver, "run_id": run.run_id if active else None,
                 "live": self.live_state() if active else None, "latched_fault": self.latched_fault,
-                "estop": bool(self._estop.value)}
+                "estop": bool(self._estop.value),
+                "storage": {"free_mib": round(self.free_bytes() / MIB, 1),
+                            "start_needs_mib": round(self.free_space.start_bytes / MIB, 1),
+                            "unwritten_events": len(self._unwritten), "dropped_events": self.unwritten_dropped}}
 
     # -- threads --------------------------------------------------------------------------------------------
 
@@ -333,41 +485,43 @@ class RunManager:
         self._feed.publish({**fields, "kind": kind, "run_id": run.run_id})
 
     def _record_event(self, run: ActiveRun, kind: str, fields: dict) -> None:
-        store, run_id = self.store, run.run_id
+        run_id = run.run_id
         if kind == "state":
             run.state = RunState(fields["new"])
-            store.set_state(run_id, run.state, source=fields["source"], t_s=fields["t_s"],
-                            message=fields.get("message", ""),
-                            fault_cause=fields.get("message") if run.state is RunState.FAULTED else None)
+            self._write("state", "set_state", run_id, run.state, source=fields["source"], t_s=fields["t_s"],
+                        message=fields.get("message", ""),
+                        fault_cause=fields.get("message") if run.state is RunState.FAULTED else None)
         elif kind == "parameter":
-            store.log_event(run_id, "parameter", source=fields["source"], t_s=fields["t_s"], old=fields["old"],
-                            new=fields["new"], message=fields["name"])
+            self._write("parameter", "log_event", run_id, "parameter", source=fields["source"], t_s=fields["t_s"],
+                        old=fields["old"], new=fields["new"], message=fields["name"])
         elif kind == "fault":
-            self.latched_fault = {"run_id": run_id, "t_s": fields["t_s"], "cause": fields["message"],
-                                  "signal": fields.get("signal")}
-            store.log_event(run_id, "fault", source=fields["source"], t_s=fields["t_s"], message=fields["message"],
-                            data={"signal": fields.get("signal")})
+            self._latch({"run_id": run_id, "t_s": fields["t_s"], "cause": fields["message"],
+                         "signal": fields.get("signal")})
+            self._write("fault", "log_event", run_id, "fault", source=fields["source"], t_s=fields["t_s"],
+                        message=fields["message"], data={"signal": fields.get("signal")})
         elif kind in ("rejected", "operator"):
-            store.log_event(run_id, "operator", source=fields["source"], t_s=fields["t_s"], message=fields["message"])
+            self._write(kind, "log_event", run_id, "operator", source=fields["source"], t_s=fields["t_s"],
+                        message=fields["message"])
         elif kind == "report":
             run.report = fields
-            store.log_event(run_id, "timing", source="engine", t_s=fields["t_s"], data=fields["timing"],
-                            message=f"{fields['steps']} steps")
+            self._write("report", "log_event", run_id, "timing", source="engine", t_s=fields["t_s"],
+                        data=fields["timing"], message=f"{fields['steps']} steps")
         elif kind in ("setup_failed", "engine_error"):
-            self.latched_fault = {"run_id": run_id, "t_s": 0.0, "cause": fields["message"], "signal": None}
-            store.log_event(run_id, "fault", source="engine", message=fields["message"])
+            self._latch({"run_id": run_id, "t_s": 0.0, "cause": fields["message"], "signal": None})
+            self._write(kind, "log_event", run_id, "fault", source="engine", message=fields["message"])
             if not run.state.terminal:
                 run.state = RunState.FAULTED
-                store.set_state(run_id, RunState.FAULTED, source="engine", message=fields["message"],
-                                fault_cause=fields["message"])
+                self._write(kind, "set_state", run_id, RunState.FAULTED, source="engine",
+                            message=fields["message"], fault_cause=fields["message"])
 
     def _monitor(self, run: ActiveRun) -> None:
         """Write the engine's events to the store until the process ends; then close the run's books."""
         while True:
             self._log_notes(run)
-            if run.recorder.error is not None and not run.recorder_fault_sent:
-                run.recorder_fault_sent = True  # data that cannot be kept ends the run in the safe state
-                run.commands.put(Command("fault", "recorder", "recording failed", str(run.recorder.error)))
+            self._flush_writes()
+            self._check_free_space(run)
+            if run.recorder.error is not None:  # data that cannot be kept ends the run in the safe state
+                self._tell_engine(run, "recorder", "recording failed", str(run.recorder.error))
             try:
                 kind, fields = run.events.get(timeout=MONITOR_POLL_S)
             except queue.Empty:
@@ -383,10 +537,12 @@ class RunManager:
                 break
             self._on_event(run, kind, fields)
         run.process.join()
-        if not run.state.terminal:
-            message = f"engine process ended with exit code {run.process.exitcode} during the run"
-            run.state = RunState.ABORTED
-            self.store.set_state(run.run_id, RunState.ABORTED, source="monitor", t_s=run.t_s, message=message)
+        if not run.state.terminal:  # the engine died without ending the run: a fault, latched with its cause
+            message = f"the engine process ended with {_exit_cause(run.process.exitcode)} during the run"
+            run.state = RunState.FAULTED
+            self._latch({"run_id": run.run_id, "t_s": run.t_s, "cause": message, "signal": None})
+            self._write("engine ended", "set_state", run.run_id, RunState.FAULTED, source="monitor",
+                        t_s=run.t_s, message=message, fault_cause=message)
         try:
             self._close_books(run)
         finally:  # whatever failed there, the manager takes the next run and its E-stops
@@ -403,17 +559,17 @@ class RunManager:
         try:
             run.recorder.stop()
         except RuntimeError:  # its cause is run.recorder.error, logged below
-            if self.latched_fault is None:
-                self.latched_fault = {"run_id": run.run_id, "t_s": run.t_s, "signal": None,
-                                      "cause": f"recording failed: {run.recorder.error}"}
+            self._latch({"run_id": run.run_id, "t_s": run.t_s, "signal": None,
+                         "cause": f"recording failed: {run.recorder.error}"})
         run.metrics.close()
         for window in run.metrics.windows:
-            self.store.log_event(run.run_id, "recording", source="metrics", t_s=run.t_s,
-                                 message=f"metrics {window['name']}", data=window)
-        self.store.log_event(run.run_id, "recording", source="recorder", t_s=run.t_s,
-                             message=f"{run.recorder.rows_written} rows written, {run.recorder.rows_missed} missed",
-                             data={"rows_written": run.recorder.rows_written, "rows_missed": run.recorder.rows_missed,
-                                   "error": None if run.recorder.error is None else str(run.recorder.error)})
+            self._write("metrics", "log_event", run.run_id, "recording", source="metrics", t_s=run.t_s,
+                        message=f"metrics {window['name']}", data=window)
+        recorder = run.recorder
+        self._write("recorder counts", "log_event", run.run_id, "recording", source="recorder", t_s=run.t_s,
+                    message=f"{recorder.rows_written} rows written, {recorder.rows_missed} missed",
+                    data={"rows_written": recorder.rows_written, "rows_missed": recorder.rows_missed,
+                          "error": None if recorder.error is None else str(recorder.error)})
 
     def _log_notes(self, run: ActiveRun) -> None:
         """Write the events callers queued on the run (ActiveRun.notes)."""
@@ -422,7 +578,7 @@ class RunManager:
                 kind, fields = run.notes.get_nowait()
             except queue.Empty:
                 return
-            self.store.log_event(run.run_id, kind, **fields)
+            self._write(kind, "log_event", run.run_id, kind, **fields)
 
     def _follow_metrics(self, run: ActiveRun) -> None:
         """Feed the live per-beat and per-window metrics from the ring buffer while the run lasts."""

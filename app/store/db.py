@@ -164,12 +164,14 @@ def _this_process() -> tuple[int, str]:
 class RunStore(SqliteFile):
     """The run database at `path` (created if missing), migrated and recovered on open."""
 
-    def __init__(self, path: str | os.PathLike) -> None:
+    def __init__(self, path: str | os.PathLike, known_faults: dict[str, str] | None = None) -> None:
+        """known_faults: run id -> the fault that ended it, kept elsewhere (app/runtime/fault_latch.py) when this
+        file could not be written: recovery marks such a run faulted with that cause, not aborted."""
         super().__init__(path)
         conn = self._conn()
         self._migrate(conn)
-        self.recovered = self._recover(conn)
-        """Ids of the runs this open marked aborted because their process had died."""
+        self.recovered = self._recover(conn, known_faults or {})
+        """Ids of the runs this open marked aborted (or faulted) because their process had died."""
 
     def _migrate(self, conn: sqlite3.Connection) -> None:
         """Apply the migrations this file lacks, each in its own transaction."""
@@ -190,8 +192,8 @@ class RunStore(SqliteFile):
                 conn.execute("ROLLBACK")
                 raise
 
-    def _recover(self, conn: sqlite3.Connection) -> tuple[str, ...]:
-        """Mark aborted every non-terminal run whose owner process no longer exists."""
+    def _recover(self, conn: sqlite3.Connection, known_faults: dict[str, str]) -> tuple[str, ...]:
+        """Mark aborted every non-terminal run whose owner process no longer exists (faulted if its fault is known)."""
         open_states = [s.value for s in RunState if s not in TERMINAL_STATES]
         marks = ",".join("?" * len(open_states))
         recovered = []
@@ -202,11 +204,14 @@ class RunStore(SqliteFile):
             for run_id, state, pid, token in rows.fetchall():
                 if process_token(pid) == token:
                     continue
-                cause = f"the process running it (pid {pid}) ended while the run was {state}"
+                ended = f"the process running it (pid {pid}) ended while the run was {state}"
+                target, cause = ((RunState.FAULTED, known_faults[run_id]) if run_id in known_faults
+                                 else (RunState.ABORTED, ended))
                 conn.execute("UPDATE runs SET state=?, ended_utc=?, fault_cause=? WHERE id=?",
-                             (RunState.ABORTED.value, utc_now(), cause, run_id))
-                self._insert_event(conn, run_id, "state", "store", None, state, RunState.ABORTED.value,
-                                   f"marked aborted on reopening the store: {cause}", None)
+                             (target.value, utc_now(), cause, run_id))
+                self._insert_event(conn, run_id, "state", "store", None, state, target.value,
+                                   f"marked {target.value} on reopening the store: {cause}"
+                                   + (f" ({ended})" if target is RunState.FAULTED else ""), None)
                 recovered.append(run_id)
             conn.execute("COMMIT")
         except BaseException:

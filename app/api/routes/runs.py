@@ -25,7 +25,7 @@ from app.api.run_models import (
 from app.drivers.base import check_driver_spec
 from app.engine.limits import HEART_RATE_BPM, PRESSURE_POLE_RAD_S, PUMP_SPEED_RPM
 from app.engine.protocols.protocol import ProtocolError
-from app.runtime.manager import FaultLatched, RunActive
+from app.runtime.manager import FaultLatched, RunActive, StorageFull
 from app.store.clinical import clinical_column
 from app.store.db import EVENT_KINDS, RunRecord
 from app.store.export import FORMATS, REDUCTIONS, ExportError, prepare_export
@@ -80,7 +80,8 @@ def _active_id(manager) -> str | None:
              responses=responses(401, 403, 413, 422, s404="No such protocol or revision",
                                  s409="Another run is active, a fault is latched (acknowledge it first), or "
                                       "the protocol is archived",
-                                 s503="No engine"))
+                                 s503="No engine", s507="Too little free space in the data directory, or the "
+                                                        "database refuses writes (the figures are given)"))
 async def start_run(request: Request, body: RunCreate, principal: Operator, response: Response) -> RunAccepted:
     manager = _manager(request)
     if body.driver is not None:
@@ -109,6 +110,8 @@ async def start_run(request: Request, body: RunCreate, principal: Operator, resp
         raise _conflict("run-active", str(error)) from None
     except FaultLatched as error:
         raise _conflict("fault-latched", str(error)) from None
+    except StorageFull as error:
+        raise ApiProblem(507, "storage", "Insufficient Storage", str(error)) from None
     except ProtocolError as error:
         raise _invalid("body.protocol", str(error)) from None
     location = f"{request.scope.get('root_path', '')}{request.url.path}/{run_id}"
