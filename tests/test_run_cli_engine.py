@@ -3,6 +3,8 @@
 import json
 
 from app.cli import main
+from app.cli.run import RUN_FAILED_EXIT
+from app.runtime.manager import RunManager
 from app.store.db import RunStore
 
 PROTOCOL = """
@@ -41,3 +43,15 @@ def test_bad_driver_is_a_one_line_error(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "driver 'serial:/dev/tty0' is unknown (allowed: sim, udp://HOST:PORT)" in err[0]
     assert not (tmp_path / "hmcl.sqlite").exists()
+
+
+def test_a_faulted_run_exits_non_zero(tmp_path, capsys, monkeypatch):
+    """Issue 15 item 13: `hmcl run` exited 0 for a faulted run."""
+    protocol = tmp_path / "p.yaml"
+    protocol.write_text(PROTOCOL)
+    start = RunManager.start
+    monkeypatch.setattr(RunManager, "start", lambda self, *a, **k: start(self, *a, faults=("p_lv_Pa:nan@1.0",), **k))
+    assert main(["run", str(protocol), "--driver", "sim", "--data-dir", str(tmp_path / "data"), "--json"]) == \
+        RUN_FAILED_EXIT != 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["state"] == "faulted" and "NaN" in out["fault_cause"]

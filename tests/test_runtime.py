@@ -214,14 +214,19 @@ def test_an_acknowledge_during_start_up_cancels_no_estop(manager, monkeypatch):
     """Issue 15 item 8: POST /runs, POST /estop, POST /faults/acknowledge let the run go on."""
     create_run = manager.store.create_run
 
+    acknowledged = []
+    acknowledger = threading.Thread(target=lambda: acknowledged.append(manager.acknowledge("operator ivy")))
+
     def create_run_then_estop_and_acknowledge(**fields):
         run_id = create_run(**fields)
         manager.estop("viewer hal")
-        assert manager.acknowledge("operator ivy") is None  # nothing is latched yet: nothing is cleared
+        acknowledger.start()  # it waits for start() to finish, then finds nothing latched yet
         return run_id
 
     monkeypatch.setattr(manager.store, "create_run", create_run_then_estop_and_acknowledge)
     run_id = manager.start(protocol(2), paced=False)
+    acknowledger.join(10)
+    assert acknowledged == [None]  # nothing was cleared
     assert manager.wait(run_id, 120)
     record = manager.store.run(run_id)
     assert record.state is RunState.FAULTED and record.fault_cause.startswith("E-stop")

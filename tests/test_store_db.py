@@ -1,10 +1,13 @@
 """Run store: provenance of a run, its state machine and events, crash recovery, schema version, threads."""
 
 import hashlib
+import os
 import sqlite3
+import stat
 import subprocess
 import sys
 import threading
+import time
 from datetime import datetime, timedelta, timezone
 
 import pytest
@@ -162,3 +165,42 @@ def test_one_writer_thread_and_reader_threads_share_the_store(tmp_path):
             thread.join(timeout=60)
         assert not errors and seen == [n_events] * 3
         assert [e.message for e in store.events(run_id)] == [f"#{k}" for k in range(n_events)]
+
+
+def _open_files_on(path) -> int:
+    """Descriptors of this process open on the database file or its -wal/-shm companions."""
+    count = 0
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            count += os.readlink(f"/proc/self/fd/{fd}").startswith(str(path))
+        except OSError:
+            pass
+    return count
+
+
+def test_connections_of_ended_threads_are_closed(tmp_path):
+    """Issue 15 item 9: one connection per thread that ever touched the file, never closed (EMFILE by evening)."""
+    path = tmp_path / "runs.sqlite"
+    with RunStore(path) as store:
+        store.runs()
+        baseline = _open_files_on(path)
+        for wave in range(10):  # 1000 requests from 100 threads, 10 alive at a time
+            threads = [threading.Thread(target=lambda: [store.runs() for _ in range(10)]) for _ in range(10)]
+            for thread in threads:
+                thread.start()
+            for thread in threads:
+                thread.join()
+        threading.Thread(target=store.runs).start()  # a new thread's first use sweeps the ended ones
+        time.sleep(0.2)
+        assert store.open_connections <= 2
+        assert _open_files_on(path) <= baseline + 10  # SQLite keeps a few closed descriptors for reuse (its POSIX locks)
+
+
+def test_data_files_are_private(tmp_path):
+    """Issue 15 item 13: the SQLite files were mode 0644."""
+    path = tmp_path / "runs.sqlite"
+    with RunStore(path) as store:
+        store.create_run(protocol_name="p", protocol_revision="1", protocol_text="x", settings={}, rig_design="sota",
+                         driver="sim", operator="t")
+        for file in tmp_path.glob("runs.sqlite*"):
+            assert stat.S_IMODE(file.stat().st_mode) == 0o600, file

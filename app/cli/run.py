@@ -7,16 +7,22 @@ object of issue 3: {"protocol", "design", "controller", "segments": [{"name", "s
 With --driver (sim, or udp://HOST:PORT for a real-time target or `hmcl emulator`) the run goes through the
 engine runtime instead: its own engine process, the safety supervisor, a recording and a run record in
 --data-dir; the output adds `run_id`, `state` and `timing`. --realtime paces it (a UDP target always is).
+Exit status: 0 for a run that completed (stopped), RUN_FAILED_EXIT (1) for one that faulted or was
+aborted (its output still printed), 2 for bad input.
 """
 
 import json
 
+from app.engine.execution.run_state import RunState
 from app.cli.errors import CliError
 from app.engine.execution.closed_loop import run_protocol, run_summary, segment_metrics_schema
 from app.engine.control.controller import CONTROLLERS, DESIGNS
 from app.engine.protocols.protocol import ProtocolError, load_protocol
 from app.drivers.base import check_driver_spec
 from app.runtime.manager import RunManager
+
+RUN_FAILED_EXIT = 1
+"""Exit status of a run through the engine that ended faulted or aborted."""
 
 
 def _choice(name: str, value, allowed) -> None:
@@ -61,7 +67,7 @@ def run(args) -> int:
     else:
         summary = _engine_run(args, protocol)
     print(json.dumps(summary) if args.json else _table(summary))
-    return 0
+    return RUN_FAILED_EXIT if summary.get("state", RunState.STOPPED.value) != RunState.STOPPED.value else 0
 
 
 def _engine_run(args, protocol) -> dict:
@@ -94,7 +100,9 @@ def register(subparsers) -> None:
         "run", help="run a protocol in closed-loop simulation and print its error measures",
         description="Run a protocol (YAML) with the virtual patient, the chosen controller and the simulated "
                     "rig with sensor noise, delay, valve lag and parameter mismatch; print the metrics of "
-                    "each analysis window (thesis section 2.4.2).")
+                    "each analysis window (thesis section 2.4.2). Exit status: 0 when the run completed, "
+                    f"{RUN_FAILED_EXIT} when a run through the engine (--driver) faulted or was aborted, "
+                    "2 for bad input.")
     parser.add_argument("protocol", metavar="PROTOCOL.yaml", help="protocol file (see protocols/)")
     parser.add_argument("--design", default=None, help="rig design: sota | atraumatic (default: the protocol's)")
     parser.add_argument("--controller", default=None,

@@ -11,6 +11,8 @@ import json
 import os
 from pathlib import Path
 
+from app.store import PRIVATE_FILE_MODE
+
 FAULT_FILE = "latched-fault.json"
 FAULT_FILE_BYTES = 4096
 """Size of the latch file, bytes (a cause and its run id fit many times over)."""
@@ -21,7 +23,7 @@ class FaultLatch:
 
     def __init__(self, data_dir: str | os.PathLike) -> None:
         self.path = Path(data_dir) / FAULT_FILE
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o600)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, PRIVATE_FILE_MODE)
         try:
             if os.fstat(fd).st_size < FAULT_FILE_BYTES:
                 os.posix_fallocate(fd, 0, FAULT_FILE_BYTES)

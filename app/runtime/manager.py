@@ -160,6 +160,8 @@ class RunManager:
         a fault it latches itself."""
         self._lock = threading.Lock()
         self.active: ActiveRun | None = None
+        self._starting = False
+        """A start is between its checks and its engine: an E-stop now is the new run's, taken by its first step."""
         self.latched_fault: dict | None = kept
         """The trip of the last faulted run until an operator acknowledges it (kept in the latch file too)."""
         self._feed = EventFeed()
@@ -276,55 +278,66 @@ class RunManager:
                 self._latch_estop()
             if self.latched_fault is not None:
                 raise FaultLatched(f"fault latched: {self.latched_fault['cause']} — acknowledge it first")
-            free = self.free_bytes()
-            if free < self.free_space.start_bytes:
-                raise StorageFull(f"the data directory {self.data_dir} has {free / MIB:.1f} MiB free; a run needs "
-                                  f"at least {self.free_space.start_bytes / MIB:.0f} MiB")
-            if not self._flush_writes():
-                raise StorageFull(f"the run database still refuses writes ({len(self._unwritten)} waiting): "
-                                  f"free space in {self.data_dir} first")
-            settings = {"design": design, "controller": controller, "seed": seed, "paced": paced,
-                        "driver": driver, "notes": notes, "faults": list(faults), "dt_s": ENGINE_STEP_S,
-                        "safety_limits": self.safety.__dict__, "overrun_policy": self.policy.__dict__,
-                        "controller_settings": protocol.controller.model_dump(mode="json"),
-                        "realism": protocol.realism.model_dump(mode="json")}
+            self._starting = True
             try:
-                run_id = self.store.create_run(protocol_name=protocol_name or protocol.name,
-                                               protocol_revision=revision, protocol_text=protocol_text,
-                                               settings=settings, rig_design=design, driver=driver, operator=operator)
-            except (sqlite3.Error, OSError) as error:
-                raise StorageFull(f"the run cannot be recorded: {error}") from None
-            capacity = int(TELEMETRY_SECONDS / ENGINE_STEP_S)
-            telemetry = TelemetryBuffer(telemetry_signals(PROGRAM_SIGNALS), capacity, shared=True)
-            recorder = Recorder(telemetry, self.recording_dir(run_id), sample_period_s=ENGINE_STEP_S,
-                                float32_signals=RECORDING_FLOAT32,
-                                metadata={"run_id": run_id, "design": design, "controller": controller})
-            spec = RunSpec(run_id, protocol_text, source, design, controller, seed, driver, paced, telemetry.name,
-                           self.safety, self.policy, tuple(faults))
-            commands, events = self._context.Queue(), self._context.Queue()
-            process = self._context.Process(target=engine_main, name=f"hmcl-engine-{run_id}",
-                                            args=(spec, commands, events, self._estop, self._estop_who, os.getpid()),
-                                            daemon=True)
-            segment_names = [segment.name for segment in protocol.segments]
-            active = ActiveRun(run_id, design, process, commands, events, telemetry, recorder,
-                               RunMetrics(design, ENGINE_STEP_S, segment_names, NOMINAL_RIG.level_target_m),
-                               tuple(segment_names))
-            try:
-                recorder.start()
-                process.start()
-            except BaseException as error:  # no engine: undo the recorder and the buffer, end the run's record
-                self._undo_start(run_id, recorder, telemetry, error)
-                raise
-            self.active = active
-            if self._estop.value:  # pressed while the run was being created: its first step trips on it
-                active.notes.put(("operator", {"source": self._estop_source,
-                                               "message": f"E-stop pressed by {self._estop_source}"}))
-            active.follower = threading.Thread(target=self._follow_metrics, args=(active,), name="hmcl-metrics",
-                                               daemon=True)
-            active.follower.start()
-            threading.Thread(target=self._monitor, args=(active,), name="hmcl-monitor", daemon=True).start()
+                run_id = self._start_locked(protocol, protocol_text, protocol_name, revision, source, design,
+                                            controller, seed, driver, operator, notes, paced, faults)
+            finally:
+                self._starting = False
         self._feed.publish({"kind": "created", "run_id": run_id, "protocol": protocol_name or protocol.name,
                             "revision": revision, "operator": operator})
+        return run_id
+
+    def _start_locked(self, protocol, protocol_text, protocol_name, revision, source, design, controller, seed,
+                      driver, operator, notes, paced, faults) -> str:
+        """The part of `start` after its checks of the run and the latch, under the manager's lock."""
+        free = self.free_bytes()
+        if free < self.free_space.start_bytes:
+            raise StorageFull(f"the data directory {self.data_dir} has {free / MIB:.1f} MiB free; a run needs "
+                              f"at least {self.free_space.start_bytes / MIB:.0f} MiB")
+        if not self._flush_writes():
+            raise StorageFull(f"the run database still refuses writes ({len(self._unwritten)} waiting): "
+                              f"free space in {self.data_dir} first")
+        settings = {"design": design, "controller": controller, "seed": seed, "paced": paced,
+                    "driver": driver, "notes": notes, "faults": list(faults), "dt_s": ENGINE_STEP_S,
+                    "safety_limits": self.safety.__dict__, "overrun_policy": self.policy.__dict__,
+                    "controller_settings": protocol.controller.model_dump(mode="json"),
+                    "realism": protocol.realism.model_dump(mode="json")}
+        try:
+            run_id = self.store.create_run(protocol_name=protocol_name or protocol.name,
+                                           protocol_revision=revision, protocol_text=protocol_text,
+                                           settings=settings, rig_design=design, driver=driver, operator=operator)
+        except (sqlite3.Error, OSError) as error:
+            raise StorageFull(f"the run cannot be recorded: {error}") from None
+        capacity = int(TELEMETRY_SECONDS / ENGINE_STEP_S)
+        telemetry = TelemetryBuffer(telemetry_signals(PROGRAM_SIGNALS), capacity, shared=True)
+        recorder = Recorder(telemetry, self.recording_dir(run_id), sample_period_s=ENGINE_STEP_S,
+                            float32_signals=RECORDING_FLOAT32,
+                            metadata={"run_id": run_id, "design": design, "controller": controller})
+        spec = RunSpec(run_id, protocol_text, source, design, controller, seed, driver, paced, telemetry.name,
+                       self.safety, self.policy, tuple(faults))
+        commands, events = self._context.Queue(), self._context.Queue()
+        process = self._context.Process(target=engine_main, name=f"hmcl-engine-{run_id}",
+                                        args=(spec, commands, events, self._estop, self._estop_who, os.getpid()),
+                                        daemon=True)
+        segment_names = [segment.name for segment in protocol.segments]
+        active = ActiveRun(run_id, design, process, commands, events, telemetry, recorder,
+                           RunMetrics(design, ENGINE_STEP_S, segment_names, NOMINAL_RIG.level_target_m),
+                           tuple(segment_names))
+        try:
+            recorder.start()
+            process.start()
+        except BaseException as error:  # no engine: undo the recorder and the buffer, end the run's record
+            self._undo_start(run_id, recorder, telemetry, error)
+            raise
+        self.active = active
+        if self._estop.value:  # pressed while the run was being created: its first step trips on it
+            active.notes.put(("operator", {"source": self._estop_source,
+                                           "message": f"E-stop pressed by {self._estop_source}"}))
+        active.follower = threading.Thread(target=self._follow_metrics, args=(active,), name="hmcl-metrics",
+                                           daemon=True)
+        active.follower.start()
+        threading.Thread(target=self._monitor, args=(active,), name="hmcl-monitor", daemon=True).start()
         return run_id
 
     def _undo_start(self, run_id: str, recorder: Recorder, telemetry: TelemetryBuffer, error: BaseException) -> None:
@@ -351,7 +364,7 @@ class RunManager:
         run = self.active
         if run is not None and not run.finished.is_set():
             run.notes.put(("operator", {"source": source, "message": f"E-stop pressed by {source}"}))
-        elif self.latched_fault is None:  # pressed between runs: no run starts until someone acknowledges it
+        elif self.latched_fault is None and not self._starting:  # between runs: no run starts until acknowledged
             self._latch_estop()
         self._feed.publish({"kind": "estop", "run_id": None if run is None else run.run_id, "source": source})
 

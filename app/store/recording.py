@@ -36,6 +36,7 @@ import numpy as np
 import pyarrow as pa
 
 from app.engine.execution.telemetry import TelemetryBuffer
+from app.store import PRIVATE_FILE_MODE
 
 FORMAT = "hmcl-recording/1"
 """Value of the schema metadata key `format`."""
@@ -95,7 +96,9 @@ class Recorder(threading.Thread):
 
     def _open_segment(self) -> None:
         """Start the next segment file with its schema, flushed so that even an empty one is valid."""
-        raw = pa.OSFile(str(self.directory / _SEGMENT.format(self._segment_index)), "wb")
+        path = self.directory / _SEGMENT.format(self._segment_index)
+        os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, PRIVATE_FILE_MODE))  # private, then Arrow's
+        raw = pa.OSFile(str(path), "wb")
         self._stream = pa.BufferedOutputStream(raw, 1 << 20)
         self._raw = raw
         self._writer = pa.ipc.new_stream(self._stream, self._schema, options=self._options)
