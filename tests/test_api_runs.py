@@ -122,6 +122,7 @@ def test_auth_matrix_of_run_endpoints(server):
                 else:
                     assert status in (200, 202, 404), (method, path, who, status, response.text)
         http.post("/api/v1/faults/acknowledge", headers=bearer(tokens["operator"]))  # after the E-stops above
+    context.audit.flush()  # rejected (401, 403) requests are counted per path at the audit writer's flush
     audited = {(a.method, a.path, a.role) for a in context.api.audit_log(limit=1000)}
     for method, path, _, _ in ENDPOINTS:
         if method != "GET":

@@ -45,7 +45,7 @@ controller: {{kind: mimo}}
 segments:
   - {{name: steady, duration_s: 2, condition: {condition}, hr_bpm: 91, analysis: {{start_s: 1, end_s: 2}}}}
 """
-LOOPBACK_RIG = "udp://127.0.0.1:9"
+LOOPBACK_RIG = "udp://127.0.0.1:9?insecure-loopback"
 """Where a generated udp:// driver is pointed instead (the discard port: no rig answers, the run faults)."""
 SSE_TIMEOUT_S = 10.0
 """Longest wait for the first event of GET /events, s."""

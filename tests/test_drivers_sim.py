@@ -150,7 +150,7 @@ def test_non_finite_command_is_refused_and_the_last_one_holds():
 
 def test_open_driver_parses_specs():
     assert isinstance(open_driver("sim", design="atraumatic", seed=3), SimDriver)
-    udp = open_driver("udp://127.0.0.1:5005")
+    udp = open_driver("udp://127.0.0.1:5005?insecure-loopback")
     assert isinstance(udp, UdpDriver) and udp.address == ("127.0.0.1", 5005)
 
 

@@ -27,7 +27,7 @@ STARTUP_TIMEOUT_S = 120.0
 
 def _start_emulator(*options):
     """An emulator on 127.0.0.1 with an OS-chosen port that ends by itself after 20 s: (process, port)."""
-    proc = subprocess.Popen([sys.executable, "-m", "app", "emulator", "--port", "0", "--duration", "20", *options],
+    proc = subprocess.Popen([sys.executable, "-m", "app", "emulator", "--port", "0", "--insecure-loopback", "--duration", "20", *options],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ready, _, _ = select.select([proc.stdout], [], [], STARTUP_TIMEOUT_S)
     line = proc.stdout.readline() if ready else ""
@@ -99,7 +99,7 @@ def test_frames_flow_both_ways_and_the_target_watchdog_engages(emulator):
     valve open to supply raises the LV pressure), and when the engine goes quiet the target reports its
     watchdog safe state, which the next commands end. Frame counts allow for a loaded machine."""
     proc, port = emulator
-    driver = UdpDriver("127.0.0.1", port)
+    driver = UdpDriver("127.0.0.1", port, insecure_loopback=True)
     driver.open()
     frames = _exchange(driver, 1.0, _command(x_pv_lv=0.05))
     got = [f for f in frames if f is not None]
@@ -125,7 +125,7 @@ def test_five_percent_loss_is_counted_and_the_link_keeps_going(emulator):
     """5 % of single-copy sensor frames dropped: LinkStats counts about that many lost, frames still arrive at
     the end. The injected faults reach the engine: a NaN p_LV still marked valid, the pump flow marked invalid."""
     proc, port = emulator
-    driver = UdpDriver("127.0.0.1", port)
+    driver = UdpDriver("127.0.0.1", port, insecure_loopback=True)
     driver.open()
     frames = _exchange(driver, 1.0, _command())
     sensor = driver.stats()["sensor"]
@@ -142,7 +142,7 @@ def test_five_percent_loss_is_counted_and_the_link_keeps_going(emulator):
 def test_redundant_copies_turn_five_percent_datagram_loss_into_a_quarter_percent_frame_loss(emulator):
     """Two copies per sensor frame (the default): a frame is lost only when both copies are, p² = 0.25 %."""
     proc, port = emulator
-    driver = UdpDriver("127.0.0.1", port)
+    driver = UdpDriver("127.0.0.1", port, insecure_loopback=True)
     driver.open()
     _exchange(driver, 1.0, _command())
     sensor = driver.stats()["sensor"]
@@ -160,7 +160,7 @@ def test_latency_and_jitter_delay_and_reorder_the_sensor_frames(emulator):
     monotonic clock), the median about 3 ms later (plus the polling), and a spread wider than a period
     reorders frames."""
     proc, port = emulator
-    driver = UdpDriver("127.0.0.1", port)
+    driver = UdpDriver("127.0.0.1", port, insecure_loopback=True)
     driver.open()
     transit_s = []
     t0 = time.monotonic()
@@ -179,7 +179,7 @@ def test_killed_emulator_reads_none_from_then_on(emulator):
     """After the target dies, at most the one frame already in the socket is read; then None every period,
     and writing on (ICMP port unreachable comes back) never raises."""
     proc, port = emulator
-    driver = UdpDriver("127.0.0.1", port)
+    driver = UdpDriver("127.0.0.1", port, insecure_loopback=True)
     driver.open()
     _exchange(driver, 0.2, _command())
     proc.kill()
@@ -229,7 +229,7 @@ class ScriptedTarget:
 
 def test_corrupt_stale_and_foreign_datagrams_are_counted_and_ignored():
     target = ScriptedTarget()
-    driver = UdpDriver("127.0.0.1", target.port)
+    driver = UdpDriver("127.0.0.1", target.port, insecure_loopback=True)
     driver.open()
     target.joined()
     assert isinstance(target.hello, ActuatorFrame) and target.hello.flags & FLAG_SAFE_STATE
@@ -242,7 +242,7 @@ def test_corrupt_stale_and_foreign_datagrams_are_counted_and_ignored():
     sensors, validity = driver.read()
     assert sensors[F.S_P_LV] == P_ATM_PA + 1002.0 and validity == F.ALL_VALID
     assert driver.stats()["sensor"] == {"received": 2, "lost": 1, "late": 0, "duplicate": 1, "out_of_order": 0,
-                                             "corrupt": 3, "resyncs": 0}
+                                             "corrupt": 3, "foreign": 0, "resyncs": 0}
     t5_us = now_us()
     target.send(target.frame(5, t_us=t5_us, inputs=INPUT_ESTOP, valid=(1 << len(SENSOR_VALIDITY)) - 1 & ~(1 << 4)))
     target.send(target.frame(4))
@@ -276,7 +276,7 @@ def test_corrupt_stale_and_foreign_datagrams_are_counted_and_ignored():
 def test_open_times_out_without_a_target():
     silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     silent.bind(("127.0.0.1", 0))
-    driver = UdpDriver("127.0.0.1", silent.getsockname()[1], open_timeout_s=0.05)
+    driver = UdpDriver("127.0.0.1", silent.getsockname()[1], open_timeout_s=0.05, insecure_loopback=True)
     with pytest.raises(TimeoutError, match="no sensor frame from udp://127.0.0.1"):
         driver.open()
     silent.close()
@@ -292,7 +292,7 @@ def test_open_times_out_without_a_target():
     (["--seed", "x"], "seed 'x' is not an integer"),
 ])
 def test_bad_emulator_options_exit_2_with_one_line(options, message, capsys):
-    assert main(["emulator", "--port", "0", *options]) == 2
+    assert main(["emulator", "--port", "0", "--insecure-loopback", *options]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("hmcl: error: ") and message in err
 
@@ -350,7 +350,7 @@ class StallingEmulator:
                 elif step < test.STALL_STEP or answers_in_stall > 1:
                     answer(self.address, 1)
 
-        self.emulator = Stalling("127.0.0.1", 0, SimDriver("sota", 0, IDEAL))
+        self.emulator = Stalling("127.0.0.1", 0, SimDriver("sota", 0, IDEAL), insecure_loopback=True)
         self.counts = self.emulator.run(self.STEPS * DT_S)
         self.emulator.close()
         engine.close()

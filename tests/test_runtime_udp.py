@@ -49,7 +49,7 @@ def emulators():
     started = []
 
     def start(*options):
-        process = subprocess.Popen([sys.executable, "-m", "app", "emulator", "--port", "0", "--design", "sota",
+        process = subprocess.Popen([sys.executable, "-m", "app", "emulator", "--port", "0", "--insecure-loopback", "--design", "sota",
                                     "--seed", "5", "--duration", EMULATOR_LIFETIME_S, "--realtime", *options],
                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         started.append(process)
@@ -114,7 +114,7 @@ def test_realtime_priority_pins_only_the_calling_thread_and_only_when_asked(pin)
 
 def test_udp_run_against_the_emulator_agrees_with_the_sim_driver_within_ten_percent(manager, emulators):
     process, port, emulator_scheduling = emulators()
-    udp_id = manager.start(PROTOCOL, driver=f"udp://127.0.0.1:{port}", paced=True)
+    udp_id = manager.start(PROTOCOL, driver=f"udp://127.0.0.1:{port}?insecure-loopback", paced=True)
     assert manager.wait(udp_id, 120)
     counters = stop_emulator(process)
     assert manager.store.run(udp_id).state is RunState.STOPPED, fault_context(manager, udp_id, counters)
@@ -133,7 +133,7 @@ def test_udp_run_against_the_emulator_agrees_with_the_sim_driver_within_ten_perc
 
 def test_five_percent_loss_is_counted_and_the_run_continues_without_a_trip(manager, emulators):
     process, port, _ = emulators("--loss", "0.05")
-    run_id = manager.start(PROTOCOL, driver=f"udp://127.0.0.1:{port}", paced=True)
+    run_id = manager.start(PROTOCOL, driver=f"udp://127.0.0.1:{port}?insecure-loopback", paced=True)
     assert manager.wait(run_id, 120)
     counters = stop_emulator(process)
     assert manager.store.run(run_id).state is RunState.STOPPED, fault_context(manager, run_id, counters)
@@ -144,7 +144,7 @@ def test_five_percent_loss_is_counted_and_the_run_continues_without_a_trip(manag
 
 def test_emulator_killed_mid_run_faults_within_three_periods_and_keeps_the_data(manager, emulators):
     process, port, _ = emulators()
-    run_id = manager.start(PROTOCOL, driver=f"udp://127.0.0.1:{port}", paced=True)
+    run_id = manager.start(PROTOCOL, driver=f"udp://127.0.0.1:{port}?insecure-loopback", paced=True)
     deadline = time.monotonic() + 120
     while manager.status()["t_s"] < 3.0:
         assert time.monotonic() < deadline and manager.status()["state"] in ("idle", "running")

@@ -80,7 +80,7 @@ def _feed(seqs, transit_us=100, late_after_us=500):
 def test_link_stats_count_gaps_duplicates_and_reordering():
     stats, used = _feed(range(10))
     assert stats.as_dict() == {"received": 10, "lost": 0, "late": 0, "duplicate": 0, "out_of_order": 0,
-                               "corrupt": 0, "resyncs": 0}
+                               "corrupt": 0, "foreign": 0, "resyncs": 0}
     stats, used = _feed([0, 1, 2, 5, 6, 10])
     assert (stats.lost, stats.received) == (5, 6)
     stats, used = _feed([0, 1, 3, 2, 4, 4, 1, 7, 5])

@@ -5,13 +5,16 @@ the port the OS chose), runs until --duration, SIGTERM or Ctrl-C, then prints it
 JSON object.
 """
 
+import argparse
 import json
 import signal
+import sys
 
 from app.cli.errors import CliError, require_in_range
 from app.drivers.base import check_ipv4, parse_address
 from app.drivers.emulator import SENSOR_COPIES, Emulator, Impairments
 from app.drivers.sim import SimDriver, parse_fault
+from app.drivers.udp_frames import link_auth, load_key
 from app.engine.control.controller import DESIGNS
 from app.engine.limits import ENGINE_STEP_S, Range
 from app.engine.protocols.protocol import REALISM_PROFILES
@@ -54,6 +57,11 @@ def _choice(name: str, value: str, allowed) -> str:
     return value
 
 
+REALTIME_REFUSED = ("real-time scheduling refused by the OS (needs CAP_SYS_NICE or root): the emulator runs at "
+                    "normal priority, where a loaded machine can delay its frames past the engine's 1.5 ms watchdog "
+                    "and fault runs (measured: 3 of 4 paced runs of partial-91 on the 2-core test machine)")
+
+
 def run(args) -> int:
     """Validate every option, then serve the rig until the duration ends or a signal stops it."""
     port = _in_range("port", _number("port", args.port, int), PORT)
@@ -61,6 +69,8 @@ def run(args) -> int:
         host = check_ipv4(args.host)
         peer = parse_address(args.peer) if args.peer else None
         faults = [parse_fault(text) for text in args.fault]
+        key = load_key(args.key_file) if args.key_file else None
+        link_auth(key, args.insecure_loopback, host)
     except ValueError as error:
         raise CliError(str(error)) from None
     design = _choice("design", args.design, DESIGNS)
@@ -77,12 +87,14 @@ def run(args) -> int:
     sim = SimDriver(design, seed, realism, faults)
     try:
         emulator = Emulator(host, port, sim, Impairments(latency_ms * 1e-3, jitter_ms * 1e-3, loss), seed, peer,
-                            copies=copies)
+                            copies=copies, key=key, insecure_loopback=args.insecure_loopback)
     except OSError as error:
         raise CliError(f"cannot listen on udp://{host}:{port}: {error.strerror}") from None
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: emulator.stop())
     scheduling = request_realtime_priority(TARGET_PRIORITY, pin=True) if args.realtime else "normal"
+    if args.realtime and not scheduling.startswith("SCHED_FIFO"):
+        print(f"hmcl emulator: {REALTIME_REFUSED}", file=sys.stderr, flush=True)
     bound_host, bound_port = emulator.address
     print(f"hmcl emulator: {design} rig on udp://{bound_host}:{bound_port}, 2 kHz, latency {latency_ms:g} ms, "
           f"jitter {jitter_ms:g} ms, loss {loss:g}, {len(faults)} fault(s), scheduling {scheduling}", flush=True)
@@ -104,7 +116,12 @@ def register(subparsers) -> None:
                     "state when no actuator frame arrives for 3 periods.")
     parser.add_argument("--port", required=True, help="UDP port to listen on, 0-65535 (0: the OS chooses)")
     parser.add_argument("--host", default="127.0.0.1", help="IPv4 address to listen on (default 127.0.0.1)")
-    parser.add_argument("--peer", default=None, help="engine address HOST:PORT to send to from the start")
+    parser.add_argument("--peer", default=None, help="engine address HOST:PORT to send to from the start "
+                                                     "(with a key: the only address that may bind)")
+    parser.add_argument("--key-file", default=None, help="pre-shared link key, hexadecimal (docs/udp-protocol.md §10); "
+                                                         "the engine's driver gives the same: udp://HOST:PORT?key-file=PATH")
+    parser.add_argument("--insecure-loopback", action="store_true",
+                        help="no key: unauthenticated version-1 frames, allowed on a loopback address only")
     parser.add_argument("--design", default="sota", help="rig design: sota | atraumatic (default sota)")
     parser.add_argument("--realism", default="default", help="realism profile: default | ideal (default default)")
     parser.add_argument("--latency-ms", default="0", help="added latency of the sensor frames, 0-1000 ms")
@@ -117,8 +134,9 @@ def register(subparsers) -> None:
                              "the start, VALUE in the signal's SI unit (offset: required), e.g. p_lv_Pa:nan@2")
     parser.add_argument("--seed", default="0", help="seed of plant mismatch, offsets, noise and impairments, 0 or more")
     parser.add_argument("--duration", default=None, help="run time, s (default: until SIGTERM or Ctrl-C)")
-    parser.add_argument("--realtime", action="store_true",
-                        help=f"ask for SCHED_FIFO scheduling at {TARGET_PRIORITY}, one above the paced engine's, on the "
+    parser.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=True,
+                        help=f"(default; --no-realtime to run at normal priority) ask for SCHED_FIFO scheduling at "
+                             f"{TARGET_PRIORITY}, one above the paced engine's, on the "
                              "CPU an engine with a UDP driver pins itself to (the highest-numbered), so that a stall "
                              "of that CPU stops both at once instead of silencing the target for the engine's watchdog")
     parser.set_defaults(func=run)

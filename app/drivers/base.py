@@ -6,7 +6,9 @@ of this period, or None when nothing arrived: the safety supervisor's watchdog c
 its safe state at once; `close()` does that too and releases the hardware. Frames are float64 arrays
 laid out by `app.engine.frames` (S_*, A_*), SI units; validity is a bit field (bit i: sensor i valid).
 
-`open_driver("sim" | "udp://HOST:PORT", **options)` builds one from the `--driver` option.
+`open_driver("sim" | "udp://HOST:PORT?...", **options)` builds one from the `--driver` option. A UDP
+driver needs its link's key, `udp://HOST:PORT?key-file=PATH` (docs/udp-protocol.md §10), or, on a
+loopback address only, the explicit `udp://127.0.0.1:PORT?insecure-loopback`.
 """
 
 import ipaddress
@@ -15,6 +17,8 @@ from abc import ABC, abstractmethod
 import numpy as np
 
 UDP_SCHEME = "udp://"
+KEY_FILE_OPTION = "key-file="
+INSECURE_OPTION = "insecure-loopback"
 
 
 class Driver(ABC):
@@ -88,18 +92,38 @@ def parse_address(text: str) -> tuple[str, int]:
     return host, int(port_text)
 
 
+def udp_options(spec: str) -> tuple[str, int, dict]:
+    """(host, port, UdpDriver options: key or insecure_loopback) of 'udp://HOST:PORT?key-file=PATH' or
+    'udp://HOST:PORT?insecure-loopback'; ValueError naming what is wrong (the key file is read here)."""
+    from app.drivers.udp_frames import link_auth, load_key
+
+    address, _, option = spec[len(UDP_SCHEME):].partition("?")
+    host, port = parse_address(address)
+    if option.startswith(KEY_FILE_OPTION):
+        options = {"key": load_key(option[len(KEY_FILE_OPTION):])}
+    elif option == INSECURE_OPTION:
+        options = {"insecure_loopback": True}
+    elif option:
+        raise ValueError(f"driver option '{option}' is unknown (allowed: {KEY_FILE_OPTION}PATH, {INSECURE_OPTION})")
+    else:
+        options = {}
+    link_auth(options.get("key"), options.get("insecure_loopback", False), host)
+    return host, port, options
+
+
 def check_driver_spec(spec: str) -> str:
-    """spec if it names a driver ('sim' or 'udp://HOST:PORT' with an IPv4 HOST); ValueError with the reason otherwise."""
+    """spec if it names a driver ('sim' or 'udp://HOST:PORT?key-file=PATH|insecure-loopback' with an IPv4 HOST);
+    ValueError with the reason otherwise."""
     if spec == "sim":
         return spec
     if spec.startswith(UDP_SCHEME):
-        parse_address(spec[len(UDP_SCHEME):])
+        udp_options(spec)
         return spec
     raise ValueError(f"driver '{spec}' is unknown (allowed: sim, udp://HOST:PORT)")
 
 
 def open_driver(spec: str, **options) -> Driver:
-    """The (not yet opened) driver named by spec: 'sim' (options: sim.SimDriver's) or 'udp://HOST:PORT'
+    """The (not yet opened) driver named by spec: 'sim' (options: sim.SimDriver's) or 'udp://HOST:PORT?...'
     (options: udp.UdpDriver's). ValueError with the reason for any other spec."""
     if spec == "sim":
         from app.drivers.sim import SimDriver
@@ -108,6 +132,6 @@ def open_driver(spec: str, **options) -> Driver:
     if spec.startswith(UDP_SCHEME):
         from app.drivers.udp import UdpDriver
 
-        host, port = parse_address(spec[len(UDP_SCHEME):])
-        return UdpDriver(host, port, **options)
+        host, port, link = udp_options(spec)
+        return UdpDriver(host, port, **link, **options)
     check_driver_spec(spec)

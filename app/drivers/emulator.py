@@ -24,11 +24,20 @@ VM, measured), far inside the engine's 1.5 ms watchdog. At deadline k it
        above half a period reorders frames). Impairments act on the sensor frames, target -> engine, only.
 
 Before the first actuator frame (and without a fixed peer) nothing is sent and the rig is safe.
+
+With a link key (docs/udp-protocol.md §10) the target binds: the first authenticated actuator frame (the
+engine's hello) binds its source address and engine nonce, with a fresh target nonce sent back in
+every sensor frame. While bound, every datagram from another address or session is ignored (counted
+foreign), a command is applied only from a frame carrying the target nonce (hellos, without it, keep
+the rig safe), and sequence numbers never go back (a replay is stale). A binding silent for
+REBIND_PERIODS ends, so the next engine session can bind. A fixed peer restricts who may bind.
+Without a key the emulator refuses to start, except with insecure_loopback (version-1 frames).
 """
 
 import gc
 import heapq
 import math
+import secrets
 import socket
 import time
 from typing import NamedTuple
@@ -37,7 +46,9 @@ import numpy as np
 
 from app.drivers.sim import SimDriver, make_safe
 from app.drivers.udp import RECEIVE_BUFFER_BYTES, actuator_to_engine, drain, engine_to_sensor
-from app.drivers.udp_frames import FLAG_SAFE_STATE, FLAG_WATCHDOG, ActuatorFrame, LinkStats, encode_sensor
+from app.drivers.udp_frames import (
+    FLAG_SAFE_STATE, FLAG_WATCHDOG, ActuatorFrame, LinkStats, Session, encode_sensor, link_auth,
+)
 from app.engine import frames as F
 from app.engine.limits import ENGINE_STEP_S
 
@@ -46,6 +57,8 @@ SENSOR_COPIES = 2
 frame with p², so a 3-period watchdog trips with p⁶ per period (5 % loss: once in ~9 h instead of every ~4 s)."""
 WATCHDOG_PERIODS = 3
 """Periods without a valid actuator frame after which the target enters its safe state (1.5 ms)."""
+REBIND_PERIODS = 200
+"""Periods without a valid frame of the bound session after which the target may bind another (0.1 s)."""
 
 
 class Impairments(NamedTuple):
@@ -64,8 +77,11 @@ class Emulator:
 
     def __init__(self, host: str, port: int, sim: SimDriver, impairments: Impairments = Impairments(),
                  seed: int = 0, peer: tuple[str, int] | None = None, dt_s: float = ENGINE_STEP_S,
-                 copies: int = SENSOR_COPIES) -> None:
+                 copies: int = SENSOR_COPIES, key: bytes | None = None, insecure_loopback: bool = False) -> None:
         self.sim, self.impairments, self.dt_s, self.copies = sim, impairments, dt_s, copies
+        self._auth = link_auth(key, insecure_loopback, host)
+        self.session: Session | None = None
+        """The bound session (authenticated link), or None."""
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         self.sock.bind((host, port))
@@ -75,7 +91,7 @@ class Emulator:
         self._fixed_peer = peer is not None
         self._rng = np.random.default_rng([seed, 1])
         """Impairment draws, a stream apart from the sim's (which is seeded like the closed loop)."""
-        self.link = LinkStats()
+        self.link = LinkStats(resync_gap=None if self._auth is not None else 2000)
         """Counters of the actuator-frame stream."""
         self._command = np.zeros(F.N_ACTUATORS)
         make_safe(self._command)
@@ -91,13 +107,33 @@ class Emulator:
 
     def _receive(self, k: int, last_rx: int) -> int:
         """Step 1: take the newest valid actuator frame; returns the step of the last one received."""
-        newest, source, _ = drain(self.sock, self.link, ActuatorFrame)
+        newest, source, _, session = drain(self.sock, self.link, ActuatorFrame, self._auth, self._admit)
         if newest is None:
+            if self.session is not None and k - last_rx >= REBIND_PERIODS:
+                self.session = None  # the session went silent: the next engine's hello may bind
+                if not self._fixed_peer:
+                    self.peer = None
             return last_rx
         actuator_to_engine(newest, self._command)
+        if self._auth is not None and session.target != self.session.target:
+            make_safe(self._command)  # a hello (target nonce 0) never moves the rig
         if not self._fixed_peer:
             self.peer = source
         return k
+
+    def _admit(self, session: Session | None, address) -> bool:
+        """Whether a valid actuator frame is this link's; an authenticated hello binds an unbound target."""
+        if self._auth is None:
+            return True
+        if self.session is None:
+            if self._fixed_peer and address != self.peer:
+                return False
+            self.session = Session(session.engine, secrets.randbits(31) * 2 + 1)
+            self.peer = address
+            self.link.restart()
+            return True
+        return (address == self.peer and session.engine == self.session.engine
+                and session.target in (0, self.session.target))
 
     def _send_due(self, now_s: float) -> None:
         """Send every queued sensor frame whose release time has come."""
@@ -162,11 +198,12 @@ class Emulator:
             counts["safe_steps"] += int(safe)
             sampled_ns = time.monotonic_ns()
             sensors, validity = sim.read()
-            if self.peer is not None:
+            if self.peer is not None and (self._auth is None or self.session is not None):
                 flags = (FLAG_SAFE_STATE if safe else 0) | (FLAG_WATCHDOG if watchdog else 0)
                 frame = engine_to_sensor(sensors, validity, self._seq, sampled_ns // 1000, flags,
                                          sim.applied[F.A_SAFETY_OPEN] >= 0.5)
-                self._emit(encode_sensor(frame), sampled_ns * 1e-9)
+                data = encode_sensor(frame)
+                self._emit(data if self._auth is None else self._auth.seal(data, self.session), sampled_ns * 1e-9)
                 self._seq += 1
             counts["steps"] += 1
             k += 1

@@ -10,6 +10,11 @@ that cannot be encoded (non-finite, off Table 3.1) is never sent: a safe-state f
 (counted as refused). The socket is connected, so datagrams from any other address are dropped by
 the kernel, and a dead target's ICMP "port unreachable" is counted, not raised.
 
+With a link key (docs/udp-protocol.md §10) every frame is version 2: the engine picks a fresh nonce per
+session, its hello frames carry it with target nonce 0, and it keeps only sensor frames whose tag
+checks, with its nonce and, once the first one has told it, the target's; a target that rebinds (a new
+nonce) is a lost link. Without a key the driver refuses to open, except with insecure_loopback.
+
 Arrival time is the engine's monotonic clock when `read()` drains the datagram, so `late` includes
 the time a frame waited in the socket for the engine's next read (up to one period).
 
@@ -19,6 +24,7 @@ The conversion between wire frames and engine frames (`sensor_to_engine`, `engin
 
 import math
 import operator
+import secrets
 import select
 import socket
 import time
@@ -29,7 +35,7 @@ from app.drivers.base import Driver
 from app.drivers.udp_frames import (
     ALL_SENSORS_VALID, FLAG_SAFE_STATE, INPUT_ESTOP, INPUT_SAFETY_VALVE_AO_OPEN, INPUT_SAFETY_VALVE_LV_OPEN,
     OUTPUT_SAFETY_VALVE_AO_OPEN, OUTPUT_SAFETY_VALVE_LV_OPEN, SENSOR_VALIDITY, ActuatorFrame, FrameError,
-    LinkStats, SensorFrame, decode, encode_actuator,
+    LinkAuth, LinkStats, SensorFrame, Session, decode, encode_actuator, link_auth,
 )
 from app.engine import frames as F
 
@@ -112,11 +118,13 @@ def actuator_to_engine(frame: ActuatorFrame, out: np.ndarray) -> None:
     out[F.A_SAFE] = 1.0 if frame.flags & FLAG_SAFE_STATE else 0.0
 
 
-def drain(sock: socket.socket, stats: LinkStats, frame_type: type):
+def drain(sock: socket.socket, stats: LinkStats, frame_type: type, auth: LinkAuth | None = None, admit=None):
     """Read every datagram waiting on a non-blocking socket; count each in stats.
 
-    Returns (newest accepted frame of frame_type or None, its source address, ICMP errors seen)."""
-    newest, source, refused = None, None, 0
+    With auth only version-2 frames whose tag checks are valid, and admit(session, address) -> bool says
+    whether a valid one belongs to this link (False: counted foreign, ignored).
+    Returns (newest accepted frame of frame_type or None, its source address, ICMP errors seen, its session)."""
+    newest, source, refused, session = None, None, 0, None
     while True:
         try:
             data, address = sock.recvfrom(MAX_DATAGRAM_BYTES)
@@ -127,15 +135,17 @@ def drain(sock: socket.socket, stats: LinkStats, frame_type: type):
             continue
         arrival = now_us()
         try:
-            frame = decode(data)
+            frame, frame_session = auth.open(data) if auth is not None else (decode(data), None)
         except FrameError:
             stats.record_corrupt()
             continue
         if not isinstance(frame, frame_type):
             stats.record_corrupt()
+        elif admit is not None and not admit(frame_session, address):
+            stats.record_foreign()
         elif stats.accept(frame.seq, frame.t_us, arrival):
-            newest, source = frame, address
-    return newest, source, refused
+            newest, source, session = frame, address, frame_session
+    return newest, source, refused, session
 
 
 class UdpDriver(Driver):
@@ -143,11 +153,15 @@ class UdpDriver(Driver):
 
     clocked = True
 
-    def __init__(self, host: str, port: int, open_timeout_s: float = 2.0) -> None:
+    def __init__(self, host: str, port: int, open_timeout_s: float = 2.0, key: bytes | None = None,
+                 insecure_loopback: bool = False) -> None:
         self.name = f"udp://{host}:{port}"
         self.address = (host, port)
         self.open_timeout_s = open_timeout_s
-        self.link = LinkStats()
+        self._auth = link_auth(key, insecure_loopback, host)
+        self._session = Session(secrets.randbits(31) * 2 + 1, 0)
+        """This session's nonces: the engine's (odd, never 0), the target's once its first frame came."""
+        self.link = LinkStats(resync_gap=None if self._auth is not None else 2000)
         """Counters of the sensor-frame stream (udp_frames.LinkStats)."""
         self._sock: socket.socket | None = None
         self._frame = np.zeros(F.N_SENSORS)
@@ -177,12 +191,19 @@ class UdpDriver(Driver):
 
     def _receive(self) -> bool:
         """Drain the socket; keep the newest valid sensor frame. True if a new one is waiting for read()."""
-        newest, _, refused = drain(self._sock, self.link, SensorFrame)
+        newest, _, refused, session = drain(self._sock, self.link, SensorFrame, self._auth, self._admit)
         self._icmp_errors += refused
+        if session is not None and self._session.target == 0:
+            self._session = session  # the target's nonce, learnt from its first authenticated frame
         if newest is not None:
             self._last = newest
             self._fresh = True
         return self._fresh
+
+    def _admit(self, session: Session | None, _address) -> bool:
+        """An authenticated sensor frame belongs to this session: our nonce, and the target's once known."""
+        return session is None or (session.engine == self._session.engine
+                                   and self._session.target in (0, session.target))
 
     def read(self) -> tuple[np.ndarray | None, int]:
         """The newest valid sensor frame that arrived since the last read, or (None, 0)."""
@@ -233,6 +254,8 @@ class UdpDriver(Driver):
         self._send(data)
 
     def _send(self, data: bytes) -> None:
+        if self._auth is not None:
+            data = self._auth.seal(data, self._session)
         self._seq += 1
         try:
             self._sock.send(data)

@@ -11,12 +11,21 @@ little-endian, without padding; physical values are float32 in SI units.
               and time (so the target measures round-trip latency), valve slides, gear-pump voltage,
               pump speed set-point, pinch-valve set-point, safety-valve outputs; flag SAFE_STATE
 
-`LinkStats` counts lost, late, duplicate, out-of-order and corrupt frames of one direction.
+Version 2, the authenticated link (docs/udp-protocol.md §10): the same header (version 2) and payload,
+then the session (engine nonce u32, target nonce u32) and, instead of the CRC, the first TAG_BYTES of
+HMAC-SHA-256 under the pre-shared link key over every byte before the tag. `LinkAuth` encodes and
+checks it; version 1 (CRC only, no authentication) is for a loopback link explicitly marked insecure.
+
+`LinkStats` counts lost, late, duplicate, out-of-order, corrupt and foreign frames of one direction.
 """
 
+import hashlib
+import hmac
+import ipaddress
 import math
 import struct
 import zlib
+from pathlib import Path
 from typing import NamedTuple
 
 from app.engine.limits import GEAR_PUMP_VOLTAGE_V, PINCH_VALVE_STEPS, PUMP_SPEED_RPM, VALVE_SLIDE, Range
@@ -24,6 +33,12 @@ from app.units import rpm_to_hz
 
 MAGIC = b"HM"
 VERSION = 1
+AUTH_VERSION = 2
+"""Version of the authenticated frames (session and HMAC tag instead of the CRC)."""
+TAG_BYTES = 16
+"""Bytes of HMAC-SHA-256 kept as the tag (128 bits)."""
+MIN_KEY_BYTES = 32
+"""Shortest link key accepted, bytes (256 bits, as many as the HMAC's hash)."""
 SENSOR_TYPE = 1
 ACTUATOR_TYPE = 2
 
@@ -56,6 +71,7 @@ HEADER_BYTES = struct.calcsize(_HEADER)
 SENSOR_FRAME_BYTES = _SENSOR.size + _CRC.size
 ACTUATOR_FRAME_BYTES = _ACTUATOR.size + _CRC.size
 _SEQ_MODULUS = 1 << 32
+_SESSION = struct.Struct("<II")
 
 
 class SensorFrame(NamedTuple):
@@ -188,6 +204,78 @@ def decode(data: bytes) -> SensorFrame | ActuatorFrame:
     return frame
 
 
+class Session(NamedTuple):
+    """Who a version-2 frame belongs to: the engine's nonce (fresh per engine session, never 0) and the
+    target's (fresh per binding; 0 in the engine's hello before it has learnt the target's)."""
+
+    engine: int
+    target: int
+
+
+class LinkAuth:
+    """Version-2 frames under one pre-shared key (module docstring)."""
+
+    def __init__(self, key: bytes) -> None:
+        if len(key) < MIN_KEY_BYTES:
+            raise ValueError(f"the link key has {len(key)} bytes (allowed: at least {MIN_KEY_BYTES})")
+        self._mac = hmac.new(key, digestmod=hashlib.sha256)
+
+    def tag(self, body: bytes) -> bytes:
+        """The TAG_BYTES tag of the bytes before it."""
+        mac = self._mac.copy()
+        mac.update(body)
+        return mac.digest()[:TAG_BYTES]
+
+    def seal(self, datagram_v1: bytes, session: Session) -> bytes:
+        """The version-2 datagram of an encoded version-1 frame (its CRC replaced by session and tag)."""
+        body = datagram_v1[:2] + bytes([AUTH_VERSION]) + datagram_v1[3:-_CRC.size] + _SESSION.pack(*session)
+        return body + self.tag(body)
+
+    def open(self, data: bytes) -> tuple[SensorFrame | ActuatorFrame, Session]:
+        """Check a version-2 datagram's tag, then its frame as `decode` does; FrameError names what failed."""
+        if len(data) < HEADER_BYTES + _SESSION.size + TAG_BYTES:
+            raise FrameError(f"datagram of {len(data)} bytes is shorter than an authenticated frame")
+        if data[2] != AUTH_VERSION:
+            raise FrameError(f"protocol version {data[2]} is not {AUTH_VERSION} (the link is authenticated)")
+        body, tag = data[:-TAG_BYTES], data[-TAG_BYTES:]
+        if not hmac.compare_digest(self.tag(body), tag):
+            raise FrameError("HMAC tag mismatch")
+        frame_bytes = body[:-_SESSION.size]
+        v1 = frame_bytes[:2] + bytes([VERSION]) + frame_bytes[3:]
+        return decode(_with_crc(v1)), Session(*_SESSION.unpack_from(body, len(frame_bytes)))
+
+
+INSECURE_LOOPBACK_HINT = ("the UDP link needs a key: --key-file PATH (emulator), udp://HOST:PORT?key-file=PATH "
+                          "(driver); without one only --insecure-loopback on a loopback address")
+
+
+def link_auth(key: bytes | None, insecure_loopback: bool, host: str) -> LinkAuth | None:
+    """The authentication of a link end: LinkAuth(key), or None for an explicitly insecure loopback link;
+    ValueError for no key without insecure_loopback, or insecure_loopback on an address beyond the loopback."""
+    if key is not None:
+        return LinkAuth(key)
+    if not insecure_loopback:
+        raise ValueError(INSECURE_LOOPBACK_HINT)
+    if not ipaddress.ip_address(host).is_loopback:
+        raise ValueError(f"--insecure-loopback is allowed on a loopback address only, not {host}")
+    return None
+
+
+def load_key(path: str | Path) -> bytes:
+    """The link key in a key file: hexadecimal text (at least 2 x MIN_KEY_BYTES digits); ValueError naming the
+    file otherwise (`python -c "import secrets; print(secrets.token_hex(32))" > rig.key` makes one)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="ascii").strip()
+        key = bytes.fromhex(text)
+    except (OSError, UnicodeDecodeError, ValueError) as error:
+        raise ValueError(f"{path}: not a readable key file of hexadecimal digits ({error})") from None
+    if len(key) < MIN_KEY_BYTES:
+        raise ValueError(f"{path}: the key has {len(key)} bytes (allowed: at least {MIN_KEY_BYTES}, "
+                         f"{2 * MIN_KEY_BYTES} hexadecimal digits)")
+    return key
+
+
 class LinkStats:
     """Counts of one frame stream (one direction), from sequence numbers, timestamps and decode errors.
 
@@ -198,17 +286,20 @@ class LinkStats:
                   frames, so clock drift between the two ends does not accumulate)
     duplicate     a sequence number seen before (within the last 64)
     out_of_order  a frame older than the newest one received, not seen before: the engine drops it
-    corrupt       datagrams that failed to decode (length, magic, version, CRC, limits)
+    corrupt       datagrams that failed to decode (length, magic, version, CRC or tag, limits)
+    foreign       valid frames from another sender or of another session: ignored
     resyncs       a sequence number more than `resync_gap` behind the newest: taken as a sender restart
+                  (None on an authenticated link: a session never restarts, so an old frame is a replay)
     """
 
     _HISTORY = 64
 
-    def __init__(self, late_after_us: int = 500, window: int = 2000, resync_gap: int = 2000) -> None:
+    def __init__(self, late_after_us: int = 500, window: int = 2000, resync_gap: int | None = 2000) -> None:
         self.late_after_us = late_after_us
         self.window = window
-        self.resync_gap = resync_gap
+        self.resync_gap = math.inf if resync_gap is None else resync_gap
         self.received = self.lost = self.late = self.duplicate = self.out_of_order = self.corrupt = 0
+        self.foreign = 0
         self.resyncs = 0
         self._newest: int | None = None
         self._seen = 0
@@ -219,6 +310,14 @@ class LinkStats:
     def record_corrupt(self) -> None:
         """Count a datagram that failed to decode."""
         self.corrupt += 1
+
+    def restart(self) -> None:
+        """Forget the sequence numbers seen: the next frame starts a new stream (a new session bound)."""
+        self._newest = None
+
+    def record_foreign(self) -> None:
+        """Count a valid frame from another sender or session."""
+        self.foreign += 1
 
     def accept(self, seq: int, sent_us: int, arrival_us: int) -> bool:
         """Count a decoded frame; True if it is the newest so far (use it), False if stale or repeated."""
@@ -265,4 +364,4 @@ class LinkStats:
     def as_dict(self) -> dict:
         """The counters by name."""
         return {name: getattr(self, name) for name in
-                ("received", "lost", "late", "duplicate", "out_of_order", "corrupt", "resyncs")}
+                ("received", "lost", "late", "duplicate", "out_of_order", "corrupt", "foreign", "resyncs")}
