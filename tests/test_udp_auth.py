@@ -169,6 +169,11 @@ def test_a_bound_target_ignores_other_sessions_and_replays():
         time.sleep(0.01)
         assert emulator._receive(3, 2) == 2 and emulator.link.duplicate == 1
         assert not np.any(emulator._command)
+        other.sendto(auth.seal(encode_actuator(ActuatorFrame(0, 0, 1, 0, 0, 0.0, 0.0, 0.0, 0.0, 0, 0)),
+                               Session(9, 0)), emulator.address)  # the next engine, after 0.2 s of silence
+        time.sleep(0.01)
+        assert emulator._receive(402, 2) == 402 and emulator.session.engine == 9
+        assert emulator.peer[1] == other.getsockname()[1]
     finally:
         engine.close()
         other.close()

@@ -153,10 +153,9 @@ async function poll() {
 // Pressures of the last beat, from the telemetry stream: mean p_AO and p_LV max/min over the last 60/HR seconds;
 // the newest heart rate and pump-speed set-point are the "now" values of the live changes.
 function openStream(token) {
-  const url = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}${API}/stream?token=`
-              + `${encodeURIComponent(token)}&signals=sensor_p_lv_Pa,sensor_p_ao_Pa,hr_bpm,command_pump_speed_Hz`
-              + "&rate_hz=5&sample_hz=200";
-  socket = new WebSocket(url);
+  const url = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}${API}/stream`
+              + "?signals=sensor_p_lv_Pa,sensor_p_ao_Pa,hr_bpm,command_pump_speed_Hz&rate_hz=5&sample_hz=200";
+  socket = new WebSocket(url, ["hmcl", "bearer." + token]);  // the token in a subprotocol, never in the URL
   socket.onmessage = (event) => {
     const message = JSON.parse(event.data);
     if (message.type === "meta") samples = { t: [], plv: [], pao: [], hr: [], speed: [] };

@@ -67,6 +67,19 @@ def token_from(connection: HTTPConnection, *, query_token: bool = False) -> str 
     return None
 
 
+REVALIDATE_S = 0.5
+"""How often a live stream re-checks that its token is still valid, s (a revoked token is cut within a second)."""
+
+
+def same_origin(connection: HTTPConnection) -> bool:
+    """False when the request carries an Origin whose host:port is not the Host it was sent to (a page of another
+    site, or a DNS-rebinding page, opening a WebSocket or EventSource); True without an Origin (not a browser)."""
+    origin = connection.headers.get("origin")
+    if origin is None:
+        return True
+    return origin.partition("://")[2].rstrip("/") == connection.headers.get("host", "")
+
+
 def _deny(connection: HTTPConnection, status: int, title: str, detail: str) -> Exception:
     if connection.scope["type"] == "websocket":
         return WebSocketException(code=1008, reason=detail[:120])
@@ -80,6 +93,8 @@ def require_role(minimum: str, *, query_token: bool = False) -> Callable:
         raise ValueError(f"role '{minimum}' is unknown (allowed: {', '.join(ROLES)})")
 
     async def dependency(connection: HTTPConnection) -> Principal:
+        if (connection.scope["type"] == "websocket" or query_token) and not same_origin(connection):
+            raise _deny(connection, 403, "Forbidden", "the Origin of this page is not this server")
         token = token_from(connection, query_token=query_token)
         if token is None:
             raise _deny(connection, 401, "Unauthorized", "send a token: Authorization: Bearer <token>")

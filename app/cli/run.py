@@ -19,7 +19,7 @@ from app.engine.execution.closed_loop import run_protocol, run_summary, segment_
 from app.engine.control.controller import CONTROLLERS, DESIGNS
 from app.engine.protocols.protocol import ProtocolError, load_protocol
 from app.drivers.base import check_driver_spec
-from app.runtime.manager import RunManager
+from app.runtime.manager import FaultLatched, RunActive, RunManager, StorageFull
 
 RUN_FAILED_EXIT = 1
 """Exit status of a run through the engine that ended faulted or aborted."""
@@ -79,9 +79,16 @@ def _engine_run(args, protocol) -> dict:
     paced = args.realtime or args.driver.startswith("udp://")
     manager = RunManager(args.data_dir, driver=args.driver)
     try:
+        if args.acknowledge:
+            manager.acknowledge("cli")
         with open(args.protocol, encoding="utf-8") as file:
-            run_id = manager.start(file.read(), source=args.protocol, design=args.design,
-                                   controller=args.controller, seed=args.seed, paced=paced, operator="cli")
+            try:
+                run_id = manager.start(file.read(), source=args.protocol, design=args.design,
+                                       controller=args.controller, seed=args.seed, paced=paced, operator="cli")
+            except FaultLatched as error:
+                raise CliError(f"{args.data_dir}: {error} (--acknowledge does, once the cause is dealt with)") from None
+            except (RunActive, StorageFull) as error:
+                raise CliError(f"{args.data_dir}: {error}") from None
         manager.wait(run_id)
         record = manager.store.run(run_id)
         report = manager.status()["report"] or {}
@@ -115,4 +122,7 @@ def register(subparsers) -> None:
                         help="run through the engine runtime with this driver: sim | udp://HOST:PORT (recorded)")
     parser.add_argument("--realtime", action="store_true", help="with --driver sim: pace the run to real time")
     parser.add_argument("--data-dir", default="data", help="with --driver: where runs are recorded (default ./data)")
+    parser.add_argument("--acknowledge", action="store_true",
+                        help="with --driver: acknowledge the fault latched in the data directory (a faulted run's, kept "
+                             "across restarts) before starting; logged as the cli's")
     parser.set_defaults(func=run)

@@ -12,7 +12,7 @@ import re
 from pathlib import Path
 
 from app.cli.errors import CliError
-from app.drivers.base import UDP_SCHEME, parse_address
+from app.drivers.base import check_driver_spec
 from app.engine.limits import Range
 
 PORTS = Range(1, 65535)
@@ -21,31 +21,43 @@ PORTS = Range(1, 65535)
 SHIPPED_PROTOCOLS = Path(__file__).resolve().parents[2] / "protocols"
 """The protocol library of the source tree (the thesis's experiments)."""
 
-TOKEN_IN_QUERY = re.compile(r"([?&]token=)[^&\s]*")
-"""A token in a query string: the live view's iframe and the event stream pass it there (no header possible)."""
+SECRET_PATTERNS = (
+    (re.compile(r"([?&]token=)[^&\s\"']*"), r"\1***"),
+    (re.compile(r"(bearer[. ])[A-Za-z0-9_\-.~+/=]{8,}", re.IGNORECASE), r"\1***"),
+    (re.compile(r"hmcl_[A-Za-z0-9_\-]{16,}"), "hmcl_***"),
+)
+"""Where a token can appear in a log line: a query string (the live view's iframe, an old client's stream), a
+WebSocket subprotocol or Authorization header value, or a token's text itself (the hmcl_ prefix)."""
 
 
 class RedactTokens(logging.Filter):
-    """Access-log lines show a token given in a query string as ***: a log must not hold credentials."""
+    """Every log line shows a token as ***: a log must not hold credentials."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        if isinstance(record.args, tuple):
-            record.args = tuple(TOKEN_IN_QUERY.sub(r"\1***", arg) if isinstance(arg, str) else arg
-                                for arg in record.args)
+        message = record.getMessage()
+        for pattern, replacement in SECRET_PATTERNS:
+            message = pattern.sub(replacement, message)
+        record.msg, record.args = message, ()
         return True
 
 
+def redact_logs() -> None:
+    """Put RedactTokens on every handler of the root, uvicorn, uvicorn.error and uvicorn.access loggers (handlers,
+    so that lines propagated from any child logger pass through it too)."""
+    redact = RedactTokens()
+    for name in (None, "uvicorn", "uvicorn.error", "uvicorn.access"):
+        logger = logging.getLogger(name)
+        logger.addFilter(redact)
+        for handler in logger.handlers:
+            handler.addFilter(redact)
+
+
 def check_driver(spec: str) -> str:
-    """spec if it names a driver (sim or udp://HOST:PORT); CliError naming it otherwise."""
-    if spec == "sim":
-        return spec
-    if spec.startswith(UDP_SCHEME):
-        try:
-            parse_address(spec[len(UDP_SCHEME):])
-        except ValueError as error:
-            raise CliError(str(error)) from None
-        return spec
-    raise CliError(f"driver '{spec}' is unknown (allowed: sim, udp://HOST:PORT)")
+    """spec if it names a driver (sim, udp://HOST:PORT?key-file=PATH or ?insecure-loopback); CliError otherwise."""
+    try:
+        return check_driver_spec(spec)
+    except ValueError as error:
+        raise CliError(str(error)) from None
 
 
 def run(args) -> int:
@@ -81,8 +93,10 @@ def run(args) -> int:
             print(f"hmcl: first start: admin token (shown once, store it now): {token}", flush=True)
         for path, problem in context.library_report.rejected:
             print(f"hmcl: protocol file skipped: {problem}", flush=True)
-        logging.getLogger("uvicorn.access").addFilter(RedactTokens())
-        uvicorn.run(create_app(context, live_view=True), host=args.host, port=args.port, workers=1, log_level=args.log_level)
+        config = uvicorn.Config(create_app(context, live_view=True), host=args.host, port=args.port, workers=1,
+                                log_level=args.log_level)  # configures logging: the filters go on after it
+        redact_logs()
+        uvicorn.Server(config).run()
     finally:
         context.close()
     return 0

@@ -29,8 +29,9 @@ With a link key (docs/udp-protocol.md §10) the target binds: the first authenti
 engine's hello) binds its source address and engine nonce, with a fresh target nonce sent back in
 every sensor frame. While bound, every datagram from another address or session is ignored (counted
 foreign), a command is applied only from a frame carrying the target nonce (hellos, without it, keep
-the rig safe), and sequence numbers never go back (a replay is stale). A binding silent for
-REBIND_PERIODS ends, so the next engine session can bind. A fixed peer restricts who may bind.
+the rig safe), and sequence numbers never go back (a replay is stale). Only a hello (target nonce 0)
+binds; once the bound session has been silent for REBIND_PERIODS, the next engine session's hello
+may rebind. A fixed peer restricts who may bind.
 Without a key the emulator refuses to start, except with insecure_loopback (version-1 frames).
 """
 
@@ -58,7 +59,7 @@ frame with p², so a 3-period watchdog trips with p⁶ per period (5 % loss: onc
 WATCHDOG_PERIODS = 3
 """Periods without a valid actuator frame after which the target enters its safe state (1.5 ms)."""
 REBIND_PERIODS = 200
-"""Periods without a valid frame of the bound session after which the target may bind another (0.1 s)."""
+"""Periods without a valid frame of the bound session after which another engine's hello may bind (0.1 s)."""
 
 
 class Impairments(NamedTuple):
@@ -82,6 +83,8 @@ class Emulator:
         self._auth = link_auth(key, insecure_loopback, host)
         self.session: Session | None = None
         """The bound session (authenticated link), or None."""
+        self._silent_periods = 0
+        """Periods since the last valid actuator frame, as of the current drain."""
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         self.sock.bind((host, port))
@@ -107,12 +110,9 @@ class Emulator:
 
     def _receive(self, k: int, last_rx: int) -> int:
         """Step 1: take the newest valid actuator frame; returns the step of the last one received."""
+        self._silent_periods = k - last_rx
         newest, source, _, session = drain(self.sock, self.link, ActuatorFrame, self._auth, self._admit)
         if newest is None:
-            if self.session is not None and k - last_rx >= REBIND_PERIODS:
-                self.session = None  # the session went silent: the next engine's hello may bind
-                if not self._fixed_peer:
-                    self.peer = None
             return last_rx
         actuator_to_engine(newest, self._command)
         if self._auth is not None and session.target != self.session.target:
@@ -122,18 +122,19 @@ class Emulator:
         return k
 
     def _admit(self, session: Session | None, address) -> bool:
-        """Whether a valid actuator frame is this link's; an authenticated hello binds an unbound target."""
+        """Whether a valid actuator frame is this link's. An authenticated hello binds an unbound target, or
+        rebinds one whose session has been silent for REBIND_PERIODS (the next engine session)."""
         if self._auth is None:
             return True
-        if self.session is None:
-            if self._fixed_peer and address != self.peer:
-                return False
-            self.session = Session(session.engine, secrets.randbits(31) * 2 + 1)
-            self.peer = address
-            self.link.restart()
-            return True
-        return (address == self.peer and session.engine == self.session.engine
-                and session.target in (0, self.session.target))
+        if self.session is not None and address == self.peer and session.engine == self.session.engine:
+            return session.target in (0, self.session.target)
+        may_bind = self.session is None or self._silent_periods >= REBIND_PERIODS
+        if not may_bind or session.target != 0 or (self._fixed_peer and address != self.peer):
+            return False
+        self.session = Session(session.engine, secrets.randbits(31) * 2 + 1)
+        self.peer = address
+        self.link.restart()
+        return True
 
     def _send_due(self, now_s: float) -> None:
         """Send every queued sensor frame whose release time has come."""

@@ -192,6 +192,11 @@ class ApiStore(SqliteFile):
             "WHERE token_sha256=? AND revoked_utc IS NULL", (token_sha256(token),)).fetchone()
         return None if row is None else TokenInfo(*row)
 
+    def token_active(self, token_id: int) -> bool:
+        """True while the token with this id exists and is not revoked (live streams re-check it)."""
+        return self._conn().execute("SELECT 1 FROM tokens WHERE id=? AND revoked_utc IS NULL",
+                                    (token_id,)).fetchone() is not None
+
     def has_token(self, token: str) -> bool:
         """True when this token's hash is stored (revoked or not)."""
         return self._conn().execute("SELECT 1 FROM tokens WHERE token_sha256=?",

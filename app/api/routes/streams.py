@@ -27,7 +27,7 @@ import numpy as np
 from fastapi import APIRouter, Depends, Request, WebSocket, WebSocketDisconnect
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
-from app.api.auth import WS_SUBPROTOCOL, Principal, require_role
+from app.api.auth import REVALIDATE_S, WS_SUBPROTOCOL, Principal, require_role
 from app.api.problems import ApiProblem, responses
 from app.api.run_models import finite
 from app.engine.limits import ENGINE_STEP_S, Range
@@ -80,7 +80,7 @@ async def _watch_disconnect(websocket: WebSocket, gone: asyncio.Event) -> None:
 
 
 @router.websocket("/stream")
-async def stream(websocket: WebSocket, _: WsViewer, signals: str | None = None, rate_hz: float = 10.0,
+async def stream(websocket: WebSocket, principal: WsViewer, signals: str | None = None, rate_hz: float = 10.0,
                  sample_hz: float = 200.0):
     """Decimated live telemetry of the active run (module docstring)."""
     offered = websocket.scope.get("subprotocols", ())
@@ -103,8 +103,14 @@ async def stream(websocket: WebSocket, _: WsViewer, signals: str | None = None, 
     watcher = asyncio.create_task(_watch_disconnect(websocket, gone))
     run_id, seq, columns, next_idle = None, None, None, 0.0
     loop = asyncio.get_running_loop()
+    api, next_check = websocket.app.state.context.api, loop.time() + REVALIDATE_S
     try:
         while not gone.is_set():
+            if loop.time() >= next_check:
+                if not api.token_active(principal.token_id):
+                    await _send_error(websocket, "token", "the token was revoked")
+                    return
+                next_check = loop.time() + REVALIDATE_S
             view = manager.telemetry_since(seq)
             if view is not None and view[0] != run_id:  # a new run: describe its columns, start from now
                 run_id, recorded = view[0], dict(view[1])
@@ -153,13 +159,19 @@ async def stream(websocket: WebSocket, _: WsViewer, signals: str | None = None, 
                 "content": {"text/event-stream": {
                     "example": 'event: state\nid: 7\ndata: {"kind": "state", "run_id": "20261213T151504Z-3fa2c1", '
                                '"old": "running", "new": "faulted", "message": "E-stop", "seq": 7}\n\n'}}}})
-async def events(_: SseViewer, manager=Depends(run_manager)):
+async def events(request: Request, principal: SseViewer, manager=Depends(run_manager)):
     subscription = manager.subscribe()
+    api, loop = request.app.state.context.api, asyncio.get_running_loop()
+    next_check = loop.time() + REVALIDATE_S
     try:
         yield ServerSentEvent(data={"kind": "status", **finite(manager.status())}, event="status")
         while True:
             for event in subscription.drain():
                 yield ServerSentEvent(data=finite(event), event=event["kind"], id=str(event["seq"]))
+            if loop.time() >= next_check:
+                if not api.token_active(principal.token_id):  # revoked: the stream ends
+                    return
+                next_check = loop.time() + REVALIDATE_S
             await asyncio.sleep(SSE_POLL_S)
     finally:
         manager.unsubscribe(subscription)
