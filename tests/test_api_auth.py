@@ -1,5 +1,6 @@
 """Auth: each endpoint x {no token, viewer, operator, admin}; WebSocket and query tokens; hashed storage; audit log."""
 
+import secrets
 import sqlite3
 
 import pytest
@@ -144,10 +145,11 @@ def test_first_start_admin_token(tmp_path):
     printed = ensure_admin_token(store, {})
     assert printed is not None and store.token_for(printed).role == "admin"
     assert ensure_admin_token(store, {}) is None  # printed once only
-    pinned = "p" * 40
+    pinned = secrets.token_urlsafe(32)
     assert ensure_admin_token(store, {"HMCL_ADMIN_TOKEN": pinned}) is None
     assert store.token_for(pinned).role == "admin"
-    with pytest.raises(ValueError, match="at least 32"):
-        ensure_admin_token(store, {"HMCL_ADMIN_TOKEN": "short"})
+    for weak in ("short", "p" * 40, "abcd" * 12, "correcthorsebatterystaple1"):  # issue 15: length was all it took
+        with pytest.raises(ValueError, match="bits of entropy.*at least 128"):
+            ensure_admin_token(store, {"HMCL_ADMIN_TOKEN": weak})
     with pytest.raises(sqlite3.IntegrityError):
         store.add_token(pinned, "admin", label="twice", created_by="test")

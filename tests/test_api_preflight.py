@@ -1,5 +1,6 @@
 """Pre-flight and the Python client against a real uvicorn server on 127.0.0.1 (OS-chosen port)."""
 
+import os
 import threading
 import time
 
@@ -114,3 +115,29 @@ def test_client_protocol_calls_and_problem_errors(server):
     assert forbidden.value.status == 403
     assert clients["viewer"].system().engine == "no engine" and clients["viewer"].health()
     assert clients["admin"].whoami().role == "admin"
+
+
+PREFLIGHT_HOST = """
+import asyncio, os, sys, time
+from app.api.preflight import PreflightWorker
+worker = PreflightWorker()
+worker.start()
+pid = next(iter(worker._pool()._processes))
+print(pid, flush=True)
+time.sleep(60)
+"""
+
+
+def test_the_preflight_worker_ends_with_a_killed_server(tmp_path):
+    """Issue 15 item 13: the pre-flight worker outlived a server killed with SIGKILL."""
+    import subprocess
+    import sys
+
+    host = subprocess.Popen([sys.executable, "-c", PREFLIGHT_HOST], stdout=subprocess.PIPE, text=True)
+    worker_pid = int(host.stdout.readline())
+    host.kill()
+    host.wait()
+    deadline = time.monotonic() + 10
+    while os.path.exists(f"/proc/{worker_pid}") and "zombie" not in open(f"/proc/{worker_pid}/status").read():
+        assert time.monotonic() < deadline, "the pre-flight worker outlived its server"
+        time.sleep(0.1)

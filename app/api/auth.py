@@ -18,7 +18,9 @@ so authentication never waits for the thread pool (E-stop must not queue behind 
 A route that authenticates leaves its Principal in `scope[AUDIT_KEY]` for the audit log (app/api/audit.py).
 """
 
+import math
 import os
+from collections import Counter
 from collections.abc import Callable
 from typing import Annotated, NamedTuple
 
@@ -33,8 +35,8 @@ WS_SUBPROTOCOL = "hmcl"
 """Subprotocol a WebSocket route accepts with (`websocket.accept(subprotocol=WS_SUBPROTOCOL)`)."""
 WS_TOKEN_PREFIX = "bearer."
 ADMIN_TOKEN_ENV = "HMCL_ADMIN_TOKEN"
-MIN_ENV_TOKEN_CHARS = 32
-"""Shortest HMCL_ADMIN_TOKEN accepted (32 characters of URL-safe base64 carry 192 bits)."""
+MIN_ENV_TOKEN_BITS = 128
+"""Least entropy of an HMCL_ADMIN_TOKEN accepted, bits (as estimated by `estimated_bits`)."""
 AUDIT_KEY = "hmcl.audit"
 """Scope key of the dict where require_role leaves the request's Principal for the audit log."""
 
@@ -123,19 +125,35 @@ Admin = Annotated[Principal, Depends(require_role("admin"))]
 """Route parameter type: an admin."""
 
 
+def estimated_bits(secret: str) -> float:
+    """An upper estimate of a secret's entropy, bits: its length times the smaller of log2 of the alphabet its
+    character classes span (lower, upper, digits, other) and its own per-character Shannon entropy. A random
+    token (new_token) scores about 220; a word, a repeated pattern or a short string far below 128."""
+    if not secret:
+        return 0.0
+    alphabet = sum(size for test, size in ((str.islower, 26), (str.isupper, 26), (str.isdigit, 10))
+                   if any(test(c) for c in secret))
+    alphabet += 32 if any(not (c.isascii() and c.isalnum()) for c in secret) else 0
+    counts = Counter(secret)
+    shannon = -sum(n / len(secret) * math.log2(n / len(secret)) for n in counts.values())
+    return len(secret) * min(math.log2(alphabet), shannon)
+
+
 def ensure_admin_token(api: ApiStore, environ=os.environ) -> str | None:
     """Make sure an admin can log in: returns a new admin token to print once, or None.
 
-    HMCL_ADMIN_TOKEN (at least MIN_ENV_TOKEN_CHARS characters), when set and not yet stored, is
+    HMCL_ADMIN_TOKEN (at least MIN_ENV_TOKEN_BITS of estimated entropy), when set and not yet stored, is
     stored as an admin token. Otherwise, when the database holds no unrevoked admin token (the first
     start, or every admin token revoked), a random admin token is created and returned; only its
     hash is stored, so it cannot be shown again.
     """
     env_token = environ.get(ADMIN_TOKEN_ENV, "")
     if env_token:
-        if len(env_token) < MIN_ENV_TOKEN_CHARS:
-            raise ValueError(f"{ADMIN_TOKEN_ENV} has {len(env_token)} characters (allowed: at least "
-                             f"{MIN_ENV_TOKEN_CHARS})")
+        bits = estimated_bits(env_token)
+        if bits < MIN_ENV_TOKEN_BITS:
+            raise ValueError(f"{ADMIN_TOKEN_ENV} carries about {bits:.0f} bits of entropy (allowed: at least "
+                             f"{MIN_ENV_TOKEN_BITS}; `hmcl token create` or `python -c \"import secrets; "
+                             f"print(secrets.token_urlsafe(32))\"` makes one)")
         if not api.has_token(env_token):
             api.add_token(env_token, "admin", label=ADMIN_TOKEN_ENV, created_by="environment")
         return None

@@ -34,7 +34,9 @@ class AppContext:
     library: ProtocolLibrary
     preflight: PreflightWorker = field(default_factory=PreflightWorker)
     driver: str = "sim"
-    """The --driver the engine runs with: 'sim' or 'udp://HOST:PORT'."""
+    """The --driver the engine runs with: 'sim' or 'udp://HOST:PORT?...'."""
+    allowed_drivers: tuple[str, ...] = ()
+    """Drivers a run may name besides `driver` (hmcl serve --allow-driver, set by whoever runs the server)."""
     run_manager: Any = None
     """The engine runtime's run manager (app/runtime), or None without an engine. GET /system calls its
     `system_state() -> dict` (JSON values; key `engine` is the engine's state in a word)."""
@@ -49,7 +51,7 @@ class AppContext:
 
     @classmethod
     def open(cls, data_dir: str | Path, *, driver: str = "sim", protocols_dir: str | Path | None = None,
-             run_manager: Any = None) -> "AppContext":
+             run_manager: Any = None, allowed_drivers: tuple[str, ...] = ()) -> "AppContext":
         """Open (creating if needed) the data directory's database and load the protocols directory.
 
         run_manager, when given, must work on the same data directory (its store is the context's).
@@ -63,7 +65,12 @@ class AppContext:
         library = ProtocolLibrary(api)
         report = library.load_directory(protocols_dir) if protocols_dir is not None else None
         return cls(data_dir=data_dir, runs=runs, api=api, library=library, driver=driver, run_manager=run_manager,
-                   library_report=report)
+                   library_report=report, allowed_drivers=tuple(allowed_drivers))
+
+    @property
+    def run_drivers(self) -> tuple[str, ...]:
+        """Every driver a run may name: the server's own, then the allowed ones."""
+        return (self.driver, *(d for d in self.allowed_drivers if d != self.driver))
 
     @property
     def recordings_dir(self) -> Path:

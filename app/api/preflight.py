@@ -17,6 +17,7 @@ loop; a process keeps it free. The process starts with the server and keeps its 
 import asyncio
 import math
 import multiprocessing
+import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -29,6 +30,7 @@ from app.engine.execution.metrics import ACTUATOR_NAMES
 from app.engine.protocols.protocol import Protocol
 from app.engine.execution.safety import SafetyLimits
 from app.engine.execution.telemetry import decimate
+from app.runtime.orphan import exit_with_parent
 from app.store.clinical import clinical_column
 
 MAX_EPISODES = 200
@@ -179,7 +181,8 @@ class PreflightWorker:
 
     def _pool(self) -> ProcessPoolExecutor:
         if self._executor is None:
-            self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+            self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                                 initializer=exit_with_parent, initargs=(os.getpid(),))
         return self._executor
 
     def start(self) -> None:

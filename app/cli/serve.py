@@ -65,6 +65,7 @@ def run(args) -> int:
     if not PORTS.contains(args.port):
         raise CliError(f"port {args.port} is outside the allowed range {PORTS.low}-{PORTS.high}")
     driver = check_driver(args.driver)
+    allowed = tuple(check_driver(spec) for spec in args.allow_driver)
     protocols = Path(args.protocols_dir)
     if not protocols.is_dir():
         raise CliError(f"protocols directory '{protocols}' does not exist (allowed: an existing directory)")
@@ -81,7 +82,8 @@ def run(args) -> int:
     pa.set_memory_pool(pa.system_memory_pool())
     try:
         manager = RunManager(args.data_dir, driver=driver)
-        context = AppContext.open(args.data_dir, driver=driver, protocols_dir=protocols, run_manager=manager)
+        context = AppContext.open(args.data_dir, driver=driver, protocols_dir=protocols, run_manager=manager,
+                                  allowed_drivers=allowed)
     except OSError as error:
         raise CliError(f"cannot open data directory '{args.data_dir}': {error.strerror}") from None
     try:
@@ -113,6 +115,8 @@ def register(subparsers) -> None:
     parser.add_argument("--data-dir", default="data", help="database and recordings directory")
     parser.add_argument("--protocols-dir", default=str(SHIPPED_PROTOCOLS),
                         help="protocol library loaded at start (default: the protocols/ shipped with hmcl)")
+    parser.add_argument("--allow-driver", action="append", default=[], metavar="SPEC",
+                        help="a driver a run may name besides --driver (repeatable); runs naming any other are refused")
     parser.add_argument("--log-level", default="info", choices=("critical", "error", "warning", "info", "debug"),
                         help="uvicorn log level")
     parser.set_defaults(func=run)

@@ -89,6 +89,10 @@ async def start_run(request: Request, body: RunCreate, principal: Operator, resp
             check_driver_spec(body.driver)
         except ValueError as error:
             raise _invalid("body.driver", str(error)) from None
+        allowed = request.app.state.context.run_drivers
+        if body.driver not in allowed:  # an operator may not point the engine at any host and port
+            raise _invalid("body.driver", f"'{body.driver}' is not a driver of this server (allowed: "
+                                          f"{', '.join(allowed)}; hmcl serve --allow-driver adds one)")
     if not body.paced and (body.driver or manager.driver) != "sim":
         raise _invalid("body.paced", "an unpaced run needs the sim driver (allowed: true with a rig)")
     try:
