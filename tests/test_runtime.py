@@ -284,3 +284,19 @@ def test_an_engine_process_that_cannot_start_leaves_a_faulted_run_and_nothing_ru
     monkeypatch.undo()
     run_id = manager.start(protocol(2), paced=False)
     assert manager.wait(run_id, 120) and manager.store.run(run_id).state is RunState.STOPPED
+
+
+def test_a_finished_runs_metrics_are_computed_once(manager, monkeypatch):
+    """Issue 15 item 7: /runs/{id}/metrics recomputed from the whole recording on every call (7.5 s each)."""
+    import app.runtime.manager as manager_module
+
+    run_id = manager.start(protocol(3), paced=False)
+    assert manager.wait(run_id, 120)
+    opened = []
+    real_open = manager_module.open_recording
+    monkeypatch.setattr(manager_module, "open_recording", lambda path: opened.append(path) or real_open(path))
+    first = manager.segment_metrics(run_id)
+    assert manager.segment_metrics(run_id) == first and len(first) == 1
+    beats = manager.beat_metrics(run_id, 50)
+    assert manager.beat_metrics(run_id, 50) == beats and len(beats) > 0
+    assert len(opened) == 2  # once for the windows, once for the beats

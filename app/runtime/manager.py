@@ -67,6 +67,8 @@ FREE_SPACE_POLL_S = 1.0
 MAX_UNWRITTEN = 10_000
 """Store writes kept in memory while the store refuses them; beyond, the oldest are dropped (and counted)."""
 MIB = 2**20
+METRICS_CACHED = 16
+"""Finished runs' metrics (per run and beats kept) kept computed in memory, least recently asked dropped first."""
 
 _log = logging.getLogger("hmcl.runtime")
 
@@ -165,6 +167,8 @@ class RunManager:
         self.latched_fault: dict | None = kept
         """The trip of the last faulted run until an operator acknowledges it (kept in the latch file too)."""
         self._feed = EventFeed()
+        self._metrics_cache: collections.OrderedDict = collections.OrderedDict()
+        self._metrics_lock = threading.Lock()
         for run_id in self.store.recovered:
             self._log_recovered_extent(run_id)
 
@@ -612,23 +616,46 @@ class RunManager:
             time.sleep(MONITOR_POLL_S)
 
     def _metrics_from_recording(self, run_id: str, max_beats_kept: int) -> RunMetrics:
-        """A finished run's metrics recomputed from its recording (streamed chunk by chunk)."""
-        record = self.store.run(run_id)
-        recording = open_recording(self.recording_dir(run_id))
-        protocol = parse_protocol(record.protocol_text, record.protocol_name)
-        tracker = RunMetrics(record.rig_design, ENGINE_STEP_S, [s.name for s in protocol.segments],
-                             NOMINAL_RIG.level_target_m, max_beats_kept)
-        for chunk in recording.iter_chunks():
-            tracker.feed(chunk)
-        tracker.close()
-        return tracker
+        """A finished run's metrics recomputed from its recording (streamed chunk by chunk); computed once per
+        (run, max_beats_kept) for a run whose record is terminal, and kept for the next METRICS_CACHED asks."""
+        key = (run_id, max_beats_kept)
+        with self._metrics_lock:  # one computation at a time: a viewer asking again waits for the cached answer
+            if key in self._metrics_cache:
+                self._metrics_cache.move_to_end(key)
+                return self._metrics_cache[key]
+            record = self.store.run(run_id)
+            recording = open_recording(self.recording_dir(run_id))
+            protocol = parse_protocol(record.protocol_text, record.protocol_name)
+            tracker = RunMetrics(record.rig_design, ENGINE_STEP_S, [s.name for s in protocol.segments],
+                                 NOMINAL_RIG.level_target_m, max_beats_kept)
+            for chunk in recording.iter_chunks():
+                tracker.feed(chunk)
+            tracker.close()
+            if record.state.terminal:
+                self._metrics_cache[key] = tracker
+                while len(self._metrics_cache) > METRICS_CACHED:
+                    self._metrics_cache.popitem(last=False)
+            return tracker
+
+    def _live_metrics(self, run_id: str) -> RunMetrics | None:
+        """The active run's own accumulator (the metrics so far), if run_id is the active run."""
+        run = self.active
+        return run.metrics if run is not None and run.run_id == run_id and not run.finished.is_set() else None
 
     def segment_metrics(self, run_id: str) -> list[dict]:
-        """Per-segment (analysis window) metrics of a finished run, from its recording (O(1) memory)."""
+        """Per-segment (analysis window) metrics: the active run's so far, or a finished run's (see
+        `_metrics_from_recording`)."""
+        live = self._live_metrics(run_id)
+        if live is not None:
+            return list(live.windows)
         return self._metrics_from_recording(run_id, max_beats_kept=1).windows
 
     def beat_metrics(self, run_id: str, last: int = 100_000) -> list[dict]:
-        """Per-beat metrics of a finished run, from its recording: the last `last` beats, oldest first."""
+        """Per-beat metrics, the last `last`, oldest first: the active run's accumulator keeps its last 600; a
+        finished run's come from its recording."""
+        live = self._live_metrics(run_id)
+        if live is not None:
+            return list(live.beats)[-last:]
         return self._metrics_from_recording(run_id, max_beats_kept=last).beats
 
     def close(self) -> None:
