@@ -18,7 +18,8 @@ from pathlib import Path
 
 from app.drivers.sim import SimDriver
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.execution.loop import Command, Engine, telemetry_signals
+from app.engine.execution.loop import Command, Engine
+from app.engine.execution.step import telemetry_signals
 from app.engine.execution.program import ProtocolProgram
 from app.engine.protocols.protocol import parse_protocol
 from app.engine.execution.safety import SafetySupervisor
@@ -55,7 +56,7 @@ def run_in_thread(text: str) -> dict:
     """The engine as a thread of this process; returns its timing summary."""
     protocol = parse_protocol(text, "<benchmark>")
     program = ProtocolProgram(protocol)
-    driver = SimDriver(program.design, program.seed, program.loop.realism)
+    driver = SimDriver(program.design, program.seed, program.realism)
     driver.plant[:] = program.initial_plant_state()
     telemetry = TelemetryBuffer(telemetry_signals(program.signals), int(10 / ENGINE_STEP_S))
     engine = Engine(driver, program, SafetySupervisor(), telemetry, ENGINE_STEP_S, TOLERANT)

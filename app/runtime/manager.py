@@ -35,7 +35,8 @@ from pathlib import Path
 
 from app.drivers.base import check_driver_spec
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.execution.loop import Command, telemetry_signals
+from app.engine.execution.loop import Command
+from app.engine.execution.step import telemetry_signals
 from app.engine.execution.program import PROGRAM_SIGNALS
 from app.engine.protocols.protocol import parse_protocol
 from app.engine.plant.rig_params import NOMINAL_RIG
@@ -46,7 +47,7 @@ from app.engine.execution.timing import OverrunPolicy
 from app.runtime.engine_process import RunSpec, engine_main, estop_source
 from app.runtime.fault_latch import FaultLatch
 from app.runtime.feed import EventFeed, Subscription
-from app.runtime.run_metrics import RunMetrics
+from app.engine.execution.run_metrics import RunMetrics
 from app.store.db import RunStore
 from app.store.recording import Recorder, open_recording
 
@@ -518,6 +519,9 @@ class RunManager:
                         message=fields["message"], data={"signal": fields.get("signal")})
         elif kind in ("rejected", "operator"):
             self._write(kind, "log_event", run_id, "operator", source=fields["source"], t_s=fields["t_s"],
+                        message=fields["message"])
+        elif kind == "warning":
+            self._write(kind, "log_event", run_id, "alarm", source=fields["source"], t_s=fields["t_s"],
                         message=fields["message"])
         elif kind == "report":
             run.report = fields

@@ -248,16 +248,12 @@ def load_patient_file(path: str | Path) -> PatientSet:
     return _validate(data, str(path))
 
 
+@functools.lru_cache(maxsize=None)
 def load_patient_set(name: str) -> PatientSet:
-    """One of the shipped sets, by name (PATIENT_SET_NAMES); a copy of its file, read once per process."""
+    """One of the shipped sets, by name (PATIENT_SET_NAMES); each file is read and validated once per process (the
+    sets are frozen models; parsing the YAML cost ~30 ms a set, more than a pre-flight's 60 s of simulation)."""
     if name not in PATIENT_SET_NAMES:
         raise ValueError(f"patient set '{name}' is unknown (allowed: {', '.join(PATIENT_SET_NAMES)})")
-    return _shipped_set(name).model_copy(deep=True)
-
-
-@functools.cache
-def _shipped_set(name: str) -> PatientSet:
-    """A shipped set as read from its file (a protocol names one per segment: parse each file once)."""
     resource = resources.files(_DATA_PACKAGE).joinpath(*_DATA_DIR, f"{name}.yaml")
     return _validate(yaml.safe_load(resource.read_text()), f"{name}.yaml")
 
