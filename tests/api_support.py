@@ -1,5 +1,6 @@
 """Shared set-up of the API tests: a data directory with tokens of each role, and a real uvicorn server."""
 
+import os
 import socket
 import threading
 import time
@@ -16,6 +17,14 @@ ROLES = ("viewer", "operator", "admin")
 TOLERANT = OverrunPolicy(max_missed_cycles=10**6)
 """Overrun policy of engines in tests about life cycles, links and pages: a loaded test machine must not fault
 them on timing (test_engine_loop tests the policy itself)."""
+
+
+def wait_until_gone(pid: int | str, what: str, timeout_s: float = 10.0) -> None:
+    """Wait until process pid has ended (gone, or a zombie nobody reaped); fail naming `what` after timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    while os.path.exists(f"/proc/{pid}") and "zombie" not in open(f"/proc/{pid}/status").read():
+        assert time.monotonic() < deadline, f"{what} outlived its host"
+        time.sleep(0.05)
 
 
 def open_context(data_dir: Path) -> tuple[AppContext, dict]:

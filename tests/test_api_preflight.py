@@ -1,6 +1,5 @@
 """Pre-flight and the Python client against a real uvicorn server on 127.0.0.1 (OS-chosen port)."""
 
-import os
 import threading
 import time
 
@@ -8,7 +7,7 @@ import httpx
 import numpy as np
 import pytest
 
-from api_support import PROTOCOLS_DIR, LiveServer, open_context
+from api_support import PROTOCOLS_DIR, LiveServer, open_context, wait_until_gone
 from app.client import ApiError, HmclClient
 
 
@@ -137,7 +136,4 @@ def test_the_preflight_worker_ends_with_a_killed_server(tmp_path):
     worker_pid = int(host.stdout.readline())
     host.kill()
     host.wait()
-    deadline = time.monotonic() + 10
-    while os.path.exists(f"/proc/{worker_pid}") and "zombie" not in open(f"/proc/{worker_pid}/status").read():
-        assert time.monotonic() < deadline, "the pre-flight worker outlived its server"
-        time.sleep(0.1)
+    wait_until_gone(worker_pid, "the pre-flight worker")

@@ -11,7 +11,7 @@ import pytest
 
 from app.engine.execution.run_state import RunState
 from app.engine.execution.safety import SafetyLimits
-from api_support import TOLERANT
+from api_support import TOLERANT, wait_until_gone
 from app.runtime.manager import FaultLatched, RunActive, RunManager
 from app.store.recording import Recorder, open_recording
 
@@ -166,10 +166,7 @@ def test_host_killed_mid_run_leaves_an_aborted_run_its_data_and_no_engine_behind
     time.sleep(0.5)
     host.kill()
     host.wait()
-    deadline = time.monotonic() + 10
-    while os.path.exists(f"/proc/{engine_pid}") and "zombie" not in open(f"/proc/{engine_pid}/status").read():
-        assert time.monotonic() < deadline, "the engine outlived its host"
-        time.sleep(0.05)
+    wait_until_gone(engine_pid, "the engine")
     restarted = RunManager(tmp_path / "data")
     try:
         assert restarted.store.run(run_id).state is RunState.ABORTED
