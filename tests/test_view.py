@@ -96,9 +96,13 @@ class SyntheticEngine:
         self.buffer.close()
 
 
+REVOKED = threading.Event()
+"""Set: the test's auth refuses TOKEN too (as if it had been revoked)."""
+
+
 def fake_require_viewer(connection: HTTPConnection) -> None:
-    """The test's auth: only `Authorization: Bearer TOKEN` passes."""
-    if connection.headers.get("authorization") != f"Bearer {TOKEN}":
+    """The test's auth: only `Authorization: Bearer TOKEN` passes, until REVOKED is set."""
+    if connection.headers.get("authorization") != f"Bearer {TOKEN}" or REVOKED.is_set():
         raise HTTPException(401, "unauthorized")
 
 
@@ -355,6 +359,29 @@ def test_unauthenticated_page_and_websocket_are_refused(rig):
     assert asyncio.run(_handshake(api.port, additional_headers=cross_site)) == ("refused", 403)
     kind, frame = asyncio.run(_handshake(api.port, additional_headers={"cookie": f"{COOKIE}={TOKEN}"}))
     assert kind == "accepted" and isinstance(frame, bytes) and len(frame) > 16
+
+
+def test_a_revoked_token_is_cut_from_an_open_view(rig):
+    """Issue 15 item 5: a connection already open was not cut when its token was revoked."""
+    _engine, _view, api = rig
+
+    async def watch():
+        async with websockets.connect(f"ws://127.0.0.1:{api.port}/view", subprotocols=["viser-v1.1.1"],
+                                      additional_headers={"cookie": f"{COOKIE}={TOKEN}"}, open_timeout=5) as ws:
+            await asyncio.wait_for(ws.recv(), 5)
+            REVOKED.set()
+            revoked = time.monotonic()
+            try:
+                while True:
+                    await asyncio.wait_for(ws.recv(), 5)
+            except websockets.ConnectionClosed as closed:
+                return closed.rcvd.code if closed.rcvd else None, time.monotonic() - revoked
+
+    try:
+        code, cut_s = asyncio.run(watch())
+    finally:
+        REVOKED.clear()
+    assert code == 1008 and cut_s < 1.5
 
 
 def test_a_share_url_request_opens_no_tunnel(rig, caplog):

@@ -19,8 +19,8 @@ viser is not an ASGI app (it serves its own page and WebSocket on its own loopba
 called with a starlette HTTPConnection of an http scope (for the WebSocket, its handshake request)
 that carries the token as an `Authorization: Bearer` header; it returns (or awaits to) anything on
 success and raises HTTPException, or any exception with a 4xx `status`/`status_code` that the app
-answers as such, to refuse. The token is checked again at every page load
-and every WebSocket handshake; a connection already open is not cut when its token is revoked.
+answers as such, to refuse. The token is checked again at every page load, every WebSocket
+handshake, and every REVALIDATE_S while a connection is open: a revoked token's view is cut (1008).
 """
 
 import asyncio
@@ -32,6 +32,8 @@ import websockets
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect, WebSocketException
 from fastapi.responses import FileResponse, PlainTextResponse, RedirectResponse
 from starlette.requests import HTTPConnection
+
+from app.api.auth import REVALIDATE_S, same_origin
 
 VIEW_PATH = "/view"
 """Where the page (VIEW_PATH + "/") and its WebSocket (VIEW_PATH) live."""
@@ -77,14 +79,6 @@ def _denied_status(denied: Exception) -> int | None:
     return status if isinstance(status, int) and 400 <= status < 500 else None
 
 
-def _same_origin(connection: HTTPConnection) -> bool:
-    """True without an Origin header (not a browser) or when it names the host the request was sent to."""
-    origin = connection.headers.get("origin")
-    if origin is None:
-        return True
-    return origin.split("://", 1)[-1].rstrip("/") == connection.headers.get("host", "")
-
-
 async def _refuse(websocket: WebSocket, status: int, reason: str) -> None:
     if _DENIAL_EXTENSION in websocket.scope.get("extensions", {}):
         await websocket.send_denial_response(PlainTextResponse(reason, status_code=status))
@@ -92,8 +86,9 @@ async def _refuse(websocket: WebSocket, status: int, reason: str) -> None:
         await websocket.close(code=1008, reason=reason[:120])
 
 
-async def _relay(websocket: WebSocket, upstream) -> None:
-    """Copy frames both ways until either side closes."""
+async def _relay(websocket: WebSocket, upstream, still_allowed) -> None:
+    """Copy frames both ways until either side closes, or `await still_allowed()` is False (checked every
+    REVALIDATE_S)."""
 
     async def to_viser():
         while True:
@@ -109,7 +104,12 @@ async def _relay(websocket: WebSocket, upstream) -> None:
             else:
                 await websocket.send_text(message)
 
-    tasks = [asyncio.create_task(to_viser()), asyncio.create_task(to_browser())]
+    async def watch_token():
+        while await still_allowed():
+            await asyncio.sleep(REVALIDATE_S)
+        await websocket.close(code=1008, reason="the token was revoked")
+
+    tasks = [asyncio.create_task(to_viser()), asyncio.create_task(to_browser()), asyncio.create_task(watch_token())]
     try:
         await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
     finally:
@@ -141,7 +141,7 @@ def mount_view(app: FastAPI, live_view, require_viewer) -> None:
     @app.websocket(VIEW_PATH)
     async def view_socket(websocket: WebSocket):
         try:
-            if not _same_origin(websocket):
+            if not same_origin(websocket):
                 raise _Refused(403, "the Origin is not this server")
             token = websocket.cookies.get(COOKIE) or websocket.query_params.get("token")
             try:
@@ -163,7 +163,14 @@ def mount_view(app: FastAPI, live_view, require_viewer) -> None:
             return
         async with upstream:
             await websocket.accept(subprotocol=upstream.subprotocol)
+            async def still_allowed() -> bool:
+                try:
+                    await _authorise(require_viewer, websocket, token)
+                except Exception:
+                    return False
+                return True
+
             try:
-                await _relay(websocket, upstream)
+                await _relay(websocket, upstream, still_allowed)
             except (WebSocketDisconnect, websockets.ConnectionClosed):
                 pass
