@@ -2,6 +2,7 @@
 a response, nor makes one wait (app/api/audit.py)."""
 
 import sqlite3
+import threading
 
 import httpx
 import pytest
@@ -25,8 +26,19 @@ def test_anonymous_flood_is_counted_not_stored(tmp_path):
         http.post("/api/v1/protocols/no-such/archive", headers=bearer(tokens["admin"]))
         context.audit.flush()
         before = _data_bytes(tmp_path)
-        for i in range(10_000):
-            assert http.post(long_path if i % 2 else f"/api/v1/estop/{i}").status_code in (401, 404, 405)
+        statuses = []
+
+        def flood(first: int) -> None:  # 16 clients at once: one alone waits ~45 ms an answer on this machine
+            with httpx.Client(base_url=live.url, timeout=60) as client:
+                statuses.extend(client.post(long_path if i % 2 else f"/api/v1/estop/{i}").status_code
+                                for i in range(first, 10_000, 16))
+
+        senders = [threading.Thread(target=flood, args=(first,)) for first in range(16)]
+        for sender in senders:
+            sender.start()
+        for sender in senders:
+            sender.join()
+        assert len(statuses) == 10_000 and set(statuses) <= {401, 405}
         context.audit.flush()
         grown = _data_bytes(tmp_path) - before
         entries = context.api.audit_log(limit=1000)
