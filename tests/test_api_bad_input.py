@@ -60,7 +60,7 @@ CASES = [
     ("yaml not a mapping", "POST", "/api/v1/protocols/validate", "operator", {"content": "- 1\n- 2\n", "headers": YAML},
      422, "body"),
     ("yaml alias bomb", "POST", "/api/v1/protocols/validate", "operator", {"content": BOMB, "headers": YAML}, 422,
-     "segments[0]"),
+     "body"),  # issue 15: aliases are refused before any expansion
     ("unicode name", "POST", "/api/v1/protocols", "admin",
      {"content": DEMO.replace("name: demo", "name: démo✓💓"), "headers": YAML}, 422, "name"),
     ("not utf-8", "POST", "/api/v1/protocols/validate", "operator", {"content": b"name: \xff\xfe", "headers": YAML}, 422,

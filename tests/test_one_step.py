@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
+from app.cli.run import RUN_FAILED_EXIT
 from app.drivers.sim import SimDriver
 from app.engine.execution.fast import run_fast
 from app.engine.execution.loop import Engine
@@ -119,7 +120,8 @@ def test_fast_json_carries_the_end_state_and_the_fault_cause(capsys):
     """The atraumatic design cannot follow decoupling-steps' level steps: the supervisor trips on a level, and
     `hmcl run --fast --json` says so as the engine path would, with no level beyond the reservoir."""
     path = Path(__file__).resolve().parent.parent / "protocols" / "decoupling-steps.yaml"
-    assert main(["run", str(path), "--design", "atraumatic", "--controller", "mimo", "--fast", "--json"]) == 0
+    assert main(["run", str(path), "--design", "atraumatic", "--controller", "mimo", "--fast", "--json"]) == \
+        RUN_FAILED_EXIT  # issue 15: a faulted run exits non-zero, its JSON still printed
     summary = json.loads(capsys.readouterr().out)
     assert summary["state"] == "faulted"
     assert summary["fault_cause"].startswith("process value beyond its trip limit: h_")
