@@ -1,5 +1,6 @@
 """Auth: each endpoint x {no token, viewer, operator, admin}; WebSocket and query tokens; hashed storage; audit log."""
 
+import secrets
 import sqlite3
 
 import pytest
@@ -128,11 +129,12 @@ def test_every_write_is_audited_with_who_and_status(api):
     viewer_id = context.api.token_for(tokens["viewer"]).id
     admin_id = context.api.token_for(tokens["admin"]).id
     operator_id = context.api.token_for(tokens["operator"]).id
-    assert [(e["method"], e["path"], e["status"], e["token_id"], e["role"]) for e in entries[:4]] == [
-        ("PUT", "/api/v1/protocols/x", 413, operator_id, "operator"),  # refused before any route ran
-        ("POST", "/api/v1/protocols/no-such/archive", 401, None, None),
-        ("POST", "/api/v1/protocols/no-such/archive", 403, viewer_id, "viewer"),
-        ("POST", "/api/v1/protocols/no-such/archive", 404, admin_id, "admin"),
+    assert [(e["method"], e["path"], e["status"], e["token_id"], e["role"], e["count"]) for e in entries[:4]] == [
+        # rejected (401, 403) requests are counted at the writer's flush, after the rows stored one by one
+        ("POST", "/api/v1/protocols/no-such/archive", 401, None, None, 1),
+        ("POST", "/api/v1/protocols/no-such/archive", 403, viewer_id, "viewer", 1),
+        ("PUT", "/api/v1/protocols/x", 413, operator_id, "operator", 1),  # refused before any route ran
+        ("POST", "/api/v1/protocols/no-such/archive", 404, admin_id, "admin", 1),
     ]
     assert all(e["method"] != "GET" for e in entries)
 
@@ -143,10 +145,11 @@ def test_first_start_admin_token(tmp_path):
     printed = ensure_admin_token(store, {})
     assert printed is not None and store.token_for(printed).role == "admin"
     assert ensure_admin_token(store, {}) is None  # printed once only
-    pinned = "p" * 40
+    pinned = secrets.token_urlsafe(32)
     assert ensure_admin_token(store, {"HMCL_ADMIN_TOKEN": pinned}) is None
     assert store.token_for(pinned).role == "admin"
-    with pytest.raises(ValueError, match="at least 32"):
-        ensure_admin_token(store, {"HMCL_ADMIN_TOKEN": "short"})
+    for weak in ("short", "p" * 40, "abcd" * 12, "correcthorsebatterystaple1"):  # issue 15: length was all it took
+        with pytest.raises(ValueError, match="bits of entropy.*at least 128"):
+            ensure_admin_token(store, {"HMCL_ADMIN_TOKEN": weak})
     with pytest.raises(sqlite3.IntegrityError):
         store.add_token(pinned, "admin", label="twice", created_by="test")

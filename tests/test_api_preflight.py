@@ -7,7 +7,7 @@ import httpx
 import numpy as np
 import pytest
 
-from api_support import PROTOCOLS_DIR, LiveServer, open_context
+from api_support import PROTOCOLS_DIR, LiveServer, open_context, wait_until_gone
 from app.client import ApiError, HmclClient
 
 
@@ -122,3 +122,26 @@ def test_the_system_state_says_when_the_simulation_kernels_are_ready(server):
     _, clients = server
     kernels = clients["viewer"].system().kernels
     assert kernels.state == "ready" and kernels.seconds > 0.0 and "ready" in kernels.message
+
+
+PREFLIGHT_HOST = """
+import asyncio, os, sys, time
+from app.api.preflight import PreflightWorker
+worker = PreflightWorker()
+worker.start()
+pid = next(iter(worker._pool()._processes))
+print(pid, flush=True)
+time.sleep(60)
+"""
+
+
+def test_the_preflight_worker_ends_with_a_killed_server(tmp_path):
+    """Issue 15 item 13: the pre-flight worker outlived a server killed with SIGKILL."""
+    import subprocess
+    import sys
+
+    host = subprocess.Popen([sys.executable, "-c", PREFLIGHT_HOST], stdout=subprocess.PIPE, text=True)
+    worker_pid = int(host.stdout.readline())
+    host.kill()
+    host.wait()
+    wait_until_gone(worker_pid, "the pre-flight worker")

@@ -11,7 +11,7 @@ import pytest
 
 from app.engine.execution.run_state import RunState
 from app.engine.execution.safety import SafetyLimits
-from api_support import TOLERANT
+from api_support import TOLERANT, wait_until_gone
 from app.runtime.manager import FaultLatched, RunActive, RunManager
 from app.store.recording import Recorder, open_recording
 
@@ -120,7 +120,7 @@ def test_estop_during_a_paced_run_reaches_the_safe_state_in_the_next_step(manage
     assert any("carol" in e.source for e in manager.store.events(run_id, kind="operator"))
 
 
-def test_engine_killed_mid_run_is_aborted_and_its_data_kept_to_within_a_second(manager):
+def test_engine_killed_mid_run_faults_latches_its_cause_and_keeps_its_data_to_within_a_second(manager):
     run_id = manager.start(protocol(60), paced=True)
     wait_for_state(manager, {"running"})
     time.sleep(2.5)
@@ -128,11 +128,15 @@ def test_engine_killed_mid_run_is_aborted_and_its_data_kept_to_within_a_second(m
     os.kill(manager.active.process.pid, signal.SIGKILL)
     assert manager.wait(run_id, 60)
     record = manager.store.run(run_id)
-    aborted = manager.store.events(run_id, kind="state")[-1]
-    assert record.state is RunState.ABORTED and "exit code -9" in aborted.message
+    ended = manager.store.events(run_id, kind="state")[-1]
+    cause = "the engine process ended with exit code -9 (killed by SIGKILL) during the run"
+    assert record.state is RunState.FAULTED and record.fault_cause == cause == ended.message
+    assert manager.latched_fault["cause"] == cause  # issue 15 item 11: the next run waits for an acknowledge
+    with pytest.raises(FaultLatched, match="killed by SIGKILL"):
+        manager.start(protocol(2), paced=False)
     t = recorded(manager, run_id, "t_s")[:, 0]
     assert t[-1] >= t_killed - 1.0
-    assert aborted.t_s == pytest.approx(t[-1], abs=0.5)  # the log says how far the run got (its length on the page)
+    assert ended.t_s == pytest.approx(t[-1], abs=0.5)  # the log says how far the run got (its length on the page)
 
 
 HOST_SCRIPT = """
@@ -162,10 +166,7 @@ def test_host_killed_mid_run_leaves_an_aborted_run_its_data_and_no_engine_behind
     time.sleep(0.5)
     host.kill()
     host.wait()
-    deadline = time.monotonic() + 10
-    while os.path.exists(f"/proc/{engine_pid}") and "zombie" not in open(f"/proc/{engine_pid}/status").read():
-        assert time.monotonic() < deadline, "the engine outlived its host"
-        time.sleep(0.05)
+    wait_until_gone(engine_pid, "the engine")
     restarted = RunManager(tmp_path / "data")
     try:
         assert restarted.store.run(run_id).state is RunState.ABORTED
@@ -204,6 +205,29 @@ def test_estop_while_a_run_is_being_created_trips_its_first_step(manager, monkey
     assert t_tripped[0, 1] == 1.0  # the first step already in the safe state
     with pytest.raises(FaultLatched):
         manager.start(protocol(2), paced=False)
+
+
+def test_an_acknowledge_during_start_up_cancels_no_estop(manager, monkeypatch):
+    """Issue 15 item 8: POST /runs, POST /estop, POST /faults/acknowledge let the run go on."""
+    create_run = manager.store.create_run
+
+    acknowledged = []
+    acknowledger = threading.Thread(target=lambda: acknowledged.append(manager.acknowledge("operator ivy")))
+
+    def create_run_then_estop_and_acknowledge(**fields):
+        run_id = create_run(**fields)
+        manager.estop("viewer hal")
+        acknowledger.start()  # it waits for start() to finish, then finds nothing latched yet
+        return run_id
+
+    monkeypatch.setattr(manager.store, "create_run", create_run_then_estop_and_acknowledge)
+    run_id = manager.start(protocol(2), paced=False)
+    acknowledger.join(10)
+    assert acknowledged == [None]  # nothing was cleared
+    assert manager.wait(run_id, 120)
+    record = manager.store.run(run_id)
+    assert record.state is RunState.FAULTED and record.fault_cause.startswith("E-stop")
+    assert manager.latched_fault is not None
 
 
 def test_estop_as_a_run_ends_is_latched_for_the_next_start(manager, monkeypatch):
@@ -257,3 +281,19 @@ def test_an_engine_process_that_cannot_start_leaves_a_faulted_run_and_nothing_ru
     monkeypatch.undo()
     run_id = manager.start(protocol(2), paced=False)
     assert manager.wait(run_id, 120) and manager.store.run(run_id).state is RunState.STOPPED
+
+
+def test_a_finished_runs_metrics_are_computed_once(manager, monkeypatch):
+    """Issue 15 item 7: /runs/{id}/metrics recomputed from the whole recording on every call (7.5 s each)."""
+    import app.runtime.manager as manager_module
+
+    run_id = manager.start(protocol(3), paced=False)
+    assert manager.wait(run_id, 120)
+    opened = []
+    real_open = manager_module.open_recording
+    monkeypatch.setattr(manager_module, "open_recording", lambda path: opened.append(path) or real_open(path))
+    first = manager.segment_metrics(run_id)
+    assert manager.segment_metrics(run_id) == first and len(first) == 1
+    beats = manager.beat_metrics(run_id, 50)
+    assert manager.beat_metrics(run_id, 50) == beats and len(beats) > 0
+    assert len(opened) == 2  # once for the windows, once for the beats

@@ -15,16 +15,15 @@ and on a WebSocket raises WebSocketException 1008 before the handshake is accept
 refuses the upgrade with HTTP 403). The token lookup is one indexed SQLite read on the event loop,
 so authentication never waits for the thread pool (E-stop must not queue behind other requests).
 
-`AuditLog` (ASGI middleware) writes every POST, PUT, PATCH and DELETE to the audit table with the
-token (or none), method, path and final status, before the response leaves, whatever the outcome
-(the insert runs in a worker thread of its own quota, never behind the busy default pool).
+A route that authenticates leaves its Principal in `scope[AUDIT_KEY]` for the audit log (app/api/audit.py).
 """
 
+import math
 import os
+from collections import Counter
 from collections.abc import Callable
 from typing import Annotated, NamedTuple
 
-import anyio
 from fastapi import Depends, WebSocketException
 from starlette.requests import HTTPConnection
 
@@ -36,10 +35,10 @@ WS_SUBPROTOCOL = "hmcl"
 """Subprotocol a WebSocket route accepts with (`websocket.accept(subprotocol=WS_SUBPROTOCOL)`)."""
 WS_TOKEN_PREFIX = "bearer."
 ADMIN_TOKEN_ENV = "HMCL_ADMIN_TOKEN"
-MIN_ENV_TOKEN_CHARS = 32
-"""Shortest HMCL_ADMIN_TOKEN accepted (32 characters of URL-safe base64 carry 192 bits)."""
-WRITE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
-_AUDIT_KEY = "hmcl.audit"
+MIN_ENV_TOKEN_BITS = 128
+"""Least entropy of an HMCL_ADMIN_TOKEN accepted, bits (as estimated by `estimated_bits`)."""
+AUDIT_KEY = "hmcl.audit"
+"""Scope key of the dict where require_role leaves the request's Principal for the audit log."""
 
 
 class Principal(NamedTuple):
@@ -70,6 +69,19 @@ def token_from(connection: HTTPConnection, *, query_token: bool = False) -> str 
     return None
 
 
+REVALIDATE_S = 0.5
+"""How often a live stream re-checks that its token is still valid, s (a revoked token is cut within a second)."""
+
+
+def same_origin(connection: HTTPConnection) -> bool:
+    """False when the request carries an Origin whose host:port is not the Host it was sent to (a page of another
+    site, or a DNS-rebinding page, opening a WebSocket or EventSource); True without an Origin (not a browser)."""
+    origin = connection.headers.get("origin")
+    if origin is None:
+        return True
+    return origin.partition("://")[2].rstrip("/") == connection.headers.get("host", "")
+
+
 def _deny(connection: HTTPConnection, status: int, title: str, detail: str) -> Exception:
     if connection.scope["type"] == "websocket":
         return WebSocketException(code=1008, reason=detail[:120])
@@ -83,6 +95,8 @@ def require_role(minimum: str, *, query_token: bool = False) -> Callable:
         raise ValueError(f"role '{minimum}' is unknown (allowed: {', '.join(ROLES)})")
 
     async def dependency(connection: HTTPConnection) -> Principal:
+        if (connection.scope["type"] == "websocket" or query_token) and not same_origin(connection):
+            raise _deny(connection, 403, "Forbidden", "the Origin of this page is not this server")
         token = token_from(connection, query_token=query_token)
         if token is None:
             raise _deny(connection, 401, "Unauthorized", "send a token: Authorization: Bearer <token>")
@@ -90,7 +104,7 @@ def require_role(minimum: str, *, query_token: bool = False) -> Callable:
         if info is None:
             raise _deny(connection, 401, "Unauthorized", "the token is unknown or revoked")
         principal = Principal(info.id, info.role, info.label)
-        audit = connection.scope.get(_AUDIT_KEY)
+        audit = connection.scope.get(AUDIT_KEY)
         if audit is not None:
             audit["principal"] = principal
         if ROLE_RANK[info.role] < ROLE_RANK[minimum]:
@@ -111,19 +125,35 @@ Admin = Annotated[Principal, Depends(require_role("admin"))]
 """Route parameter type: an admin."""
 
 
+def estimated_bits(secret: str) -> float:
+    """An upper estimate of a secret's entropy, bits: its length times the smaller of log2 of the alphabet its
+    character classes span (lower, upper, digits, other) and its own per-character Shannon entropy. A random
+    token (new_token) scores about 220; a word, a repeated pattern or a short string far below 128."""
+    if not secret:
+        return 0.0
+    alphabet = sum(size for test, size in ((str.islower, 26), (str.isupper, 26), (str.isdigit, 10))
+                   if any(test(c) for c in secret))
+    alphabet += 32 if any(not (c.isascii() and c.isalnum()) for c in secret) else 0
+    counts = Counter(secret)
+    shannon = -sum(n / len(secret) * math.log2(n / len(secret)) for n in counts.values())
+    return len(secret) * min(math.log2(alphabet), shannon)
+
+
 def ensure_admin_token(api: ApiStore, environ=os.environ) -> str | None:
     """Make sure an admin can log in: returns a new admin token to print once, or None.
 
-    HMCL_ADMIN_TOKEN (at least MIN_ENV_TOKEN_CHARS characters), when set and not yet stored, is
+    HMCL_ADMIN_TOKEN (at least MIN_ENV_TOKEN_BITS of estimated entropy), when set and not yet stored, is
     stored as an admin token. Otherwise, when the database holds no unrevoked admin token (the first
     start, or every admin token revoked), a random admin token is created and returned; only its
     hash is stored, so it cannot be shown again.
     """
     env_token = environ.get(ADMIN_TOKEN_ENV, "")
     if env_token:
-        if len(env_token) < MIN_ENV_TOKEN_CHARS:
-            raise ValueError(f"{ADMIN_TOKEN_ENV} has {len(env_token)} characters (allowed: at least "
-                             f"{MIN_ENV_TOKEN_CHARS})")
+        bits = estimated_bits(env_token)
+        if bits < MIN_ENV_TOKEN_BITS:
+            raise ValueError(f"{ADMIN_TOKEN_ENV} carries about {bits:.0f} bits of entropy (allowed: at least "
+                             f"{MIN_ENV_TOKEN_BITS}; `hmcl token create` or `python -c \"import secrets; "
+                             f"print(secrets.token_urlsafe(32))\"` makes one)")
         if not api.has_token(env_token):
             api.add_token(env_token, "admin", label=ADMIN_TOKEN_ENV, created_by="environment")
         return None
@@ -131,51 +161,3 @@ def ensure_admin_token(api: ApiStore, environ=os.environ) -> str | None:
         return None
     token, _ = api.create_token("admin", label="first start", created_by="first start")
     return token
-
-
-class AuditLog:
-    """ASGI middleware: every write request goes to the audit table with its final status."""
-
-    def __init__(self, app, store: ApiStore) -> None:
-        self.app, self._store = app, store
-        self._limiter: anyio.CapacityLimiter | None = None
-        """Thread quota of the audit inserts (made in the event loop on the first request)."""
-
-    async def __call__(self, scope, receive, send):
-        if scope["type"] != "http" or scope["method"] not in WRITE_METHODS:
-            await self.app(scope, receive, send)
-            return
-        audit = scope[_AUDIT_KEY] = {}
-        written = False
-        if self._limiter is None:
-            self._limiter = anyio.CapacityLimiter(2)
-
-        def insert(status: int) -> None:
-            store = self._store
-            principal = audit.get("principal")
-            if principal is None:  # refused before a route authenticated it (413, invalid JSON): look it up
-                token = token_from(HTTPConnection(scope))
-                info = store.token_for(token) if token else None
-                principal = Principal(info.id, info.role, info.label) if info else None
-            client = scope.get("client")
-            store.audit(token_id=principal.token_id if principal else None, role=principal.role if principal else None,
-                        method=scope["method"], path=scope["path"], status=status,
-                        client=f"{client[0]}:{client[1]}" if client else None)
-
-        async def write(status: int) -> None:
-            nonlocal written
-            written = True
-            await anyio.to_thread.run_sync(insert, status, limiter=self._limiter)
-
-        async def audited_send(message):
-            if message["type"] == "http.response.start" and not written:
-                await write(message["status"])
-            await send(message)
-
-        try:
-            await self.app(scope, receive, audited_send)
-        except BaseException:
-            if not written:
-                with anyio.CancelScope(shield=True):
-                    await write(500)
-            raise

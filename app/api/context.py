@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from app.api.audit import AuditWriter
 from app.api.library import LoadReport, ProtocolLibrary
 from app.api.preflight import PreflightWorker
 from app.api.problems import MAX_BODY_BYTES
@@ -33,17 +34,24 @@ class AppContext:
     library: ProtocolLibrary
     preflight: PreflightWorker = field(default_factory=PreflightWorker)
     driver: str = "sim"
-    """The --driver the engine runs with: 'sim' or 'udp://HOST:PORT'."""
+    """The --driver the engine runs with: 'sim' or 'udp://HOST:PORT?...'."""
+    allowed_drivers: tuple[str, ...] = ()
+    """Drivers a run may name besides `driver` (hmcl serve --allow-driver, set by whoever runs the server)."""
     run_manager: Any = None
     """The engine runtime's run manager (app/runtime), or None without an engine. GET /system calls its
     `system_state() -> dict` (JSON values; key `engine` is the engine's state in a word)."""
     max_body_bytes: int = MAX_BODY_BYTES
     library_report: LoadReport | None = None
     """What loading the protocols directory did at start."""
+    audit: AuditWriter = field(init=False)
+    """The audit log's writer thread (app/api/audit.py)."""
+
+    def __post_init__(self) -> None:
+        self.audit = AuditWriter(self.api)
 
     @classmethod
     def open(cls, data_dir: str | Path, *, driver: str = "sim", protocols_dir: str | Path | None = None,
-             run_manager: Any = None) -> "AppContext":
+             run_manager: Any = None, allowed_drivers: tuple[str, ...] = ()) -> "AppContext":
         """Open (creating if needed) the data directory's database and load the protocols directory.
 
         run_manager, when given, must work on the same data directory (its store is the context's).
@@ -57,7 +65,12 @@ class AppContext:
         library = ProtocolLibrary(api)
         report = library.load_directory(protocols_dir) if protocols_dir is not None else None
         return cls(data_dir=data_dir, runs=runs, api=api, library=library, driver=driver, run_manager=run_manager,
-                   library_report=report)
+                   library_report=report, allowed_drivers=tuple(allowed_drivers))
+
+    @property
+    def run_drivers(self) -> tuple[str, ...]:
+        """Every driver a run may name: the server's own, then the allowed ones."""
+        return (self.driver, *(d for d in self.allowed_drivers if d != self.driver))
 
     @property
     def recordings_dir(self) -> Path:
@@ -69,8 +82,9 @@ class AppContext:
         return self.recordings_dir / run_id
 
     def close(self) -> None:
-        """Stop the pre-flight worker, abort and wait for a run still active, close the databases."""
+        """Stop the pre-flight worker and the audit writer, abort and wait for a run still active, close the databases."""
         self.preflight.close()
+        self.audit.close()
         if self.run_manager is not None:
             self.run_manager.close()
         else:

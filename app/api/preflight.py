@@ -21,6 +21,7 @@ behind it.
 import asyncio
 import math
 import multiprocessing
+import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -34,6 +35,7 @@ from app.engine.execution.telemetry import decimate
 from app.engine.frames import SENSOR_SIGNALS
 from app.engine.limits import PREFLIGHT_DURATION_S
 from app.engine.protocols.protocol import Protocol
+from app.runtime.orphan import exit_with_parent
 from app.store.clinical import clinical_column
 
 MAX_EPISODES = 200
@@ -174,7 +176,7 @@ def _warm() -> float:
     from app.engine.protocols.protocol import parse_protocol
 
     started = time.perf_counter()
-    compile_in_parallel()
+    compile_in_parallel(exit_with_parent, (os.getpid(),))  # the compiling child ends with this worker
     evaluate(parse_protocol(WARM_UP_PROTOCOL, "<warm-up>"), revision=None, sha256="", points=10)
     return time.perf_counter() - started
 
@@ -189,7 +191,8 @@ class PreflightWorker:
 
     def _pool(self) -> ProcessPoolExecutor:
         if self._executor is None:
-            self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+            self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                                 initializer=exit_with_parent, initargs=(os.getpid(),))
         return self._executor
 
     def start(self) -> None:

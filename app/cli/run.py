@@ -9,17 +9,23 @@ unpaced, as fast as it computes; without it the run is paced to real time.
 With --driver (sim, or udp://HOST:PORT for a real-time target or `hmcl emulator`) the run goes through the
 engine runtime instead: its own engine process, the safety supervisor, a recording and a run record in
 --data-dir; the output adds `run_id` and `timing`. --realtime paces it (a UDP target always is).
+Exit status: 0 for a run that completed (stopped), RUN_FAILED_EXIT (1) for one that faulted or was
+aborted (its output still printed), 2 for bad input.
 """
 
 import json
 
+from app.engine.execution.run_state import RunState
 from app.cli.errors import CliError
 from app.engine.execution.fast import run_fast, run_summary
 from app.engine.execution.metrics import segment_schema
 from app.engine.control.controller import CONTROLLERS, DESIGNS
 from app.engine.protocols.protocol import ProtocolError, load_protocol
 from app.drivers.base import check_driver_spec
-from app.runtime.manager import RunManager
+from app.runtime.manager import FaultLatched, RunActive, RunManager, StorageFull
+
+RUN_FAILED_EXIT = 1
+"""Exit status of a run that ended faulted or aborted."""
 
 
 def _choice(name: str, value, allowed) -> None:
@@ -66,7 +72,7 @@ def run(args) -> int:
     else:
         summary = _engine_run(args, protocol)
     print(json.dumps(summary) if args.json else _table(summary))
-    return 0
+    return RUN_FAILED_EXIT if summary.get("state", RunState.STOPPED.value) != RunState.STOPPED.value else 0
 
 
 def _engine_run(args, protocol) -> dict:
@@ -78,9 +84,16 @@ def _engine_run(args, protocol) -> dict:
     paced = args.realtime or args.driver.startswith("udp://")
     manager = RunManager(args.data_dir, driver=args.driver)
     try:
+        if args.acknowledge:
+            manager.acknowledge("cli")
         with open(args.protocol, encoding="utf-8") as file:
-            run_id = manager.start(file.read(), source=args.protocol, design=args.design,
-                                   controller=args.controller, seed=args.seed, paced=paced, operator="cli")
+            try:
+                run_id = manager.start(file.read(), source=args.protocol, design=args.design,
+                                       controller=args.controller, seed=args.seed, paced=paced, operator="cli")
+            except FaultLatched as error:
+                raise CliError(f"{args.data_dir}: {error} (--acknowledge does, once the cause is dealt with)") from None
+            except (RunActive, StorageFull) as error:
+                raise CliError(f"{args.data_dir}: {error}") from None
         manager.wait(run_id)
         record = manager.store.run(run_id)
         report = manager.status()["report"] or {}
@@ -99,7 +112,9 @@ def register(subparsers) -> None:
         "run", help="run a protocol in closed-loop simulation and print its error measures",
         description="Run a protocol (YAML) with the virtual patient, the chosen controller and the simulated "
                     "rig with sensor noise, delay, valve lag and parameter mismatch; print the metrics of "
-                    "each analysis window (thesis section 2.4.2).")
+                    "each analysis window (thesis section 2.4.2). Exit status: 0 when the run completed, "
+                    f"{RUN_FAILED_EXIT} when the run faulted or was aborted, "
+                    "2 for bad input.")
     parser.add_argument("protocol", metavar="PROTOCOL.yaml", help="protocol file (see protocols/)")
     parser.add_argument("--design", default=None, help="rig design: sota | atraumatic (default: the protocol's)")
     parser.add_argument("--controller", default=None,
@@ -112,4 +127,7 @@ def register(subparsers) -> None:
                         help="run through the engine runtime with this driver: sim | udp://HOST:PORT (recorded)")
     parser.add_argument("--realtime", action="store_true", help="with --driver sim: pace the run to real time")
     parser.add_argument("--data-dir", default="data", help="with --driver: where runs are recorded (default ./data)")
+    parser.add_argument("--acknowledge", action="store_true",
+                        help="with --driver: acknowledge the fault latched in the data directory (a faulted run's, kept "
+                             "across restarts) before starting; logged as the cli's")
     parser.set_defaults(func=run)

@@ -12,7 +12,7 @@ import re
 from pathlib import Path
 
 from app.cli.errors import CliError
-from app.drivers.base import UDP_SCHEME, parse_address
+from app.drivers.base import check_driver_spec
 from app.engine.limits import Range
 
 PORTS = Range(1, 65535)
@@ -21,31 +21,43 @@ PORTS = Range(1, 65535)
 SHIPPED_PROTOCOLS = Path(__file__).resolve().parents[2] / "protocols"
 """The protocol library of the source tree (the thesis's experiments)."""
 
-TOKEN_IN_QUERY = re.compile(r"([?&]token=)[^&\s]*")
-"""A token in a query string: the live view's iframe and the event stream pass it there (no header possible)."""
+SECRET_PATTERNS = (
+    (re.compile(r"([?&]token=)[^&\s\"']*"), r"\1***"),
+    (re.compile(r"(bearer[. ])[A-Za-z0-9_\-.~+/=]{8,}", re.IGNORECASE), r"\1***"),
+    (re.compile(r"hmcl_[A-Za-z0-9_\-]{16,}"), "hmcl_***"),
+)
+"""Where a token can appear in a log line: a query string (the live view's iframe, an old client's stream), a
+WebSocket subprotocol or Authorization header value, or a token's text itself (the hmcl_ prefix)."""
 
 
 class RedactTokens(logging.Filter):
-    """Access-log lines show a token given in a query string as ***: a log must not hold credentials."""
+    """Every log line shows a token as ***: a log must not hold credentials."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        if isinstance(record.args, tuple):
-            record.args = tuple(TOKEN_IN_QUERY.sub(r"\1***", arg) if isinstance(arg, str) else arg
-                                for arg in record.args)
+        message = record.getMessage()
+        for pattern, replacement in SECRET_PATTERNS:
+            message = pattern.sub(replacement, message)
+        record.msg, record.args = message, ()
         return True
 
 
+def redact_logs() -> None:
+    """Put RedactTokens on every handler of the root, uvicorn, uvicorn.error and uvicorn.access loggers (handlers,
+    so that lines propagated from any child logger pass through it too)."""
+    redact = RedactTokens()
+    for name in (None, "uvicorn", "uvicorn.error", "uvicorn.access"):
+        logger = logging.getLogger(name)
+        logger.addFilter(redact)
+        for handler in logger.handlers:
+            handler.addFilter(redact)
+
+
 def check_driver(spec: str) -> str:
-    """spec if it names a driver (sim or udp://HOST:PORT); CliError naming it otherwise."""
-    if spec == "sim":
-        return spec
-    if spec.startswith(UDP_SCHEME):
-        try:
-            parse_address(spec[len(UDP_SCHEME):])
-        except ValueError as error:
-            raise CliError(str(error)) from None
-        return spec
-    raise CliError(f"driver '{spec}' is unknown (allowed: sim, udp://HOST:PORT)")
+    """spec if it names a driver (sim, udp://HOST:PORT?key-file=PATH or ?insecure-loopback); CliError otherwise."""
+    try:
+        return check_driver_spec(spec)
+    except ValueError as error:
+        raise CliError(str(error)) from None
 
 
 def run(args) -> int:
@@ -53,6 +65,7 @@ def run(args) -> int:
     if not PORTS.contains(args.port):
         raise CliError(f"port {args.port} is outside the allowed range {PORTS.low}-{PORTS.high}")
     driver = check_driver(args.driver)
+    allowed = tuple(check_driver(spec) for spec in args.allow_driver)
     protocols = Path(args.protocols_dir)
     if not protocols.is_dir():
         raise CliError(f"protocols directory '{protocols}' does not exist (allowed: an existing directory)")
@@ -69,7 +82,8 @@ def run(args) -> int:
     pa.set_memory_pool(pa.system_memory_pool())
     try:
         manager = RunManager(args.data_dir, driver=driver)
-        context = AppContext.open(args.data_dir, driver=driver, protocols_dir=protocols, run_manager=manager)
+        context = AppContext.open(args.data_dir, driver=driver, protocols_dir=protocols, run_manager=manager,
+                                  allowed_drivers=allowed)
     except OSError as error:
         raise CliError(f"cannot open data directory '{args.data_dir}': {error.strerror}") from None
     try:
@@ -81,8 +95,10 @@ def run(args) -> int:
             print(f"hmcl: first start: admin token (shown once, store it now): {token}", flush=True)
         for path, problem in context.library_report.rejected:
             print(f"hmcl: protocol file skipped: {problem}", flush=True)
-        logging.getLogger("uvicorn.access").addFilter(RedactTokens())
-        uvicorn.run(create_app(context, live_view=True), host=args.host, port=args.port, workers=1, log_level=args.log_level)
+        config = uvicorn.Config(create_app(context, live_view=True), host=args.host, port=args.port, workers=1,
+                                log_level=args.log_level)  # configures logging: the filters go on after it
+        redact_logs()
+        uvicorn.Server(config).run()
     finally:
         context.close()
     return 0
@@ -99,6 +115,8 @@ def register(subparsers) -> None:
     parser.add_argument("--data-dir", default="data", help="database and recordings directory")
     parser.add_argument("--protocols-dir", default=str(SHIPPED_PROTOCOLS),
                         help="protocol library loaded at start (default: the protocols/ shipped with hmcl)")
+    parser.add_argument("--allow-driver", action="append", default=[], metavar="SPEC",
+                        help="a driver a run may name besides --driver (repeatable); runs naming any other are refused")
     parser.add_argument("--log-level", default="info", choices=("critical", "error", "warning", "info", "debug"),
                         help="uvicorn log level")
     parser.set_defaults(func=run)

@@ -17,7 +17,7 @@ from starlette.concurrency import run_in_threadpool
 from app.api.auth import Operator, Principal, Viewer
 from app.api.models import FieldProblem
 from app.api.problems import ApiProblem, responses
-from app.api.routes.protocols import not_found
+from app.api.routes.protocols import not_found, off_loop
 from app.api.run_models import (
     Acknowledged, EstopAccepted, EventOut, RunAccepted, RunChanges, RunCreate, RunDetail, RunPatch, RunStateName,
     BeatMetrics, RunSummary, SegmentMetrics, finite,
@@ -25,7 +25,7 @@ from app.api.run_models import (
 from app.drivers.base import check_driver_spec
 from app.engine.limits import HEART_RATE_BPM, PRESSURE_POLE_RAD_S, PUMP_SPEED_RPM
 from app.engine.protocols.protocol import ProtocolError
-from app.runtime.manager import FaultLatched, RunActive
+from app.runtime.manager import FaultLatched, RunActive, StorageFull
 from app.store.clinical import clinical_column
 from app.store.db import EVENT_KINDS, RunRecord
 from app.store.export import FORMATS, REDUCTIONS, ExportError, prepare_export
@@ -78,8 +78,10 @@ def _active_id(manager) -> str | None:
 
 @router.post("/runs", status_code=202, summary="Start a run of a stored protocol revision (202 + Location)",
              responses=responses(401, 403, 413, 422, s404="No such protocol or revision",
-                                 s409="Another run is active, or a fault is latched (acknowledge it first)",
-                                 s503="No engine"))
+                                 s409="Another run is active, a fault is latched (acknowledge it first), or "
+                                      "the protocol is archived",
+                                 s503="No engine", s507="Too little free space in the data directory, or the "
+                                                        "database refuses writes (the figures are given)"))
 async def start_run(request: Request, body: RunCreate, principal: Operator, response: Response) -> RunAccepted:
     manager = _manager(request)
     if body.driver is not None:
@@ -87,13 +89,20 @@ async def start_run(request: Request, body: RunCreate, principal: Operator, resp
             check_driver_spec(body.driver)
         except ValueError as error:
             raise _invalid("body.driver", str(error)) from None
+        allowed = request.app.state.context.run_drivers
+        if body.driver not in allowed:  # an operator may not point the engine at any host and port
+            raise _invalid("body.driver", f"'{body.driver}' is not a driver of this server (allowed: "
+                                          f"{', '.join(allowed)}; hmcl serve --allow-driver adds one)")
     if not body.paced and (body.driver or manager.driver) != "sim":
         raise _invalid("body.paced", "an unpaced run needs the sim driver (allowed: true with a rig)")
     try:
-        record, protocol = await run_in_threadpool(request.app.state.context.library.get, body.protocol,
-                                                   body.revision)
+        record, protocol = await off_loop(request, request.app.state.context.library.get, body.protocol,
+                                          body.revision)
     except KeyError as error:
         raise not_found(error) from None
+    if record.archived_utc is not None:
+        raise _conflict("protocol-archived", f"protocol '{record.name}' was archived at {record.archived_utc} "
+                        "and takes no new run")
     if protocol is None:
         raise _conflict("conflict", f"revision {record.revision} of '{record.name}' no longer validates")
     try:
@@ -105,6 +114,8 @@ async def start_run(request: Request, body: RunCreate, principal: Operator, resp
         raise _conflict("run-active", str(error)) from None
     except FaultLatched as error:
         raise _conflict("fault-latched", str(error)) from None
+    except StorageFull as error:
+        raise ApiProblem(507, "storage", "Insufficient Storage", str(error)) from None
     except ProtocolError as error:
         raise _invalid("body.protocol", str(error)) from None
     location = f"{request.scope.get('root_path', '')}{request.url.path}/{run_id}"

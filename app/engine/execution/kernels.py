@@ -60,9 +60,17 @@ def compile_plant_kernels() -> None:
     metrics.close()
 
 
-def compile_in_parallel() -> None:
-    """compile_step_kernels in a second process while this one runs compile_plant_kernels; wait for both."""
-    other = multiprocessing.get_context("spawn").Process(target=compile_step_kernels, name="hmcl-compile",
+def _compile_step_kernels_in_child(initializer, initargs) -> None:
+    if initializer is not None:
+        initializer(*initargs)
+    compile_step_kernels()
+
+
+def compile_in_parallel(initializer=None, initargs=()) -> None:
+    """compile_step_kernels in a second process while this one runs compile_plant_kernels; wait for both.
+    initializer(*initargs) runs first in the second process (e.g. one that ends it with its parent)."""
+    other = multiprocessing.get_context("spawn").Process(target=_compile_step_kernels_in_child,
+                                                         args=(initializer, initargs), name="hmcl-compile",
                                                          daemon=True)
     other.start()
     try:
