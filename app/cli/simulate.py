@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from app.cli.errors import CliError, require_in_range
-from app.engine.physiology.heart_sim import SimulationResult, Summary, simulate, summarize
+from app.engine.physiology.heart_sim import SimulationResult, simulate, summarize, summary_clinical
 from app.engine.limits import HEART_RATE_BPM, PUMP_SPEED_RPM, SIMULATION_DURATION_S
 from app.engine.physiology.patient_params import PATIENT_SET_NAMES, load_patient_file, load_patient_set
 from app.units import m3_to_ml, m3s_to_lmin, pa_to_mmhg
@@ -24,26 +24,6 @@ SUMMARY_BEATS = 10
 
 CSV_COLUMNS = ("t_s", "p_lv_mmHg", "p_ao_mmHg", "p_la_mmHg", "v_lv_mL", "q_pump_L_min",
                "q_aortic_valve_L_min", "q_mitral_L_min")
-
-
-def summary_clinical(s: Summary) -> dict:
-    """The summary in clinical units with the keys of `hmcl simulate --json`."""
-    return {
-        "mean_p_la_mmHg": pa_to_mmhg(s.mean_p_la_Pa),
-        "mean_p_ao_mmHg": pa_to_mmhg(s.mean_p_ao_Pa),
-        "p_lv_max_mmHg": pa_to_mmhg(s.p_lv_max_Pa),
-        "p_lv_min_mmHg": pa_to_mmhg(s.p_lv_min_Pa),
-        "p_ao_max_mmHg": pa_to_mmhg(s.p_ao_max_Pa),
-        "p_ao_min_mmHg": pa_to_mmhg(s.p_ao_min_Pa),
-        "mean_q_pump_L_min": m3s_to_lmin(s.mean_q_pump_m3_s),
-        "min_q_pump_L_min": m3s_to_lmin(s.min_q_pump_m3_s),
-        "cardiac_output_L_min": m3s_to_lmin(s.cardiac_output_m3_s),
-        "mean_q_aortic_valve_L_min": m3s_to_lmin(s.mean_q_aortic_valve_m3_s),
-        "aortic_valve_open_beats": s.aortic_valve_open_beats,
-        "beats": s.beats,
-        "summary_window_beats": s.window_beats,
-        "total_volume_drift_mL": m3_to_ml(s.volume_drift_m3),
-    }
 
 
 def waveform_columns(r: SimulationResult) -> np.ndarray:

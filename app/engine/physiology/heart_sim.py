@@ -13,14 +13,18 @@ from numba import njit
 
 from app.engine.physiology import patient, simaan
 from app.engine.limits import ENGINE_STEP_S
-from app.engine.physiology.patient import (N_OUTPUTS, Y_BOUNDARY_M3, Y_P_AO_PA, Y_P_LA_PA, Y_P_LV_PA, Y_Q_AV_M3_S,
-                                Y_Q_MV_M3_S, Y_STORED_VOLUME_M3, Y_V_LV_M3)
+from app.engine.physiology.patient import (N_OUTPUTS, Y_BOUNDARY_M3, Y_DP_LV_PA_S, Y_NEW_BEAT, Y_P_AO_PA, Y_P_LA_PA,
+                                           Y_P_LV_PA, Y_P_PV_PA, Y_P_SV_PA, Y_Q_AV_M3_S, Y_Q_MV_M3_S,
+                                           Y_STORED_VOLUME_M3, Y_SUCTION_R_PA_S_PER_M3, Y_V_LV_M3)
 from app.engine.physiology.pump import HEARTMATE3, HeartMate3Params, flow_step_m3_s
-from app.units import rpm_to_hz
+from app.engine.physiology.suction import suction_beat_starts
+from app.units import m3_to_ml, m3s_to_lmin, pa_to_mmhg, rpm_to_hz
 
-R_P_LV, R_P_AO, R_P_LA, R_V_LV, R_Q_P, R_Q_AV, R_Q_MV, R_BEATS = range(8)
-N_RECORD = 8
-"""Columns of the record written per step: pressures Pa gauge, volume m³, flows m³/s, beats started."""
+(R_P_LV, R_P_AO, R_P_LA, R_V_LV, R_Q_P, R_Q_AV, R_Q_MV, R_BEATS, R_NEW_BEAT, R_SUCTION_R, R_DP_LV, R_P_SV,
+ R_P_PV) = range(13)
+N_RECORD = 13
+"""Columns of the record written per step: pressures Pa gauge, volume m³, flows m³/s, beats started,
+new-beat flag, suction resistance Pa·s/m³, dp_LV/dt Pa/s, venous pressures Pa gauge."""
 
 
 class SimulationResult(NamedTuple):
@@ -36,6 +40,16 @@ class SimulationResult(NamedTuple):
     q_mitral_m3_s: np.ndarray
     beat_start: np.ndarray
     """Sample indices at which a beat starts (index 0 = the initial beat)."""
+    new_beat: np.ndarray
+    """Per sample: True in the step in which a beat started."""
+    suction_r_Pa_s_per_m3: np.ndarray
+    """Per sample: suction resistance R_k (> 0 while the LV is sucked empty), Pa·s/m³."""
+    dp_lv_Pa_s: np.ndarray
+    """dp_LV/dt, Pa/s."""
+    p_sv_Pa: np.ndarray
+    """Systemic venous (right atrial) pressure, Pa gauge."""
+    p_pv_Pa: np.ndarray
+    """Pulmonary venous pressure, Pa gauge."""
     volume_drift_m3: float
     """Volume balance error over the run: Δ(stored volume) − ∫(boundary inflow − outflow) dt, m³."""
 
@@ -56,6 +70,16 @@ class Summary(NamedTuple):
     mean_q_aortic_valve_m3_s: float
     aortic_valve_open_beats: int
     """Beats of the window with any forward aortic-valve flow."""
+    suction_beats: int
+    """Beats of the window with LV suction (`suction.suction_beat_starts`)."""
+    suction_beat_times_s: tuple
+    """Start times of every suction beat of the run, s."""
+    dp_lv_max_Pa_s: float
+    """Peak dp_LV/dt (contraction), Pa/s."""
+    dp_lv_min_Pa_s: float
+    """Peak negative dp_LV/dt (relaxation), Pa/s."""
+    mean_p_sv_Pa: float
+    """Mean systemic venous (right atrial) pressure."""
     window_beats: int
     beats: int
     """Complete beats in the whole run."""
@@ -80,6 +104,11 @@ def _record(rec, i, y, q_p):
     rec[i, R_Q_AV] = y[Y_Q_AV_M3_S]
     rec[i, R_Q_MV] = y[Y_Q_MV_M3_S]
     rec[i, R_BEATS] = y[patient.Y_BEATS]
+    rec[i, R_NEW_BEAT] = y[Y_NEW_BEAT]
+    rec[i, R_SUCTION_R] = y[Y_SUCTION_R_PA_S_PER_M3]
+    rec[i, R_DP_LV] = y[Y_DP_LV_PA_S]
+    rec[i, R_P_SV] = y[Y_P_SV_PA]
+    rec[i, R_P_PV] = y[Y_P_PV_PA]
 
 
 @njit(cache=True)
@@ -115,8 +144,10 @@ def simulate(patient_set, hr_bpm: float, duration_s: float, speed_rpm: float | N
              hm3: HeartMate3Params = HEARTMATE3) -> SimulationResult:
     """Run patient_set (a `patient_params.PatientSet`) with the HeartMate 3 for duration_s.
 
-    speed_rpm defaults to the set's default_pump_speed_rpm; pump_on=False removes the pump (Q_p = 0).
+    speed_rpm defaults to the set's default_pump_speed_rpm; pump_on=False, or a set without a pump,
+    removes the pump (Q_p = 0).
     """
+    pump_on = pump_on and patient_set.pump
     run, stored_volume = _KERNELS[patient_set.model]
     p = patient_set.kernel_params()
     x = patient_set.initial_state()
@@ -133,7 +164,8 @@ def simulate(patient_set, hr_bpm: float, duration_s: float, speed_rpm: float | N
         t_s=(np.arange(n_steps) + 1) * dt_s, p_lv_Pa=rec[:, R_P_LV], p_ao_Pa=rec[:, R_P_AO],
         p_la_Pa=rec[:, R_P_LA], v_lv_m3=rec[:, R_V_LV], q_pump_m3_s=rec[:, R_Q_P],
         q_aortic_valve_m3_s=rec[:, R_Q_AV], q_mitral_m3_s=rec[:, R_Q_MV], beat_start=starts,
-        volume_drift_m3=float(drift))
+        new_beat=rec[:, R_NEW_BEAT] > 0.0, suction_r_Pa_s_per_m3=rec[:, R_SUCTION_R], dp_lv_Pa_s=rec[:, R_DP_LV],
+        p_sv_Pa=rec[:, R_P_SV], p_pv_Pa=rec[:, R_P_PV], volume_drift_m3=float(drift))
 
 
 def summarize(result: SimulationResult, beats: int = 10) -> Summary:
@@ -147,6 +179,7 @@ def summarize(result: SimulationResult, beats: int = 10) -> Summary:
     open_beats = sum(int(np.any(q_av[a:b] > 0.0))
                      for a, b in zip(result.beat_start[-beats - 1:-1], result.beat_start[-beats:]))
     q_p = result.q_pump_m3_s[window]
+    sucked = suction_beat_starts(result.new_beat, result.suction_r_Pa_s_per_m3)
     return Summary(
         mean_p_la_Pa=float(result.p_la_Pa[window].mean()),
         mean_p_ao_Pa=float(result.p_ao_Pa[window].mean()),
@@ -159,7 +192,37 @@ def summarize(result: SimulationResult, beats: int = 10) -> Summary:
         cardiac_output_m3_s=float((q_p + q_av[window]).mean()),
         mean_q_aortic_valve_m3_s=float(q_av[window].mean()),
         aortic_valve_open_beats=open_beats,
+        suction_beats=int(np.count_nonzero((sucked >= i0) & (sucked < i1))),
+        suction_beat_times_s=tuple(float(result.t_s[i]) for i in sucked),
+        dp_lv_max_Pa_s=float(result.dp_lv_Pa_s[window].max()),
+        dp_lv_min_Pa_s=float(result.dp_lv_Pa_s[window].min()),
+        mean_p_sv_Pa=float(result.p_sv_Pa[window].mean()),
         window_beats=beats,
         beats=complete,
         volume_drift_m3=result.volume_drift_m3,
     )
+
+
+def summary_clinical(s: Summary) -> dict:
+    """The summary in clinical units with the keys of `hmcl simulate --json` (and of condition targets)."""
+    return {
+        "mean_p_la_mmHg": pa_to_mmhg(s.mean_p_la_Pa),
+        "mean_p_ao_mmHg": pa_to_mmhg(s.mean_p_ao_Pa),
+        "mean_p_ra_mmHg": pa_to_mmhg(s.mean_p_sv_Pa),
+        "p_lv_max_mmHg": pa_to_mmhg(s.p_lv_max_Pa),
+        "p_lv_min_mmHg": pa_to_mmhg(s.p_lv_min_Pa),
+        "p_ao_max_mmHg": pa_to_mmhg(s.p_ao_max_Pa),
+        "p_ao_min_mmHg": pa_to_mmhg(s.p_ao_min_Pa),
+        "dp_lv_max_mmHg_s": pa_to_mmhg(s.dp_lv_max_Pa_s),
+        "dp_lv_min_mmHg_s": pa_to_mmhg(s.dp_lv_min_Pa_s),
+        "mean_q_pump_L_min": m3s_to_lmin(s.mean_q_pump_m3_s),
+        "min_q_pump_L_min": m3s_to_lmin(s.min_q_pump_m3_s),
+        "cardiac_output_L_min": m3s_to_lmin(s.cardiac_output_m3_s),
+        "mean_q_aortic_valve_L_min": m3s_to_lmin(s.mean_q_aortic_valve_m3_s),
+        "aortic_valve_open_beats": s.aortic_valve_open_beats,
+        "suction_beats": s.suction_beats,
+        "suction_beat_times_s": list(s.suction_beat_times_s),
+        "beats": s.beats,
+        "summary_window_beats": s.window_beats,
+        "total_volume_drift_mL": m3_to_ml(s.volume_drift_m3),
+    }

@@ -6,11 +6,28 @@ Equations (PATIENT.md §1, MODEL.md §4), SI inside (Pa gauge, m³, m³/s, s):
     φ_D(V) = A (exp(k (V − V_d0)) − 1)                                                EDPVR
     φ_S(V) = P_peak max(0, 1 − ((V − V_pk)/(V_pk − V_s0))²) for V > V_s0, else 0      parabolic ESPVR
     P_LA = (E_Amin + (E_Amax − E_Amin) e_A) (V_LA − V_A0)
-    Q_in = (P_pv − P_LA)/R_pv                               constant pulmonary venous source
+    e(t_n) = h(t_n; m2) / max h: double Hill (Stergiopulos 1996) with the relaxation exponent m2 a parameter
+    Q_in = (P_pv − P_LA)/R_pv                               pulmonary venous inflow
     L_MV dQ_MV/dt = P_LA − P_LV − R_MV Q_MV,  Q_MV ≥ 0       mitral valve
     L_AV dQ_AV/dt = P_LV − P_AO − R_AV Q_AV,  Q_AV ≥ 0       aortic valve
-    P_AO = P_a + R_c (Q_AV + Q_p),  C_a dP_a/dt = Q_AV + Q_p − (P_a − P_RA)/R_s
+    P_AO = P_a + R_c (Q_AV + Q_p),  C_a dP_a/dt = Q_AV + Q_p − (P_a − P_sv)/R_s
     dV_LA/dt = Q_in − Q_MV,  dV_LV/dt = Q_MV − Q_AV − Q_p
+
+Open circulation (PATIENT.md §1): P_pv and P_sv = P_RA are fixed boundary pressures. Closed circulation
+(`closed_circulation` = 1, a parameter of the same kernel): a finite stressed blood volume in two more
+compliances, systemic veins (P_sv = V_sv / C_sv) and the pulmonary circulation (P_pv = V_pv / C_pv),
+joined by a Starling right heart Q_RH = G_RH max(P_sv − P_RH0, 0) (Guyton's linear venous-return /
+right-heart output curve, Guyton 1955; Ursino 1998 uses the same lumped layout):
+
+    dV_sv/dt = (P_a − P_sv)/R_s − Q_RH,   dV_pv/dt = Q_RH − Q_in
+
+so V_LV + V_LA + C_a P_a + V_sv + V_pv is constant: a slower pump leaves blood in the lungs (LAP rises),
+a faster one empties the LV.
+
+LV suction (Simaan et al. 2009, eq. 8; notes/models.md §2.2): when the cavity pressure falls below the
+threshold x̄ the inlet cannula is obstructed, R_k = α (x̄ − P_LV) for P_LV < x̄, else 0; the pump inlet then
+sees P_in = P_LV − R_k Q_p. P_in is the LV pressure the rig reproduces (Y_P_LV_*), so a real pump's flow
+falls as it would against a collapsing ventricle; R_k > 0 is the suction flag (Y_SUCTION_R_PA_S_PER_M3).
 
 The pump flow Q_p is an input (measured on the rig, or the HeartMate 3 model in `heart_sim`).
 
@@ -18,9 +35,7 @@ Timing (PATIENT.md §2, "Heart rate"): the cardiac phase is a state, phase += dt
 rate may change at any step. The ventricular activation time t_n and the atrial contraction are
 integrated as states too (dt_n/dt = 1/T_max), so a rate change alters their speed, never their value.
 Rule: T_max = T_max,ref (t_c/t_c,ref)^β and the atrial contraction length d_A = d_A,ref (t_c/t_c,ref)^β,
-with β = 0.5 in the shipped sets (Bazett-like square-root shortening of systole; with T_max,ref =
-0.18 s at 91 bpm, 60 bpm gives T_max = 0.22 s and 120 bpm 0.16 s, both relaxing fully before the
-next beat). The atrial
+with β = 0.5 in the shipped sets (Bazett-like square-root shortening of systole). The atrial
 contraction starts when the time left in the cycle equals d_A, so at a constant rate it ends at
 ventricular onset (PATIENT.md §1).
 
@@ -29,12 +44,13 @@ x+ = x + k, with the activation evaluated at the end of the step. It is stable a
 dt = 0.5 ms for the stiff valve/afterload branches. Valves (PATIENT.md §1 pitfall): a valve is open
 when its flow is positive or its driving pressure is; a closed valve has dQ/dt = 0 and no flow in
 the volume equations; a flow that crosses zero inside a step is set to 0 after it. The cumulated
-boundary volume ∫(Q_in − Q_out) dt is integrated in the same linear system, so the stored volume
-V_LV + V_LA + C_a P_a and it balance to round-off (the drift `heart_sim` reports).
+boundary volume ∫(Q_in − Q_out) dt (open circulation; 0 in the closed one) is integrated in the same
+linear system, so the stored volume V_LV + V_LA + C_a P_a + V_sv + V_pv and it balance to round-off
+(the drift `heart_sim` reports).
 
 Outputs (array `y`, indices Y_*; shared with `simaan.py`): the pressures the rig must follow,
-w = (p_LV, p_AO), gauge and absolute, and their time derivatives ẇ from the model's own right-hand
-side at the new state; dQ_p/dt in ẇ_AO is the backward difference of the input Q_p.
+w = (p_LV at the pump inlet, p_AO), gauge and absolute, and their time derivatives ẇ from the model's
+own right-hand side at the new state; dQ_p/dt in ẇ is the backward difference of the input Q_p.
 """
 
 from typing import NamedTuple
@@ -55,27 +71,31 @@ X_Q_AV = 3
 """Aortic-valve flow, m³/s (≥ 0)."""
 X_P_A = 4
 """Arterial (compliance) pressure P_a, Pa gauge."""
-X_BOUNDARY = 5
-"""Cumulated boundary volume ∫(Q_in − Q_out) dt, m³ (preload source in, right atrium out)."""
-X_PHASE = 6
+X_V_SV = 5
+"""Stressed systemic venous volume V_sv, m³ (closed circulation; constant 0 in the open one)."""
+X_V_PV = 6
+"""Stressed pulmonary volume V_pv, m³ (closed circulation; constant 0 in the open one)."""
+X_BOUNDARY = 7
+"""Cumulated boundary volume ∫(Q_in − Q_out) dt, m³ (open circulation: preload source in, right atrium out)."""
+X_PHASE = 8
 """Cardiac phase in [0, 1): fraction of the current cycle elapsed."""
-X_TN = 7
+X_TN = 9
 """Ventricular activation time t_n (time since beat onset / T_max), dimensionless."""
-X_ATRIAL = 8
+X_ATRIAL = 10
 """Atrial contraction progress in [0, 1); ≥ 1 when the atrium is relaxed."""
-X_ATRIAL_FIRED = 9
+X_ATRIAL_FIRED = 11
 """1 once the atrium has contracted in the current beat, else 0."""
-X_BEATS = 10
+X_BEATS = 12
 """Number of beats started since the initial state."""
-X_Q_P_PREV = 11
+X_Q_P_PREV = 13
 """Pump flow of the previous step, m³/s (for dQ_p/dt in ẇ)."""
-N_STATES = 12
-N_ODE = 5
-"""The first N_ODE states (V_LV, V_LA, Q_MV, Q_AV, P_a) form the implicit system."""
+N_STATES = 14
+N_ODE = 7
+"""The first N_ODE states (V_LV, V_LA, Q_MV, Q_AV, P_a, V_sv, V_pv) form the implicit system."""
 
 # Output vector `y` written by every patient step (this module and `simaan.py`).
 Y_P_LV_PA = 0
-"""LV pressure, Pa gauge."""
+"""LV pressure at the pump inlet, Pa gauge: the cavity pressure less the suction drop R_k Q_p."""
 Y_P_AO_PA = 1
 """Aortic root pressure, Pa gauge."""
 Y_P_LV_ABS_PA = 2
@@ -83,7 +103,7 @@ Y_P_LV_ABS_PA = 2
 Y_P_AO_ABS_PA = 3
 """Aortic pressure, Pa absolute: what the rig's AO reservoir must follow."""
 Y_DP_LV_PA_S = 4
-"""dp_LV/dt, Pa/s."""
+"""dp_LV/dt of Y_P_LV_PA, Pa/s."""
 Y_DP_AO_PA_S = 5
 """dp_AO/dt, Pa/s."""
 Y_P_LA_PA = 6
@@ -99,13 +119,21 @@ Y_NEW_BEAT = 10
 Y_BEATS = 11
 """Beats started since the initial state."""
 Y_STORED_VOLUME_M3 = 12
-"""Stressed volume stored in the model, m³ (Colacino: V_LV + V_LA + C_a P_a)."""
+"""Stressed volume stored in the model, m³ (Colacino: V_LV + V_LA + C_a P_a + V_sv + V_pv)."""
 Y_BOUNDARY_M3 = 13
 """Cumulated boundary inflow − outflow, m³ (0 for a closed loop)."""
-N_OUTPUTS = 14
+Y_SUCTION_R_PA_S_PER_M3 = 14
+"""Suction resistance R_k of the obstructed inlet, Pa·s/m³; > 0 while the LV is sucked empty."""
+Y_P_LV_CAVITY_PA = 15
+"""LV cavity pressure P_LV of eq. (2.1), Pa gauge (equals Y_P_LV_PA without suction)."""
+Y_P_SV_PA = 16
+"""Systemic venous (right atrial) pressure P_sv, Pa gauge."""
+Y_P_PV_PA = 17
+"""Pulmonary venous pressure P_pv, Pa gauge."""
+N_OUTPUTS = 18
 
-DOUBLE_HILL_PEAK = 0.64262
-"""Maximum of the double-Hill product below, so e = product / 0.64262 peaks at 1 (PATIENT.md §1)."""
+STERGIOPULOS_RELAXATION_EXPONENT = 21.9
+"""m2 of the double Hill in Stergiopulos et al. 1996 (normal human LV) and Simaan et al. 2009 eq. 3."""
 
 
 class PatientParams(NamedTuple):
@@ -127,6 +155,10 @@ class PatientParams(NamedTuple):
     """ESPVR peak volume V_pk, m³."""
     t_max_ref_s: float
     """Time to peak activation T_max at the reference cycle t_c_ref_s, s."""
+    relaxation_exponent: float
+    """m2 of the double Hill's relaxation factor 1/(1 + (t_n/1.17)^m2), −."""
+    activation_peak: float
+    """Maximum of the double-Hill product at this m2 (e = h / activation_peak peaks at 1), −."""
     t_c_ref_s: float
     """Reference cycle length t_c,ref, s (60/91 bpm, the thesis's heart rate)."""
     timing_exponent: float
@@ -158,25 +190,47 @@ class PatientParams(NamedTuple):
     r_s_Pa_s_per_m3: float
     """Systemic resistance R_s, Pa·s/m³."""
     p_ra_Pa: float
-    """Right atrial pressure P_RA (outflow boundary), Pa gauge (thesis 2.2.1: 10 mmHg)."""
+    """Right atrial pressure P_RA (outflow boundary of the open circulation), Pa gauge (thesis 2.2.1: 10 mmHg)."""
+    closed_circulation: float
+    """1.0: closed circulation (V_sv, V_pv and the right heart); 0.0: open (fixed P_pv, P_RA)."""
+    c_sv_m3_per_Pa: float
+    """Systemic venous compliance C_sv, m³/Pa (closed circulation)."""
+    c_pv_m3_per_Pa: float
+    """Pulmonary compliance C_pv, m³/Pa (closed circulation)."""
+    rh_gain_m3_s_per_Pa: float
+    """Right-heart Starling gain G_RH, m³/(s·Pa) (closed circulation)."""
+    rh_threshold_Pa: float
+    """Right-heart output threshold P_RH0, Pa gauge (closed circulation)."""
+    suction_alpha_s_per_m3: float
+    """Suction gain α of R_k = α (x̄ − P_LV), Pa·s/m³ per Pa = s/m³ (Simaan 2009: 3.5 s/mL); 0 = none."""
+    suction_threshold_Pa: float
+    """Suction threshold x̄ on the LV cavity pressure, Pa gauge (Simaan 2009: 1 mmHg)."""
 
 
 @njit(cache=True)
-def double_hill(tn):
+def double_hill(tn, m2):
     """Double-Hill activation product and its derivative in t_n (PATIENT.md §1, Simaan 2009 eq. 3).
 
-    h = [(t_n/0.7)^1.9 / (1 + (t_n/0.7)^1.9)] · [1 / (1 + (t_n/1.17)^21.9)], not normalised.
+    h = [(t_n/0.7)^1.9 / (1 + (t_n/0.7)^1.9)] · [1 / (1 + (t_n/1.17)^m2)], not normalised; m2 = 21.9
+    in Stergiopulos 1996 / Simaan 2009, smaller for the slower relaxation of a failing heart.
     Returns (h, dh/dt_n).
     """
     if tn <= 0.0:
         return 0.0, 0.0
     u = (tn / 0.7) ** 1.9
-    w = (tn / 1.17) ** 21.9
+    w = (tn / 1.17) ** m2
     h1 = u / (1.0 + u)
     h2 = 1.0 / (1.0 + w)
     dh1 = 1.9 / tn * u / (1.0 + u) ** 2
-    dh2 = -21.9 / tn * w / (1.0 + w) ** 2
+    dh2 = -m2 / tn * w / (1.0 + w) ** 2
     return h1 * h2, dh1 * h2 + h1 * dh2
+
+
+def double_hill_peak(m2: float) -> float:
+    """Maximum over t_n of the double-Hill product at relaxation exponent m2 (0.64262 at m2 = 21.9)."""
+    tn = np.linspace(0.3, 2.0, 17001)
+    u = (tn / 0.7) ** 1.9
+    return float(np.max(u / (1.0 + u) / (1.0 + (tn / 1.17) ** m2)))
 
 
 @njit(cache=True)
@@ -251,24 +305,41 @@ def _espvr(p, v):
 def _activations(p, x, t_c_s):
     """Ventricular e, de/dt (1/s) and atrial e_A at the clock state in x."""
     t_max = p.t_max_ref_s * timing_scale(t_c_s, p.t_c_ref_s, p.timing_exponent)
-    h, dh = double_hill(x[X_TN])
-    e = h / DOUBLE_HILL_PEAK
-    de_dt = dh / DOUBLE_HILL_PEAK / t_max
+    h, dh = double_hill(x[X_TN], p.relaxation_exponent)
+    e = h / p.activation_peak
+    de_dt = dh / p.activation_peak / t_max
     a = x[X_ATRIAL]
     e_a = 0.5 * (1.0 - np.cos(2.0 * np.pi * a)) if a < 1.0 else 0.0
     return e, de_dt, e_a
 
 
 @njit(cache=True)
+def _boundary_pressures(p, x):
+    """(P_sv, P_pv), Pa gauge: the fixed boundaries (open) or the venous compliances' pressures (closed)."""
+    if p.closed_circulation > 0.5:
+        return x[X_V_SV] / p.c_sv_m3_per_Pa, x[X_V_PV] / p.c_pv_m3_per_Pa
+    return p.p_ra_Pa, p.p_pv_Pa
+
+
+@njit(cache=True)
+def suction_resistance(p, p_lv_Pa):
+    """R_k = α (x̄ − P_LV) below the threshold x̄, else 0 (Simaan 2009 eq. 8), Pa·s/m³."""
+    if p_lv_Pa < p.suction_threshold_Pa:
+        return p.suction_alpha_s_per_m3 * (p.suction_threshold_Pa - p_lv_Pa)
+    return 0.0
+
+
+@njit(cache=True)
 def _model(p, x, q_p, e, e_a, f, jac):
     """Right-hand side f (length N_ODE + 1, last entry the boundary flow) and Jacobian jac (N_ODE+1 × N_ODE).
 
-    Returns (p_lv, p_ao, p_la, elastance dP_LV/dV, φ_S).
+    Returns (p_lv, p_ao, p_la, elastance dP_LV/dV, φ_S, P_sv, P_pv).
     """
     v_lv = x[X_V_LV]
     q_mv = x[X_Q_MV]
     q_av = x[X_Q_AV]
     p_a = x[X_P_A]
+    closed = p.closed_circulation > 0.5
     ed = p.edpvr_a_Pa * np.exp(p.edpvr_k_per_m3 * (v_lv - p.v_d0_m3))
     phi_s, dphi_s = _espvr(p, v_lv)
     p_lv = p.p0_Pa + ed - p.edpvr_a_Pa + phi_s * e
@@ -280,21 +351,41 @@ def _model(p, x, q_p, e, e_a, f, jac):
     p_ao = p_a + p.r_c_Pa_s_per_m3 * (q_av_pos + q_p)
     mv_open = q_mv > 0.0 or p_la > p_lv
     av_open = q_av > 0.0 or p_lv > p_ao
-    q_in = (p.p_pv_Pa - p_la) / p.r_pv_Pa_s_per_m3
-    q_out = (p_a - p.p_ra_Pa) / p.r_s_Pa_s_per_m3
+    p_sv, p_pv = _boundary_pressures(p, x)
+    q_in = (p_pv - p_la) / p.r_pv_Pa_s_per_m3
+    q_out = (p_a - p_sv) / p.r_s_Pa_s_per_m3
     for i in range(N_ODE + 1):
         for j in range(N_ODE):
             jac[i, j] = 0.0
     f[X_V_LV] = q_mv_pos - q_av_pos - q_p
     f[X_V_LA] = q_in - q_mv_pos
     f[X_P_A] = (q_av_pos + q_p - q_out) / p.c_a_m3_per_Pa
-    f[N_ODE] = q_in - q_out
     f[X_Q_MV] = 0.0
     f[X_Q_AV] = 0.0
+    f[X_V_SV] = 0.0
+    f[X_V_PV] = 0.0
+    f[N_ODE] = 0.0
     jac[X_V_LA, X_V_LA] = -e_la / p.r_pv_Pa_s_per_m3
     jac[X_P_A, X_P_A] = -1.0 / (p.c_a_m3_per_Pa * p.r_s_Pa_s_per_m3)
-    jac[N_ODE, X_V_LA] = -e_la / p.r_pv_Pa_s_per_m3
-    jac[N_ODE, X_P_A] = -1.0 / p.r_s_Pa_s_per_m3
+    if closed:
+        drive = p_sv - p.rh_threshold_Pa
+        q_rh = p.rh_gain_m3_s_per_Pa * drive if drive > 0.0 else 0.0
+        g_rh = p.rh_gain_m3_s_per_Pa if drive > 0.0 else 0.0
+        g_sv = 1.0 / (p.c_sv_m3_per_Pa * p.r_s_Pa_s_per_m3)
+        g_pv = 1.0 / (p.c_pv_m3_per_Pa * p.r_pv_Pa_s_per_m3)
+        f[X_V_SV] = q_out - q_rh
+        f[X_V_PV] = q_rh - q_in
+        jac[X_V_LA, X_V_PV] = g_pv
+        jac[X_P_A, X_V_SV] = g_sv / p.c_a_m3_per_Pa
+        jac[X_V_SV, X_P_A] = 1.0 / p.r_s_Pa_s_per_m3
+        jac[X_V_SV, X_V_SV] = -g_sv - g_rh / p.c_sv_m3_per_Pa
+        jac[X_V_PV, X_V_SV] = g_rh / p.c_sv_m3_per_Pa
+        jac[X_V_PV, X_V_PV] = -g_pv
+        jac[X_V_PV, X_V_LA] = e_la / p.r_pv_Pa_s_per_m3
+    else:
+        f[N_ODE] = q_in - q_out
+        jac[N_ODE, X_V_LA] = -e_la / p.r_pv_Pa_s_per_m3
+        jac[N_ODE, X_P_A] = -1.0 / p.r_s_Pa_s_per_m3
     if mv_open:
         l_mv = p.l_mv_Pa_s2_per_m3
         f[X_Q_MV] = (p_la - p_lv - p.r_mv_Pa_s_per_m3 * q_mv) / l_mv
@@ -311,21 +402,26 @@ def _model(p, x, q_p, e, e_a, f, jac):
         jac[X_Q_AV, X_V_LV] = e_lv / l_av
         jac[X_Q_AV, X_Q_AV] = -(p.r_c_Pa_s_per_m3 + p.r_av_Pa_s_per_m3) / l_av
         jac[X_Q_AV, X_P_A] = -1.0 / l_av
-    return p_lv, p_ao, p_la, e_lv, phi_s
+    return p_lv, p_ao, p_la, e_lv, phi_s, p_sv, p_pv
 
 
 @njit(cache=True)
 def stored_volume_m3(x, p):
-    """Stressed volume stored in the patient, V_LV + V_LA + C_a P_a, m³ (for the volume balance)."""
-    return x[X_V_LV] + x[X_V_LA] + p.c_a_m3_per_Pa * x[X_P_A]
+    """Stressed volume stored in the patient, V_LV + V_LA + C_a P_a + V_sv + V_pv, m³ (for the volume balance)."""
+    return x[X_V_LV] + x[X_V_LA] + p.c_a_m3_per_Pa * x[X_P_A] + x[X_V_SV] + x[X_V_PV]
 
 
-def initial_state(v_lv_m3, v_la_m3, p_a_Pa, q_p_m3_s=0.0):
-    """State array at rest at the start of a beat (valves closed), for `patient_step`."""
+def initial_state(v_lv_m3, v_la_m3, p_a_Pa, q_p_m3_s=0.0, v_sv_m3=0.0, v_pv_m3=0.0):
+    """State array at rest at the start of a beat (valves closed), for `patient_step`.
+
+    v_sv_m3, v_pv_m3: stressed venous volumes of the closed circulation (0 in the open one).
+    """
     x = np.zeros(N_STATES)
     x[X_V_LV] = v_lv_m3
     x[X_V_LA] = v_la_m3
     x[X_P_A] = p_a_Pa
+    x[X_V_SV] = v_sv_m3
+    x[X_V_PV] = v_pv_m3
     x[X_ATRIAL] = 1.0
     x[X_Q_P_PREV] = q_p_m3_s
     return x
@@ -369,12 +465,18 @@ def patient_step(x, p, q_p_m3_s, hr_bpm, dt_s, y):
 
     dq_p_dt = (q_p_m3_s - x[X_Q_P_PREV]) / dt_s
     x[X_Q_P_PREV] = q_p_m3_s
-    p_lv, p_ao, p_la, e_lv, phi_s = _model(p, x, q_p_m3_s, e, e_a, f, jac)
-    y[Y_P_LV_PA] = p_lv
+    p_lv, p_ao, p_la, e_lv, phi_s, p_sv, p_pv = _model(p, x, q_p_m3_s, e, e_a, f, jac)
+    dp_lv_dt = e_lv * f[X_V_LV] + phi_s * de_dt
+    r_k = suction_resistance(p, p_lv)
+    p_in = p_lv - r_k * q_p_m3_s
+    dp_in_dt = dp_lv_dt
+    if r_k > 0.0:  # d/dt (P_LV − R_k Q_p) with dR_k/dP_LV = −α
+        dp_in_dt = dp_lv_dt * (1.0 + p.suction_alpha_s_per_m3 * q_p_m3_s) - r_k * dq_p_dt
+    y[Y_P_LV_PA] = p_in
     y[Y_P_AO_PA] = p_ao
-    y[Y_P_LV_ABS_PA] = p_lv + P_ATM_PA
+    y[Y_P_LV_ABS_PA] = p_in + P_ATM_PA
     y[Y_P_AO_ABS_PA] = p_ao + P_ATM_PA
-    y[Y_DP_LV_PA_S] = e_lv * f[X_V_LV] + phi_s * de_dt
+    y[Y_DP_LV_PA_S] = dp_in_dt
     y[Y_DP_AO_PA_S] = f[X_P_A] + p.r_c_Pa_s_per_m3 * (f[X_Q_AV] + dq_p_dt)
     y[Y_P_LA_PA] = p_la
     y[Y_V_LV_M3] = x[X_V_LV]
@@ -384,4 +486,8 @@ def patient_step(x, p, q_p_m3_s, hr_bpm, dt_s, y):
     y[Y_BEATS] = x[X_BEATS]
     y[Y_STORED_VOLUME_M3] = stored_volume_m3(x, p)
     y[Y_BOUNDARY_M3] = x[X_BOUNDARY]
+    y[Y_SUCTION_R_PA_S_PER_M3] = r_k
+    y[Y_P_LV_CAVITY_PA] = p_lv
+    y[Y_P_SV_PA] = p_sv
+    y[Y_P_PV_PA] = p_pv
     return new_beat

@@ -14,23 +14,35 @@ import annotated_types
 import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import PydanticUndefined
 
 from app.engine.physiology import patient, simaan
-from app.engine.limits import PUMP_SPEED_RPM
+from app.engine.limits import HEART_RATE_BPM, PUMP_SPEED_RPM
 from app.engine.physiology.patient import PatientParams
 from app.engine.physiology.simaan import SimaanParams
 from app.units import M3_PER_ML, bpm_to_cycle_s, ml_to_m3, mmhg_to_pa
 
-PATIENT_SET_NAMES = ("partial", "full", "simaan2009")
-"""Parameter sets shipped with the package (`load_patient_set`)."""
+CONDITION_NAMES = ("healthy", "hf-partial", "hf-full", "severe-hf", "exercise", "hypovolemia", "hypertension",
+                   "recovery")
+"""The condition library: validated patient sets with a description, sources and targets each."""
+CONDITION_ALIASES = {"partial": "hf-partial", "full": "hf-full"}
+"""Older names of the thesis's two conditions (section 2.2.1), kept for protocols and scripts."""
+PATIENT_SET_NAMES = CONDITION_NAMES + tuple(CONDITION_ALIASES) + ("simaan2009",)
+"""Every name `load_patient_set` accepts: conditions, their aliases, the Simaan 2009 cross-check."""
+
+TARGET_QUANTITIES = ("mean_p_la_mmHg", "mean_p_ao_mmHg", "p_lv_max_mmHg", "p_lv_min_mmHg", "p_ao_max_mmHg",
+                     "p_ao_min_mmHg", "mean_q_pump_L_min", "min_q_pump_L_min", "cardiac_output_L_min",
+                     "mean_q_aortic_valve_L_min", "aortic_valve_open_beats", "suction_beats",
+                     "dp_lv_max_mmHg_s", "dp_lv_min_mmHg_s")
+"""What a condition's target may name: keys of `heart_sim.summary_clinical` (clinical units)."""
 
 _DATA_PACKAGE = "app.engine.physiology"
 _DATA_DIR = ("data", "patients")
 
 
-def _in(low: float, high: float, doc: str):
-    """A float field with the closed allowed range [low, high] and a description (unit in the field name)."""
-    return Field(ge=low, le=high, description=doc)
+def _in(low: float, high: float, doc: str, default=PydanticUndefined):
+    """A float field with the closed allowed range [low, high], a description (unit in the field name), a default."""
+    return Field(default, ge=low, le=high, description=doc)
 
 
 def _elastance(x_mmHg_per_mL: float) -> float:
@@ -59,6 +71,8 @@ class ColacinoParameters(_Strict):
     v_s0_mL: float = _in(0.0, 300.0, "ESPVR zero-pressure volume V_s0")
     v_pk_mL: float = _in(10.0, 500.0, "ESPVR peak volume V_pk (> V_s0)")
     t_max_ref_s: float = _in(0.05, 0.6, "time to peak activation T_max at the reference heart rate")
+    relaxation_exponent: float = _in(4.0, 40.0, "m2 of the double Hill's relaxation (Stergiopulos 1996: 21.9)",
+                                      patient.STERGIOPULOS_RELAXATION_EXPONENT)
     hr_ref_bpm: float = _in(30.0, 220.0, "reference heart rate of T_max and the atrial duration")
     timing_exponent: float = _in(0.0, 1.0, "β of T_max = T_max,ref (t_c/t_c,ref)^β")
     atrial_duration_ref_s: float = _in(0.02, 0.4, "atrial raised-cosine length at the reference heart rate")
@@ -74,10 +88,22 @@ class ColacinoParameters(_Strict):
     r_c_mmHg_s_per_mL: float = _in(1e-3, 0.5, "characteristic aortic resistance")
     c_a_mL_per_mmHg: float = _in(0.1, 10.0, "arterial compliance")
     r_s_mmHg_s_per_mL: float = _in(0.2, 5.0, "systemic resistance")
-    p_ra_mmHg: float = _in(0.0, 30.0, "right atrial pressure (outflow boundary)")
+    p_ra_mmHg: float = _in(0.0, 30.0, "right atrial pressure (outflow boundary of the open circulation)")
+    circulation: Literal["open", "closed"] = "open"
+    """open: fixed P_pv and P_RA (PATIENT.md §1); closed: finite blood volume (patient.py docstring)."""
+    c_sv_mL_per_mmHg: float = _in(5.0, 200.0, "systemic venous compliance (closed circulation)", 111.0)
+    c_pv_mL_per_mmHg: float = _in(1.0, 50.0, "pulmonary compliance (closed circulation)", 31.9)
+    rh_gain_mL_s_per_mmHg: float = _in(0.5, 100.0, "right-heart Starling gain (closed circulation)", 7.7)
+    rh_threshold_mmHg: float = _in(-10.0, 20.0, "right-heart output threshold (closed circulation)", 0.0)
+    suction_alpha_s_per_mL: float = _in(0.0, 20.0, "suction gain α of R_k = α (x̄ − P_LV) (Simaan 2009: 3.5)",
+                                   3.5)
+    suction_threshold_mmHg: float = _in(-10.0, 10.0, "suction threshold x̄ on the LV pressure (Simaan 2009: 1)",
+                                   1.0)
     initial_v_lv_mL: float = _in(20.0, 500.0, "LV volume at t = 0")
     initial_v_la_mL: float = _in(5.0, 300.0, "LA volume at t = 0")
     initial_p_a_mmHg: float = _in(0.0, 200.0, "arterial pressure at t = 0")
+    initial_v_sv_mL: float = _in(0.0, 3000.0, "stressed systemic venous volume at t = 0 (closed circulation)", 0.0)
+    initial_v_pv_mL: float = _in(0.0, 1500.0, "stressed pulmonary volume at t = 0 (closed circulation)", 0.0)
 
     @model_validator(mode="after")
     def _ordered(self):
@@ -99,6 +125,8 @@ class ColacinoParameters(_Strict):
             v_s0_m3=ml_to_m3(self.v_s0_mL),
             v_pk_m3=ml_to_m3(self.v_pk_mL),
             t_max_ref_s=self.t_max_ref_s,
+            relaxation_exponent=self.relaxation_exponent,
+            activation_peak=patient.double_hill_peak(self.relaxation_exponent),
             t_c_ref_s=bpm_to_cycle_s(self.hr_ref_bpm),
             timing_exponent=self.timing_exponent,
             atrial_duration_ref_s=self.atrial_duration_ref_s,
@@ -115,12 +143,22 @@ class ColacinoParameters(_Strict):
             c_a_m3_per_Pa=_compliance(self.c_a_mL_per_mmHg),
             r_s_Pa_s_per_m3=_elastance(self.r_s_mmHg_s_per_mL),
             p_ra_Pa=mmhg_to_pa(self.p_ra_mmHg),
+            closed_circulation=1.0 if self.circulation == "closed" else 0.0,
+            c_sv_m3_per_Pa=_compliance(self.c_sv_mL_per_mmHg),
+            c_pv_m3_per_Pa=_compliance(self.c_pv_mL_per_mmHg),
+            rh_gain_m3_s_per_Pa=_compliance(self.rh_gain_mL_s_per_mmHg),
+            rh_threshold_Pa=mmhg_to_pa(self.rh_threshold_mmHg),
+            suction_alpha_s_per_m3=self.suction_alpha_s_per_mL / M3_PER_ML,
+            suction_threshold_Pa=mmhg_to_pa(self.suction_threshold_mmHg),
         )
 
     def initial_state(self) -> np.ndarray:
         """State array for `patient.patient_step` (start of a beat, valves closed, no pump flow)."""
+        closed = self.circulation == "closed"
         return patient.initial_state(ml_to_m3(self.initial_v_lv_mL), ml_to_m3(self.initial_v_la_mL),
-                                     mmhg_to_pa(self.initial_p_a_mmHg))
+                                     mmhg_to_pa(self.initial_p_a_mmHg),
+                                     v_sv_m3=ml_to_m3(self.initial_v_sv_mL) if closed else 0.0,
+                                     v_pv_m3=ml_to_m3(self.initial_v_pv_mL) if closed else 0.0)
 
 
 class SimaanParameters(_Strict):
@@ -171,13 +209,41 @@ class SimaanParameters(_Strict):
                                     ml_to_m3(self.initial_q_t_mL_s))
 
 
+class Target(_Strict):
+    """What a condition must reach: low <= quantity <= high over the summary window, with its source.
+
+    Evaluated at the condition's default heart rate and pump speed unless speed_rpm / hr_bpm say otherwise.
+    """
+
+    quantity: Literal[TARGET_QUANTITIES]
+    low: float
+    high: float
+    source: str = Field(min_length=1)
+    speed_rpm: float | None = _in(PUMP_SPEED_RPM.low, PUMP_SPEED_RPM.high, "pump speed of this target", None)
+    hr_bpm: float | None = _in(HEART_RATE_BPM.low, HEART_RATE_BPM.high, "heart rate of this target", None)
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if self.high < self.low:
+            raise ValueError(f"high {self.high:g} must be at least low {self.low:g}")
+        return self
+
+
 class PatientSet(_Strict):
-    """A named patient: model parameters plus the condition's default pump speed."""
+    """A named patient condition: model parameters, default pump speed and heart rate, sources, targets."""
 
     name: str
     description: str
     default_pump_speed_rpm: float = _in(PUMP_SPEED_RPM.low, PUMP_SPEED_RPM.high,
                                         "HeartMate 3 speed of this condition (thesis 2.2.1)")
+    default_heart_rate_bpm: float = _in(HEART_RATE_BPM.low, HEART_RATE_BPM.high,
+                                        "heart rate of this condition (thesis 2.2.1: 91 bpm)", 91.0)
+    pump: bool = True
+    """False: no blood pump implanted (Q_p = 0 whatever the speed), e.g. the healthy heart."""
+    sources: list[str] = []
+    """Where the values and targets come from (thesis sections, papers)."""
+    targets: list[Target] = []
+    """What the condition reaches in `hmcl simulate` (tests check each)."""
     parameters: Annotated[Union[ColacinoParameters, SimaanParameters], Field(discriminator="model")]
 
     @property
@@ -248,11 +314,12 @@ def load_patient_file(path: str | Path) -> PatientSet:
 
 
 def load_patient_set(name: str) -> PatientSet:
-    """One of the shipped sets, by name (PATIENT_SET_NAMES)."""
+    """One of the shipped sets, by name or alias (PATIENT_SET_NAMES)."""
     if name not in PATIENT_SET_NAMES:
         raise ValueError(f"patient set '{name}' is unknown (allowed: {', '.join(PATIENT_SET_NAMES)})")
-    resource = resources.files(_DATA_PACKAGE).joinpath(*_DATA_DIR, f"{name}.yaml")
-    return _validate(yaml.safe_load(resource.read_text()), f"{name}.yaml")
+    file_name = f"{CONDITION_ALIASES.get(name, name)}.yaml"
+    resource = resources.files(_DATA_PACKAGE).joinpath(*_DATA_DIR, file_name)
+    return _validate(yaml.safe_load(resource.read_text()), file_name)
 
 
 def patient_set_with_overrides(base: str, overrides: dict) -> PatientSet:

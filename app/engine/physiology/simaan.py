@@ -24,10 +24,12 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from app.engine.physiology.patient import (Y_BEATS, Y_BOUNDARY_M3, Y_DP_AO_PA_S, Y_DP_LV_PA_S, Y_NEW_BEAT,
-                                Y_P_AO_ABS_PA, Y_P_AO_PA, Y_P_LA_PA, Y_P_LV_ABS_PA, Y_P_LV_PA, Y_Q_AV_M3_S,
-                                Y_Q_MV_M3_S, Y_STORED_VOLUME_M3, Y_V_LV_M3, advance_clock, double_hill,
-                                solve_increment)
+from app.engine.physiology.patient import (STERGIOPULOS_RELAXATION_EXPONENT, Y_BEATS, Y_BOUNDARY_M3,
+                                           Y_DP_AO_PA_S, Y_DP_LV_PA_S, Y_NEW_BEAT, Y_P_AO_ABS_PA, Y_P_AO_PA,
+                                           Y_P_LA_PA, Y_P_LV_ABS_PA, Y_P_LV_CAVITY_PA, Y_P_LV_PA, Y_P_PV_PA,
+                                           Y_P_SV_PA, Y_Q_AV_M3_S, Y_Q_MV_M3_S, Y_STORED_VOLUME_M3,
+                                           Y_SUCTION_R_PA_S_PER_M3, Y_V_LV_M3, advance_clock, double_hill,
+                                           solve_increment)
 from app.units import P_ATM_PA
 
 X_V_LV = 0
@@ -146,7 +148,7 @@ def simaan_step(x, p, q_p_m3_s, hr_bpm, dt_s, y):
     t_c = 60.0 / hr_bpm
     t_max = p.t_max_offset_s + p.t_max_slope * t_c
     new_beat = advance_clock(x, X_PHASE, X_TN, X_BEATS, dt_s, t_c, t_max)
-    h, dh = double_hill(x[X_TN])
+    h, dh = double_hill(x[X_TN], STERGIOPULOS_RELAXATION_EXPONENT)
     span = (p.e_max_Pa_per_m3 - p.e_min_Pa_per_m3) * SIMAAN_ACTIVATION_GAIN
     elastance = span * h + p.e_min_Pa_per_m3
     f = np.empty(N_ODE)
@@ -175,4 +177,8 @@ def simaan_step(x, p, q_p_m3_s, hr_bpm, dt_s, y):
     y[Y_BEATS] = x[X_BEATS]
     y[Y_STORED_VOLUME_M3] = stored_volume_m3(x, p)
     y[Y_BOUNDARY_M3] = 0.0
+    y[Y_SUCTION_R_PA_S_PER_M3] = 0.0  # Simaan's suction resistor belongs to his pump model, not run here
+    y[Y_P_LV_CAVITY_PA] = p_lv
+    y[Y_P_SV_PA] = x[X_P_LA]  # C_r lumps veins, right heart, lungs and left atrium (R_s ends there)
+    y[Y_P_PV_PA] = x[X_P_LA]
     return new_beat
