@@ -32,7 +32,7 @@ PATIENT_SET_NAMES = CONDITION_NAMES + tuple(CONDITION_ALIASES) + ("simaan2009",)
 
 TARGET_QUANTITIES = ("mean_p_la_mmHg", "mean_p_ao_mmHg", "p_lv_max_mmHg", "p_lv_min_mmHg", "p_ao_max_mmHg",
                      "p_ao_min_mmHg", "mean_q_pump_L_min", "min_q_pump_L_min", "cardiac_output_L_min",
-                     "mean_q_aortic_valve_L_min", "aortic_valve_open_beats", "suction_beats",
+                     "mean_q_aortic_valve_L_min", "aortic_valve_open_beats", "suction_beats", "mean_p_ra_mmHg",
                      "dp_lv_max_mmHg_s", "dp_lv_min_mmHg_s")
 """What a condition's target may name: keys of `heart_sim.summary_clinical` (clinical units)."""
 

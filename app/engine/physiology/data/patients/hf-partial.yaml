@@ -30,19 +30,19 @@ targets:
   - {quantity: aortic_valve_open_beats, low: 10, high: 10, source: "thesis 2.2.1: the aortic valve opens every beat"}
   - {quantity: dp_lv_min_mmHg_s, low: -1200, high: -500, source: "failing-heart relaxation (Zile 2004), issue 13: not steeper than about 1.7x the +dP/dt"}
   - {quantity: suction_beats, low: 0, high: 0, source: "no suction at the thesis's operating point"}
-  - {quantity: mean_p_la_mmHg, low: 15, high: 40, speed_rpm: 3000, source: "closed circulation: a slower pump congests the lungs (issue 13 item 2)"}
+  - {quantity: mean_p_la_mmHg, low: 13, high: 40, speed_rpm: 3000, source: "closed circulation: a slower pump congests the lungs (issue 13 item 2; >= 2 mmHg above the default point)"}
   - {quantity: mean_p_la_mmHg, low: 0, high: 11, speed_rpm: 6000, source: "closed circulation: a faster pump unloads the LA (issue 13 item 2)"}
 parameters:
   model: colacino2008
   p0_mmHg: 0.0                     # PATIENT.md §2
   edpvr_a_mmHg: 0.35               # PATIENT.md §2
-  edpvr_k_per_mL: 0.012924         # fit
+  edpvr_k_per_mL: 0.012391         # fit
   v_d0_mL: 0.0                     # PATIENT.md §2
   p_peak_mmHg: 92.5                # thesis 2.2.1
-  v_s0_mL: 68.539                  # fit
-  v_pk_mL: 293.37                  # fit
-  t_max_ref_s: 0.15526             # fit
-  relaxation_exponent: 8.806       # fit
+  v_s0_mL: 73.591                  # fit
+  v_pk_mL: 308.33                  # fit
+  t_max_ref_s: 0.15037             # fit
+  relaxation_exponent: 8.4369      # fit
   hr_ref_bpm: 91.0                 # thesis heart rate
   timing_exponent: 0.5             # T_max, d_A ~ sqrt(t_c) (patient.py docstring)
   atrial_duration_ref_s: 0.16      # PATIENT.md §1
@@ -53,21 +53,21 @@ parameters:
   l_mv_mmHg_s2_per_mL: 1.0e-4      # PATIENT.md §2
   r_av_mmHg_s_per_mL: 0.005        # PATIENT.md §2
   l_av_mmHg_s2_per_mL: 1.0e-4      # PATIENT.md §2
-  p_pv_mmHg: 11.361                # fit
+  p_pv_mmHg: 11.385                # fit
   r_pv_mmHg_s_per_mL: 0.0056       # Ursino 1998: pulmonary veins 0.0056 mmHg.s/mL
-  r_c_mmHg_s_per_mL: 0.0078423     # fit
-  c_a_mL_per_mmHg: 1.2442          # fit
-  r_s_mmHg_s_per_mL: 0.85197       # fit
+  r_c_mmHg_s_per_mL: 0.0079545     # fit
+  c_a_mL_per_mmHg: 1.2485          # fit
+  r_s_mmHg_s_per_mL: 0.85261       # fit
   p_ra_mmHg: 10.0                  # thesis 2.2.1
   circulation: closed              # issue 13 item 2
   c_sv_mL_per_mmHg: 111.0          # Ursino 1998: splanchnic 61.11 + extrasplanchnic 50 mL/mmHg
   c_pv_mL_per_mmHg: 31.9           # Ursino 1998: pulmonary arteries 0.76 + peripheral 5.8 + veins 25.37 mL/mmHg
-  rh_gain_mL_s_per_mmHg: 8.3568    # derived (scripts/fit_patient.py)
+  rh_gain_mL_s_per_mmHg: 8.3517    # derived (scripts/fit_patient.py)
   rh_threshold_mmHg: 0.0           # Guyton 1955: right-heart output falls to zero near a right atrial pressure of 0
   suction_alpha_s_per_mL: 3.5      # Simaan 2009 eq. 8
   suction_threshold_mmHg: 1.0      # Simaan 2009 eq. 8
-  initial_v_lv_mL: 278.55          # derived (scripts/fit_patient.py)
-  initial_v_la_mL: 64.055          # derived (scripts/fit_patient.py)
-  initial_p_a_mmHg: 70.823         # derived (scripts/fit_patient.py)
+  initial_v_lv_mL: 290.38          # derived (scripts/fit_patient.py)
+  initial_v_la_mL: 64.172          # derived (scripts/fit_patient.py)
+  initial_p_a_mmHg: 70.773         # derived (scripts/fit_patient.py)
   initial_v_sv_mL: 1110            # derived (scripts/fit_patient.py)
-  initial_v_pv_mL: 362.42          # derived (scripts/fit_patient.py)
+  initial_v_pv_mL: 363.17          # derived (scripts/fit_patient.py)
