@@ -14,7 +14,7 @@ from app.drivers.emulator import SENSOR_COPIES, Emulator, Impairments
 from app.drivers.sim import SimDriver, parse_fault
 from app.engine.control.controller import DESIGNS
 from app.engine.limits import ENGINE_STEP_S, Range
-from app.engine.protocols.protocol import REALISM_PROFILES
+from app.engine.plant.realism import REALISM_PROFILES
 from app.runtime.engine_process import REALTIME_PRIORITY, request_realtime_priority
 
 PORT = Range(0, 65535)
@@ -106,7 +106,7 @@ def register(subparsers) -> None:
     parser.add_argument("--host", default="127.0.0.1", help="IPv4 address to listen on (default 127.0.0.1)")
     parser.add_argument("--peer", default=None, help="engine address HOST:PORT to send to from the start")
     parser.add_argument("--design", default="sota", help="rig design: sota | atraumatic (default sota)")
-    parser.add_argument("--realism", default="default", help="realism profile: default | ideal (default default)")
+    parser.add_argument("--realism", default="default", help=f"realism profile: {' | '.join(REALISM_PROFILES)} (default default)")
     parser.add_argument("--latency-ms", default="0", help="added latency of the sensor frames, 0-1000 ms")
     parser.add_argument("--jitter-ms", default="0", help="jitter: ± uniform around the latency, 0-1000 ms")
     parser.add_argument("--loss", default="0", help="fraction of sensor datagrams dropped, each copy on its own, 0-1")

@@ -16,6 +16,7 @@ from app.engine.execution.closed_loop import run_protocol, run_summary, segment_
 from app.engine.control.controller import CONTROLLERS, DESIGNS
 from app.engine.protocols.protocol import ProtocolError, load_protocol
 from app.drivers.base import check_driver_spec
+from app.engine.plant.realism import REALISM_PROFILES
 from app.runtime.manager import RunManager
 
 
@@ -56,8 +57,14 @@ def run(args) -> int:
         protocol = load_protocol(args.protocol)
     except ProtocolError as error:
         raise CliError(str(error)) from None
+    _choice("realism", args.realism, REALISM_PROFILES)
+    if args.realism is not None:
+        if args.driver is not None:
+            raise CliError("--realism applies to the in-process run; with --driver set realism.profile in the protocol")
+        protocol = protocol.model_copy(update={"realism": protocol.realism.model_copy(update={"profile": args.realism})})
     if args.driver is None:
         summary = run_summary(run_protocol(protocol, args.design, args.controller, args.seed, paced=not args.fast))
+        summary["realism"] = protocol.realism.profile
     else:
         summary = _engine_run(args, protocol)
     print(json.dumps(summary) if args.json else _table(summary))
@@ -101,6 +108,8 @@ def register(subparsers) -> None:
                         help="controller: siso | mimo | mimo-ff (default: the protocol's)")
     parser.add_argument("--seed", type=int, default=None,
                         help="seed of noise, offsets and mismatch, 0 or more (default: the protocol's)")
+    parser.add_argument("--realism", default=None,
+                        help=f"simulated rig's realism: {' | '.join(REALISM_PROFILES)} (default: the protocol's)")
     parser.add_argument("--fast", action="store_true", help="run unpaced, as fast as it computes")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     parser.add_argument("--driver", default=None,

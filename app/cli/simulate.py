@@ -13,11 +13,12 @@ import numpy as np
 from app.cli.errors import CliError, require_in_range
 from app.engine.physiology.heart_sim import SimulationResult, simulate, summarize, summary_clinical
 from app.engine.limits import HEART_RATE_BPM, PUMP_SPEED_RPM, SIMULATION_DURATION_S
-from app.engine.physiology.patient_params import PATIENT_SET_NAMES, load_patient_file, load_patient_set
+from app.engine.physiology.patient_params import (CONDITION_ALIASES, CONDITION_NAMES, PATIENT_SET_NAMES,
+                                                  load_patient_file, load_patient_set)
 from app.units import m3_to_ml, m3s_to_lmin, pa_to_mmhg
 
-CONDITIONS = ("partial", "full")
-"""Support conditions of the thesis (section 2.2.1); each names its parameter set."""
+CONDITIONS = CONDITION_NAMES + tuple(CONDITION_ALIASES)
+"""Conditions of the library (patient_params) and the thesis's older names partial / full."""
 
 SUMMARY_BEATS = 10
 """Beats the summary averages over."""
@@ -50,7 +51,12 @@ def _table(values: dict, title: str) -> str:
     width = max(len(k) for k in values)
     lines = [title]
     for key, value in values.items():
-        shown = f"{value:10.2f}" if isinstance(value, float) and not key.endswith("drift_mL") else f"{value:10.3g}"
+        if isinstance(value, list):
+            shown = f"{len(value):10d}  " + " ".join(f"{t:.2f}" for t in value[:5]) + (" ..." if len(value) > 5 else "")
+        elif isinstance(value, float) and not key.endswith("drift_mL"):
+            shown = f"{value:10.2f}"
+        else:
+            shown = f"{value:10.3g}"
         lines.append(f"  {key:<{width}}  {shown}")
     return "\n".join(lines)
 
@@ -59,7 +65,8 @@ def run(args) -> int:
     """Validate, simulate, print, then write the CSV."""
     if args.condition not in CONDITIONS:
         raise CliError(f"condition '{args.condition}' is unknown (allowed: {', '.join(CONDITIONS)})")
-    require_in_range("heart rate", args.hr, HEART_RATE_BPM, "bpm")
+    if args.hr is not None:
+        require_in_range("heart rate", args.hr, HEART_RATE_BPM, "bpm")
     if not (args.duration > 0.0 and SIMULATION_DURATION_S.contains(args.duration)):
         raise CliError(f"duration {args.duration:g} s is outside the allowed range "
                        f"{SIMULATION_DURATION_S.low:g} (exclusive)-{SIMULATION_DURATION_S.high:g} s")
@@ -68,19 +75,20 @@ def run(args) -> int:
     condition_set = load_patient_set(args.condition)
     patient_set = condition_set if args.patient is None else _patient_set(args.patient)
     speed = condition_set.default_pump_speed_rpm if args.speed is None else args.speed
-    result = simulate(patient_set, args.hr, args.duration, speed_rpm=speed, pump_on=not args.no_pump)
+    hr = condition_set.default_heart_rate_bpm if args.hr is None else args.hr
+    result = simulate(patient_set, hr, args.duration, speed_rpm=speed, pump_on=not args.no_pump)
     try:
         summary = summarize(result, SUMMARY_BEATS)
     except ValueError:
-        needed = (SUMMARY_BEATS + 1) * 60.0 / args.hr
+        needed = (SUMMARY_BEATS + 1) * 60.0 / hr
         raise CliError(f"duration {args.duration:g} s holds fewer than {SUMMARY_BEATS} complete beats at "
-                       f"{args.hr:g} bpm (allowed range: at least {needed:.1f} s)") from None
+                       f"{hr:g} bpm (allowed range: at least {needed:.1f} s)") from None
     values = summary_clinical(summary)
     if args.json:
         print(json.dumps(values))
     else:
-        pump = "no pump" if args.no_pump else f"{speed:g} rpm"
-        print(_table(values, f"{patient_set.name}, {args.hr:g} bpm, {pump}: last {SUMMARY_BEATS} beats"))
+        pump = "no pump" if args.no_pump or not patient_set.pump else f"{speed:g} rpm"
+        print(_table(values, f"{patient_set.name}, {hr:g} bpm, {pump}: last {SUMMARY_BEATS} beats"))
     if args.out:
         try:
             np.savetxt(Path(args.out), waveform_columns(result), delimiter=",", header=",".join(CSV_COLUMNS),
@@ -96,11 +104,11 @@ def register(subparsers) -> None:
         "simulate", help="virtual patient + HeartMate 3 without the rig",
         description="Simulate the virtual patient with the HeartMate 3 (no rig) and summarise the last "
                     f"{SUMMARY_BEATS} beats.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--condition", required=True, help="support condition: partial | full")
-    parser.add_argument("--hr", type=float, required=True, help="heart rate, bpm (30-220)")
+    parser.add_argument("--condition", required=True, help=f"condition: {' | '.join(CONDITIONS)}")
+    parser.add_argument("--hr", type=float, default=None, help="heart rate, bpm (30-220); default: the condition's")
     parser.add_argument("--duration", type=float, required=True, help="simulated time, s")
     parser.add_argument("--speed", type=float, default=None,
-                        help="pump speed, rpm (0-9000); default: the condition's (4450 partial, 5450 full)")
+                        help="pump speed, rpm (0-9000); default: the condition's (4450 hf-partial, 5450 hf-full)")
     parser.add_argument("--patient", default=None,
                         help=f"parameter set ({' | '.join(PATIENT_SET_NAMES)}) or a .yaml file; "
                              "default: the condition's set (the speed stays the condition's)")

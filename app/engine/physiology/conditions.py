@@ -11,7 +11,7 @@ from typing import NamedTuple
 from app.engine.physiology.heart_sim import simulate, summarize, summary_clinical
 from app.engine.physiology.patient_params import CONDITION_NAMES, PatientSet, Target, load_patient_set
 
-SETTLE_S = 30.0
+SETTLE_S = 60.0
 """Simulated time before the summary window at the default operating point, s (the closed circulation's
 venous volumes start at the fitted steady state)."""
 SHIFTED_SETTLE_S = 60.0

@@ -1,6 +1,7 @@
 """What makes the simulated rig not the controller's model: sensor errors, delay, valve lag, parameter mismatch.
 
-Default realism (`DEFAULT_REALISM`), every item configurable, chosen from the rig's components
+Profiles (`REALISM_PROFILES`): `ideal`, `default` and `thesis-rig` (as imperfect as the thesis's rig,
+`THESIS_RIG`). Default realism (`DEFAULT_REALISM`), every item configurable, chosen from the rig's components
 (MODEL.md §10, notes/models.md §6):
 
 - pressure sensors (TruWave, accuracy class ±1 mmHg): a constant offset per sensor drawn uniformly in
@@ -58,6 +59,21 @@ class Realism(NamedTuple):
 DEFAULT_REALISM = Realism()
 IDEAL = Realism(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0)
 """No sensor error, no delay, no valve lag, no mismatch: the plant is the controller's model."""
+THESIS_RIG = DEFAULT_REALISM._replace(
+    pressure_noise_Pa=0.25 * PA_PER_MMHG,
+    level_noise_m=mm_to_m(0.3),
+    valve_time_constant_s=4e-3,
+    delay_steps=4,
+)
+"""As imperfect as the thesis's rig (issue 13 item 5), calibrated on MIMO's e* at 91 bpm (Table 3.4):
+pressure noise 0.25 mmHg std (TruWave on a pulsating line), level noise 0.3 mm std (Balluff capacitive
+sensors, foam and adhesion: the thesis's ±0.3 mm state-of-the-art level spread), a 4 ms spool response
+and 2 ms (4 steps) of measurement-to-actuation delay (sensor filtering, the MicroLabBox's I/O).
+Measured with `python3 scripts/validate.py` (docs/validation.md): e* LV 0.96-1.18x and AO 0.63-1.05x
+the thesis's measured cells; the AO cells of partial support stay low (0.63x / 0.81x)."""
+
+REALISM_PROFILES = {"default": DEFAULT_REALISM, "ideal": IDEAL, "thesis-rig": THESIS_RIG}
+"""Realism profiles of the simulated rig by name (protocol field realism.profile, `hmcl run --realism`)."""
 
 
 def plant_rig(nominal, realism: Realism, rng: np.random.Generator):

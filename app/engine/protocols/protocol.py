@@ -40,7 +40,7 @@ from app.engine.limits import (
     Range,
 )
 from app.engine.physiology.patient_params import PATIENT_SET_NAMES, PatientSet, patient_set_with_overrides
-from app.engine.plant.realism import DEFAULT_REALISM, IDEAL, Realism
+from app.engine.plant.realism import REALISM_PROFILES, Realism
 from app.engine.plant.rig_params import RigParams
 from app.units import gauge_mmhg_to_abs_pa, m_to_mm, mm_to_m
 
@@ -115,15 +115,12 @@ class ControllerSettings(_Strict):
     """SISO baseline settings."""
 
 
-REALISM_PROFILES = {"default": DEFAULT_REALISM, "ideal": IDEAL}
-"""Realism profiles of the simulated rig by name (app/engine/plant/realism.py)."""
-
-
 class RealismSettings(_Strict):
     """How real the simulated rig is: a named profile of sensor errors, delay, lag and mismatch, and a seed."""
 
-    profile: Literal["default", "ideal"] = "default"
-    """default: sensor noise and offsets, delay, valve lag, ±3 % mismatch; ideal: the plant is the model."""
+    profile: Literal[tuple(REALISM_PROFILES)] = "default"
+    """default: sensor noise and offsets, delay, valve lag, ±3 % mismatch; ideal: the plant is the model;
+    thesis-rig: as imperfect as the thesis's rig (realism.THESIS_RIG)."""
     seed: Annotated[int, Field(ge=0)] = 0
     """Seed of the offsets, mismatch factors and noise, so that a run is reproducible."""
 
