@@ -10,10 +10,13 @@ AO maximum 78.2 ± 4) are met together where they can be. Both conditions share 
 (fixed P_pv and P_RA, fast to settle); the closed circulation then gets the same steady state: the
 right-heart gain carries the fitted output at P_RA = 10 mmHg, the venous volumes are C × pressure, and
 the initial LV / LA / arterial state is the fitted steady state at a beat start. The YAML comments and
-every unfitted value stay; fitted lines are rewritten. Bounded: at most MAX_EVALUATIONS evaluations.
+every unfitted value stay; fitted lines are rewritten. The residuals jump where a valve event moves by a
+step, so the search is derivative-free: differential evolution over the bounds, then a Powell polish,
+in bound-normalised coordinates, bounded to about (GENERATIONS + 1) × POPULATION × 9 + POLISH_EVALUATIONS
+evaluations (a few minutes on one core).
 
     python3 scripts/fit_patient.py            # fit, write, print the result
-    python3 scripts/fit_patient.py --check    # print the files' result without fitting
+    python3 scripts/fit_patient.py --check    # no fit: rewrite the files' fit-result blocks and print them
 """
 
 import argparse
@@ -22,7 +25,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import differential_evolution, minimize
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -37,26 +40,38 @@ FITTED = {  # field: search bounds, each a physiological range with its source
     "r_s_mmHg_s_per_mL": (0.5, 2.0),      # SVR 670-2670 dyn.s/cm5, heart failure (Cotter 2003 [M])
     "c_a_mL_per_mmHg": (0.5, 4.0),        # total arterial compliance 0.5-2.5 mL/mmHg in HF (Segers 2002 [M])
     "p_pv_mmHg": (8.0, 25.0),             # pulmonary venous pressure: PCWP range of HF patients
-    "v_s0_mL": (0.0, 200.0),              # dilated LV volumes (PATIENT.md §2: 20)
     "v_pk_mL": (150.0, 500.0),
     "t_max_ref_s": (0.15, 0.40),          # time to peak elastance 0.15-0.35 s (Suga 1973 [M])
     "relaxation_exponent": (4.0, 40.0),   # Stergiopulos 1996: 21.9 in the normal heart
     "edpvr_k_per_mL": (0.003, 0.05),      # EDPVR stiffness (PATIENT.md §2: 0.01284)
-    "r_c_mmHg_s_per_mL": (0.005, 0.15),   # aortic characteristic impedance (Simaan 2009: 0.0398)
+    "edpvr_a_mmHg": (0.1, 2.0),           # EDPVR scale (PATIENT.md §2: 0.35)
+    "r_c_mmHg_s_per_mL": (0.0, 0.15),     # characteristic resistance; 0 = Frank's two-element windkessel
 }
-FIXED = {  # field: value and its source, written to the files (not fitted: the fit drives it towards 0)
+FIXED = {  # field: value and its source, written to the files (not fitted: free, the fit drives them to 0)
     "r_pv_mmHg_s_per_mL": (0.0056, "Ursino 1998: pulmonary veins 0.0056 mmHg.s/mL"),
+    "v_s0_mL": (20.0, "PATIENT.md §2"),
 }
 CENTRE_WEIGHT = 0.1
 """Pull towards the middle of a band relative to the penalty outside it (inside a band only this acts)."""
 OUTSIDE_WEIGHT = 20.0
 """Penalty per half band outside a band."""
-MAX_EVALUATIONS = 400
+MARGIN = 0.05
+"""The fit aims inside each band by this fraction of its half width (the closed circulation and another
+heart rate's settling move the values by a few hundredths)."""
+POPULATION, GENERATIONS, SEED = 8, 25, 13
+"""Differential evolution (global, derivative-free): population per parameter, generations, seed."""
+POLISH_EVALUATIONS = 600
+"""Powell polish of the best point, evaluations."""
 FIT_DURATION_S = 20.0
 """Simulated time per evaluation, s (the open circulation settles within about 10 s)."""
 FIT_QUANTITIES = ("mean_p_ao_mmHg", "mean_p_la_mmHg", "cardiac_output_L_min", "mean_q_pump_L_min",
                   "p_lv_max_mmHg", "p_lv_min_mmHg", "p_ao_max_mmHg", "p_ao_min_mmHg", "min_q_pump_L_min",
-                  "dp_lv_min_mmHg_s", "mean_q_aortic_valve_L_min")
+                  "dp_lv_min_mmHg_s", "mean_q_aortic_valve_L_min", "lag_lv_rmse_mmHg", "lag_lv_max_mmHg",
+                  "lag_ao_rmse_mmHg", "lag_ao_max_mmHg")
+FLOW_WEIGHT = 0.1
+"""Weight of the pump-flow and cardiac-output residuals: the pressures come first (issue 13 item 1; the Boës
+HeartMate 3 fit delivers more flow than the thesis's pump at the thesis's pressures, notes/models.md §3.5)."""
+FLOWS = ("mean_q_pump_L_min", "cardiac_output_L_min")
 AORTIC_VALVE_FLOW_L_MIN = {"hf-partial": (1.0, 4.0), "hf-full": (0.0, 0.05)}
 """Band on the mean aortic-valve flow that stands for 'opens every beat' / 'stays closed' in the fit."""
 
@@ -90,9 +105,11 @@ def residuals(x, band_of):
         s = summary_clinical(summarize(simulate(ps, ps.default_heart_rate_bpm, FIT_DURATION_S)))
         for quantity, (low, high) in band_of[name].items():
             half = max(0.5 * (high - low), 1e-3)
+            low, high = low + MARGIN * half, high - MARGIN * half
             v = s[quantity]
             outside = max(0.0, v - high) + max(0.0, low - v)
-            out.append((OUTSIDE_WEIGHT * outside + CENTRE_WEIGHT * (v - 0.5 * (low + high))) / half)
+            weight = FLOW_WEIGHT if quantity in FLOWS else 1.0
+            out.append(weight * (OUTSIDE_WEIGHT * outside + CENTRE_WEIGHT * (v - 0.5 * (low + high))) / half)
     return np.array(out)
 
 
@@ -132,37 +149,72 @@ def write(name, fields, note):
     path.write_text(text)
 
 
+RESULT_START = "# Fit result (written by scripts/fit_patient.py):"
+RESULT_END = "# End of fit result."
+
+
+def result_lines(name):
+    """The condition's targets beside what it reaches, as YAML comment lines."""
+    lines = [RESULT_START]
+    for r in evaluate(load_patient_file(DATA / f"{name}.yaml")):
+        at = "" if r.target.speed_rpm is None else f" at {r.target.speed_rpm:g} rpm"
+        verdict = "ok" if r.met else f"MISSED by {max(r.target.low - r.value, r.value - r.target.high):.3g}"
+        lines.append(f"#   {r.target.quantity + at:<36} {r.value:9.3f}  [{r.target.low:g}, {r.target.high:g}]  "
+                     f"{verdict}{'' if r.target.binding else ' (non-binding)'}")
+    return lines + [RESULT_END]
+
+
+def write_result(name):
+    """Replace the fit-result comment block at the top of the condition's file (or add it)."""
+    path = DATA / f"{name}.yaml"
+    text = path.read_text()
+    block = "\n".join(result_lines(name)) + "\n"
+    if RESULT_START in text:
+        start, end = text.index(RESULT_START), text.index(RESULT_END) + len(RESULT_END) + 1
+        text = text[:start] + block + text[end:]
+    else:
+        text = block + text
+    path.write_text(text)
+
+
 def report():
     for name in CONDITIONS:
         print(name)
-        for r in evaluate(load_patient_file(DATA / f"{name}.yaml")):
-            at = "" if r.target.speed_rpm is None else f" at {r.target.speed_rpm:g} rpm"
-            print(f"  {r.target.quantity + at:<40} {r.value:9.2f}  [{r.target.low:g}, {r.target.high:g}]"
-                  f"  {'ok' if r.met else 'MISSED'}")
+        print("\n".join(line[1:] for line in result_lines(name)[1:-1]))
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--check", action="store_true", help="only print the files' result")
+    parser.add_argument("--check", action="store_true", help="no fit: rewrite the fit-result blocks and print them")
     args = parser.parse_args()
     if not args.check:
         band_of = {name: bands(name) for name in CONDITIONS}
         start = open_set(CONDITIONS[0]).parameters
         x0 = np.clip([getattr(start, f) for f in FITTED], *np.array(list(FITTED.values())).T)
         lower, upper = np.array(list(FITTED.values())).T
-        fit = least_squares(residuals, x0, args=(band_of,), bounds=(lower, upper), x_scale=np.abs(x0) + 1e-3,
-                            diff_step=1e-2, max_nfev=MAX_EVALUATIONS)
-        values = dict(zip(FITTED, fit.x))
+        scale = upper - lower
+
+        def cost(u):
+            return float(np.sum(residuals(lower + u * scale, band_of) ** 2))
+
+        unit = [(0.0, 1.0)] * len(FITTED)
+        search = differential_evolution(cost, unit, x0=(x0 - lower) / scale, popsize=POPULATION,
+                                        maxiter=GENERATIONS, seed=SEED, polish=False, tol=1e-3)
+        fit = minimize(cost, search.x, method="Powell", bounds=unit,
+                       options={"maxfev": POLISH_EVALUATIONS, "xtol": 1e-3, "ftol": 1e-4})
+        values = dict(zip(FITTED, lower + fit.x * scale))
         for field, value in values.items():
             low, high = FITTED[field]
             flag = "  ON A BOUND" if min(value - low, high - value) < 1e-3 * (high - low) else ""
             print(f"{field}: {value:.5g}  (bounds {low:g}-{high:g}){flag}")
-        print(f"cost {fit.cost:.3f}, evaluations {fit.nfev}")
+        print(f"sum of squared residuals {fit.fun:.3f}, evaluations {search.nfev + fit.nfev}")
         for name in CONDITIONS:
             derived = closed_fields(name, values)
             write(name, values, {})
             write(name, {f: v for f, (v, _) in FIXED.items()}, {f: why for f, (_, why) in FIXED.items()})
             write(name, derived, {f: "derived (scripts/fit_patient.py)" for f in derived})
+    for name in CONDITIONS:
+        write_result(name)
     report()
 
 

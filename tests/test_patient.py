@@ -1,5 +1,6 @@
-"""Colacino-type virtual patient: issue-2 targets, timing, integrator accuracy, volume balance, outputs."""
+"""Colacino-type virtual patient: timing, integrator accuracy, volume balance, outputs, parameter files."""
 
+import re
 from importlib import resources
 
 import numpy as np
@@ -8,41 +9,13 @@ import pytest
 from app.cli.simulate import summary_clinical
 from app.engine.physiology import patient
 from app.engine.physiology.heart_sim import simulate, summarize
-from app.engine.physiology.patient_params import (PATIENT_SET_NAMES, load_patient_file, load_patient_set,
-                                       patient_set_with_overrides)
+from app.engine.physiology.patient_params import (CONDITION_NAMES, PATIENT_SET_NAMES, load_patient_file,
+                                                  load_patient_set, patient_set_with_overrides)
 from app.units import P_ATM_PA, lmin_to_m3s, pa_to_mmhg
 
 
 def clinical(name, hr_bpm, duration_s, **kwargs):
     return summary_clinical(summarize(simulate(load_patient_set(name), hr_bpm, duration_s, **kwargs)))
-
-
-@pytest.fixture(scope="module")
-def at_91():
-    return {name: clinical(name, 91.0, 15.0) for name in ("partial", "full")}
-
-
-def test_partial_support_targets(at_91):
-    s = at_91["partial"]
-    assert 8 <= s["mean_p_la_mmHg"] <= 16
-    assert 75 <= s["mean_p_ao_mmHg"] <= 92
-    assert 85 <= s["p_lv_max_mmHg"] <= 102 and 4 <= s["p_lv_min_mmHg"] <= 13
-    assert 86 <= s["p_ao_max_mmHg"] <= 100 and 64 <= s["p_ao_min_mmHg"] <= 82
-    assert 1.8 <= s["mean_q_pump_L_min"] <= 3.0 and s["min_q_pump_L_min"] <= 1.0
-    assert s["mean_q_aortic_valve_L_min"] >= 1.0
-    assert 4.0 <= s["cardiac_output_L_min"] <= 5.2
-    assert s["aortic_valve_open_beats"] == 10
-
-
-def test_full_support_targets(at_91):
-    s = at_91["full"]
-    assert 8 <= s["mean_p_la_mmHg"] <= 16
-    assert 75 <= s["mean_p_ao_mmHg"] <= 92
-    assert 42 <= s["p_lv_max_mmHg"] <= 55 and 6 <= s["p_lv_min_mmHg"] <= 15
-    assert s["p_ao_max_mmHg"] - s["p_ao_min_mmHg"] < 5
-    assert 4.0 <= s["mean_q_pump_L_min"] <= 5.4
-    assert s["mean_q_aortic_valve_L_min"] == 0.0 and s["aortic_valve_open_beats"] == 0
-    assert 4.0 <= s["cardiac_output_L_min"] <= 5.4
 
 
 @pytest.mark.parametrize("name", ["partial", "full"])
@@ -133,7 +106,9 @@ def test_linear_solver_matches_numpy():
 
 
 def test_shipped_sets_load_with_default_speeds():
-    assert set(PATIENT_SET_NAMES) == {"partial", "full", "simaan2009"}
+    assert set(PATIENT_SET_NAMES) == set(CONDITION_NAMES) | {"partial", "full", "simaan2009"}
+    assert load_patient_set("partial") == load_patient_set("hf-partial")
+    assert load_patient_set("full") == load_patient_set("hf-full")
     assert load_patient_set("partial").default_pump_speed_rpm == 4450
     assert load_patient_set("full").default_pump_speed_rpm == 5450
     assert load_patient_set("partial").parameters.p_peak_mmHg == 92.5
@@ -154,8 +129,8 @@ def test_overrides_apply_and_bad_overrides_name_field_and_range():
 
 def test_malformed_file_names_file_field_and_range(tmp_path):
     bad = tmp_path / "bad.yaml"
-    text = resources.files("app.engine.physiology").joinpath("data", "patients", "partial.yaml").read_text()
-    bad.write_text(text.replace("c_a_mL_per_mmHg: 1.57", "c_a_mL_per_mmHg: -1.0"))
+    text = resources.files("app.engine.physiology").joinpath("data", "patients", "hf-partial.yaml").read_text()
+    bad.write_text(re.sub(r"c_a_mL_per_mmHg: \S+", "c_a_mL_per_mmHg: -1.0", text))
     with pytest.raises(ValueError, match=r"bad.yaml: c_a_mL_per_mmHg = -1 is outside the allowed range 0.1-10"):
         load_patient_file(bad)
     bad.write_text("parameters: [1, 2")

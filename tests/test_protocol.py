@@ -6,6 +6,7 @@ from pathlib import Path
 import pytest
 
 from app.engine.limits import ENGINE_STEP_S
+from app.engine.plant.realism import REALISM_PROFILES
 from app.engine.protocols.protocol import ProtocolError, Schedule, load_protocol, parse_protocol
 from app.units import PA_PER_MMHG, gauge_mmhg_to_abs_pa
 
@@ -65,7 +66,7 @@ def test_partial_to_full_step_changes_speed_and_espvr_peak_at_5_s():
 def test_hr_steps_go_60_91_120_in_partial_support():
     schedule = Schedule(load_protocol(PROTOCOLS / "hr-steps.yaml"))
     assert [schedule.at(t).hr_bpm for t in (1.0, 21.0, 41.0)] == [60.0, 91.0, 120.0]
-    assert {schedule.at(t).patient_set.name for t in (1.0, 21.0, 41.0)} == {"partial"}
+    assert {schedule.at(t).patient_set.name for t in (1.0, 21.0, 41.0)} == {"hf-partial"}
 
 
 def test_decoupling_steps_move_one_output_at_a_time():
@@ -159,7 +160,6 @@ def test_bad_yaml_names_its_line(tmp_path):
 @pytest.mark.parametrize("segment, field, detail", [
     ("condition: partial\n    references: {initial: {p_lv_mmHg: 10, p_ao_mmHg: 80}}\n    hr_bpm: 91",
      "segments[0].condition", "exactly one"),
-    ("condition: partial", "segments[0].hr_bpm", "heart rate"),
     ("references: {initial: {p_lv_mmHg: 10, p_ao_mmHg: 80}}", "segments[0].references", "pump_speed_rpm"),
     ("condition: partial\n    hr_bpm: 91\n    analysis: {start_s: 5, end_s: 25}",
      "segments[0].analysis.end_s", "after the segment's end"),
@@ -212,3 +212,15 @@ def test_controller_and_realism_settings_validate(tmp_path):
         replacement = {"kp: 0.8": "kp: 3", "kind: mimo-ff": "kind: pid", "profile: ideal": "profile: noisy"}[bad]
         with pytest.raises(ProtocolError, match=rf"<protocol>:\d+: {field}: "):
             parse_protocol(text.replace(bad, replacement))
+
+
+def test_condition_brings_its_heart_rate_and_speed_and_thesis_rig_realism_loads(tmp_path):
+    text = ("name: x\nrig: sota\nrealism: {profile: thesis-rig}\nsegments:\n"
+            "  - {name: a, duration_s: 10, condition: exercise}\n  - {name: b, duration_s: 10, condition: full}\n")
+    protocol = load_protocol(write(tmp_path, text))
+    schedule = Schedule(protocol)
+    assert (schedule.at(1.0).hr_bpm, schedule.at(1.0).pump_speed_rpm) == (120.0, 4450.0)
+    assert (schedule.at(11.0).hr_bpm, schedule.at(11.0).pump_speed_rpm) == (91.0, 5450.0)
+    assert protocol.realism.realism() == REALISM_PROFILES["thesis-rig"]
+    bad = write(tmp_path, text.replace("thesis-rig", "perfect"))
+    assert "realism.profile" in problem_of(bad) and "thesis-rig" in problem_of(bad)

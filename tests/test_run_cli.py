@@ -36,7 +36,8 @@ def run_json(capsys, *args) -> dict:
 def test_json_follows_the_issue_schema(capsys, short_protocol):
     """{protocol, design, controller, segments: [{name, start_s, end_s, metrics: M}]}, M as in issue 3."""
     out = run_json(capsys, short_protocol)
-    assert set(out) == {"protocol", "design", "controller", "segments"}
+    assert set(out) == {"protocol", "design", "controller", "realism", "segments"}
+    assert out["realism"] == "default"
     assert (out["protocol"], out["design"], out["controller"]) == ("short-partial", "atraumatic", "mimo")
     (seg,) = out["segments"]
     assert (seg["name"], seg["start_s"], seg["end_s"]) == ("partial", 1.0, 2.0)
@@ -68,6 +69,15 @@ def test_seed_reproduces_a_run(capsys, short_protocol):
     assert a["segments"][0]["metrics"]["p_lv"] != c["segments"][0]["metrics"]["p_lv"]
 
 
+def test_realism_option_chooses_the_profile(capsys, short_protocol):
+    """--realism ideal removes the sensor errors; thesis-rig is the noisier rig; the JSON names it."""
+    ideal = run_json(capsys, short_protocol, "--realism", "ideal")
+    thesis = run_json(capsys, short_protocol, "--realism", "thesis-rig")
+    assert (ideal["realism"], thesis["realism"]) == ("ideal", "thesis-rig")
+    e_star = [r["segments"][0]["metrics"]["p_lv"]["e_star_rmse_mmHg"] for r in (ideal, thesis)]
+    assert e_star[0] < e_star[1]
+
+
 def test_table_output_names_the_window(capsys, short_protocol):
     assert main(["run", str(short_protocol), "--fast"]) == 0
     out = capsys.readouterr().out
@@ -90,6 +100,8 @@ def test_without_fast_the_run_is_paced(capsys, tmp_path):
     (["--design", "gearless"], ["design 'gearless'", "sota, atraumatic"]),
     (["--controller", "pid"], ["controller 'pid'", "siso, mimo, mimo-ff"]),
     (["--seed", "-1"], ["seed -1", "0 or more"]),
+    (["--realism", "perfect"], ["realism 'perfect'", "default, ideal, thesis-rig"]),
+    (["--realism", "ideal", "--driver", "sim"], ["--realism", "realism.profile"]),
 ])
 def test_bad_options_are_one_line_errors(capsys, short_protocol, args, words):
     assert main(["run", str(short_protocol), "--fast", *args]) == 2

@@ -2,15 +2,18 @@
 
 import csv
 import json
+import re
 from importlib import resources
 
+import numpy as np
 import pytest
 
 from app.cli import main
 
 KEYS = {"mean_p_la_mmHg", "mean_p_ao_mmHg", "p_lv_max_mmHg", "p_lv_min_mmHg", "p_ao_max_mmHg", "p_ao_min_mmHg",
         "mean_q_pump_L_min", "min_q_pump_L_min", "cardiac_output_L_min", "mean_q_aortic_valve_L_min",
-        "aortic_valve_open_beats", "beats", "total_volume_drift_mL"}
+        "aortic_valve_open_beats", "beats", "total_volume_drift_mL", "suction_beats", "suction_beat_times_s",
+        "mean_p_ra_mmHg", "dp_lv_max_mmHg_s", "dp_lv_min_mmHg_s", "lag_lv_rmse_mmHg", "lag_ao_rmse_mmHg"}
 COLUMNS = ["t_s", "p_lv_mmHg", "p_ao_mmHg", "p_la_mmHg", "v_lv_mL", "q_pump_L_min", "q_aortic_valve_L_min",
            "q_mitral_L_min"]
 
@@ -56,9 +59,9 @@ def test_table_output(capsys):
 
 
 def bad_patient_file(tmp_path):
-    text = resources.files("app.engine.physiology").joinpath("data", "patients", "full.yaml").read_text()
+    text = resources.files("app.engine.physiology").joinpath("data", "patients", "hf-full.yaml").read_text()
     path = tmp_path / "bad.yaml"
-    path.write_text(text.replace("r_s_mmHg_s_per_mL: 0.848", "r_s_mmHg_s_per_mL: 12"))
+    path.write_text(re.sub(r"r_s_mmHg_s_per_mL: \S+", "r_s_mmHg_s_per_mL: 12", text))
     return str(path)
 
 
@@ -83,3 +86,17 @@ def test_bad_input_one_line_exit_2_nothing_written(capsys, tmp_path, argv, needl
     err = captured.err.strip()
     assert "\n" not in err and err.startswith("hmcl: error:") and needle in err
     assert not out.exists()
+
+
+def test_library_condition_with_its_own_heart_rate_and_no_pump(capsys):
+    s = run_json(capsys, "--condition", "healthy", "--duration", "10")
+    assert s["mean_q_pump_L_min"] == 0.0 and s["aortic_valve_open_beats"] == 10
+    assert s["beats"] == 12  # 75 bpm, the condition's own rate, over 10 s
+
+
+def test_suction_beats_and_their_times_in_the_json(capsys):
+    s = run_json(capsys, "--condition", "hypovolemia", "--speed", "7000", "--duration", "30")
+    assert s["suction_beats"] == 10
+    times = s["suction_beat_times_s"]
+    assert len(times) >= 10 and times == sorted(times) and times[-1] <= 30.0
+    assert np.all(np.diff(times) > 0.5 * 60.0 / 91.0)  # at most one entry per beat

@@ -4,6 +4,11 @@ Every step of dt: the patient advances with the current pump flow Q_p (`patient.
 `simaan.simaan_step`), then the pump flow advances against the new head P_AO − P_LV
 (`pump.flow_step_m3_s`, linearly implicit). The loop runs inside numba and records the waveforms;
 `summarize` reduces the last beats to hemodynamics (SI).
+
+The summary also holds the reference-lag error w − G_c w of the two pressures (G_c1 = G_c2 of
+Table 3.2, pole −120 rad/s, the controller's own discrete filter): the absolute error e that a
+perfect controller of that bandwidth would leave (MODEL.md §9), i.e. how demanding the patient's
+waveforms are. Table 3.4's measured e is this lag plus the rig's characteristic error e*.
 """
 
 from typing import NamedTuple
@@ -11,6 +16,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from app.engine.control.reference import ReferencePoles, pressure_filter
 from app.engine.physiology import patient, simaan
 from app.engine.limits import ENGINE_STEP_S
 from app.engine.physiology.patient import (N_OUTPUTS, Y_BOUNDARY_M3, Y_DP_LV_PA_S, Y_NEW_BEAT, Y_P_AO_PA, Y_P_LA_PA,
@@ -80,6 +86,11 @@ class Summary(NamedTuple):
     """Peak negative dp_LV/dt (relaxation), Pa/s."""
     mean_p_sv_Pa: float
     """Mean systemic venous (right atrial) pressure."""
+    lag_lv_rmse_Pa: float
+    """RMS of the LV reference-lag error w − G_c w (module docstring)."""
+    lag_lv_max_Pa: float
+    lag_ao_rmse_Pa: float
+    lag_ao_max_Pa: float
     window_beats: int
     beats: int
     """Complete beats in the whole run."""
@@ -168,6 +179,18 @@ def simulate(patient_set, hr_bpm: float, duration_s: float, speed_rpm: float | N
         p_sv_Pa=rec[:, R_P_SV], p_pv_Pa=rec[:, R_P_PV], volume_drift_m3=float(drift))
 
 
+def reference_lag_error(w: np.ndarray, dt_s: float, poles: ReferencePoles = ReferencePoles()) -> np.ndarray:
+    """w − G_c w per sample: the error a perfect controller with the reference behaviour G_c1 leaves.
+
+    The filter is the controller's ZOH discretisation (`reference.pressure_filter`), started at w[0].
+    """
+    from scipy.signal import lfilter  # here, not at the top: the API process lists conditions without scipy
+
+    a = float(pressure_filter(poles, dt_s).ad[0, 0])
+    y, _ = lfilter([0.0, 1.0 - a], [1.0, -a], w, zi=[w[0]])  # y[k] = a y[k−1] + (1 − a) w[k−1], y[0] = w[0]
+    return w - y
+
+
 def summarize(result: SimulationResult, beats: int = 10) -> Summary:
     """Hemodynamics over the last `beats` complete beats; ValueError if the run holds fewer."""
     complete = len(result.beat_start) - 1
@@ -180,6 +203,9 @@ def summarize(result: SimulationResult, beats: int = 10) -> Summary:
                      for a, b in zip(result.beat_start[-beats - 1:-1], result.beat_start[-beats:]))
     q_p = result.q_pump_m3_s[window]
     sucked = suction_beat_starts(result.new_beat, result.suction_r_Pa_s_per_m3)
+    dt_s = float(result.t_s[1] - result.t_s[0])
+    lag_lv = reference_lag_error(result.p_lv_Pa, dt_s)[window]
+    lag_ao = reference_lag_error(result.p_ao_Pa, dt_s)[window]
     return Summary(
         mean_p_la_Pa=float(result.p_la_Pa[window].mean()),
         mean_p_ao_Pa=float(result.p_ao_Pa[window].mean()),
@@ -197,6 +223,10 @@ def summarize(result: SimulationResult, beats: int = 10) -> Summary:
         dp_lv_max_Pa_s=float(result.dp_lv_Pa_s[window].max()),
         dp_lv_min_Pa_s=float(result.dp_lv_Pa_s[window].min()),
         mean_p_sv_Pa=float(result.p_sv_Pa[window].mean()),
+        lag_lv_rmse_Pa=float(np.sqrt(np.mean(lag_lv ** 2))),
+        lag_lv_max_Pa=float(np.max(np.abs(lag_lv))),
+        lag_ao_rmse_Pa=float(np.sqrt(np.mean(lag_ao ** 2))),
+        lag_ao_max_Pa=float(np.max(np.abs(lag_ao))),
         window_beats=beats,
         beats=complete,
         volume_drift_m3=result.volume_drift_m3,
@@ -215,6 +245,10 @@ def summary_clinical(s: Summary) -> dict:
         "p_ao_min_mmHg": pa_to_mmhg(s.p_ao_min_Pa),
         "dp_lv_max_mmHg_s": pa_to_mmhg(s.dp_lv_max_Pa_s),
         "dp_lv_min_mmHg_s": pa_to_mmhg(s.dp_lv_min_Pa_s),
+        "lag_lv_rmse_mmHg": pa_to_mmhg(s.lag_lv_rmse_Pa),
+        "lag_lv_max_mmHg": pa_to_mmhg(s.lag_lv_max_Pa),
+        "lag_ao_rmse_mmHg": pa_to_mmhg(s.lag_ao_rmse_Pa),
+        "lag_ao_max_mmHg": pa_to_mmhg(s.lag_ao_max_Pa),
         "mean_q_pump_L_min": m3s_to_lmin(s.mean_q_pump_m3_s),
         "min_q_pump_L_min": m3s_to_lmin(s.min_q_pump_m3_s),
         "cardiac_output_L_min": m3s_to_lmin(s.cardiac_output_m3_s),

@@ -33,7 +33,8 @@ PATIENT_SET_NAMES = CONDITION_NAMES + tuple(CONDITION_ALIASES) + ("simaan2009",)
 TARGET_QUANTITIES = ("mean_p_la_mmHg", "mean_p_ao_mmHg", "p_lv_max_mmHg", "p_lv_min_mmHg", "p_ao_max_mmHg",
                      "p_ao_min_mmHg", "mean_q_pump_L_min", "min_q_pump_L_min", "cardiac_output_L_min",
                      "mean_q_aortic_valve_L_min", "aortic_valve_open_beats", "suction_beats", "mean_p_ra_mmHg",
-                     "dp_lv_max_mmHg_s", "dp_lv_min_mmHg_s")
+                     "dp_lv_max_mmHg_s", "dp_lv_min_mmHg_s", "lag_lv_rmse_mmHg", "lag_lv_max_mmHg",
+                     "lag_ao_rmse_mmHg", "lag_ao_max_mmHg")
 """What a condition's target may name: keys of `heart_sim.summary_clinical` (clinical units)."""
 
 _DATA_PACKAGE = "app.engine.physiology"
@@ -85,7 +86,7 @@ class ColacinoParameters(_Strict):
     l_av_mmHg_s2_per_mL: float = _in(1e-6, 0.01, "aortic-valve inertance")
     p_pv_mmHg: float = _in(0.0, 50.0, "pulmonary venous (preload) pressure")
     r_pv_mmHg_s_per_mL: float = _in(1e-3, 1.0, "pulmonary venous resistance")
-    r_c_mmHg_s_per_mL: float = _in(1e-3, 0.5, "characteristic aortic resistance")
+    r_c_mmHg_s_per_mL: float = _in(0.0, 0.5, "characteristic aortic resistance (0: two-element windkessel)")
     c_a_mL_per_mmHg: float = _in(0.1, 10.0, "arterial compliance")
     r_s_mmHg_s_per_mL: float = _in(0.2, 5.0, "systemic resistance")
     p_ra_mmHg: float = _in(0.0, 30.0, "right atrial pressure (outflow boundary of the open circulation)")
@@ -219,6 +220,9 @@ class Target(_Strict):
     low: float
     high: float
     source: str = Field(min_length=1)
+    binding: bool = True
+    """False: the model may miss it, and the file says by how much and why (issue 13 item 1: the HeartMate 3
+    fit cannot meet the thesis's pump flow together with the pressures; the pressures come first)."""
     speed_rpm: float | None = _in(PUMP_SPEED_RPM.low, PUMP_SPEED_RPM.high, "pump speed of this target", None)
     hr_bpm: float | None = _in(HEART_RATE_BPM.low, HEART_RATE_BPM.high, "heart rate of this target", None)
 
@@ -244,6 +248,8 @@ class PatientSet(_Strict):
     """Where the values and targets come from (thesis sections, papers)."""
     targets: list[Target] = []
     """What the condition reaches in `hmcl simulate` (tests check each)."""
+    base: str | None = None
+    """Condition whose parameters this one starts from; its own `parameters` replace some of them."""
     parameters: Annotated[Union[ColacinoParameters, SimaanParameters], Field(discriminator="model")]
 
     @property
@@ -291,10 +297,31 @@ def _describe(error: ValidationError, source: str, model_name: str | None) -> st
     return f"{source}: {field}: {first['msg']}"
 
 
+def _shipped_data(name: str):
+    """The parsed YAML of a shipped set (name or alias)."""
+    file_name = f"{CONDITION_ALIASES.get(name, name)}.yaml"
+    return yaml.safe_load(resources.files(_DATA_PACKAGE).joinpath(*_DATA_DIR, file_name).read_text()), file_name
+
+
+def _with_base(data: dict, source: str) -> dict:
+    """data with `base: NAME` resolved: the base condition's parameters, then the file's own on top."""
+    base = data.get("base")
+    if base is None:
+        return data
+    if base not in CONDITION_NAMES:
+        raise ValueError(f"{source}: base '{base}' is not a condition (allowed: {', '.join(CONDITION_NAMES)})")
+    base_data, _ = _shipped_data(base)
+    own = data.get("parameters") or {}
+    if not isinstance(own, dict):
+        raise ValueError(f"{source}: parameters: expected a mapping of parameter fields")
+    return {**data, "parameters": {**base_data["parameters"], **own}}
+
+
 def _validate(data, source: str) -> PatientSet:
     """PatientSet from a mapping, or ValueError with a one-line message naming source and field."""
     if not isinstance(data, dict):
         raise ValueError(f"{source}: expected a mapping of patient-set fields, got {type(data).__name__}")
+    data = _with_base(data, source)
     params = data.get("parameters")
     model_name = params.get("model") if isinstance(params, dict) else None
     try:
@@ -317,9 +344,8 @@ def load_patient_set(name: str) -> PatientSet:
     """One of the shipped sets, by name or alias (PATIENT_SET_NAMES)."""
     if name not in PATIENT_SET_NAMES:
         raise ValueError(f"patient set '{name}' is unknown (allowed: {', '.join(PATIENT_SET_NAMES)})")
-    file_name = f"{CONDITION_ALIASES.get(name, name)}.yaml"
-    resource = resources.files(_DATA_PACKAGE).joinpath(*_DATA_DIR, file_name)
-    return _validate(yaml.safe_load(resource.read_text()), file_name)
+    data, file_name = _shipped_data(name)
+    return _validate(data, file_name)
 
 
 def patient_set_with_overrides(base: str, overrides: dict) -> PatientSet:

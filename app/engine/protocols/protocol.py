@@ -3,8 +3,9 @@
 A protocol (YAML in `protocols/`, DESIGN.md) names the rig design, the controller and its settings,
 the realism settings of the simulated rig, and an ordered list of segments (MODEL.md §10):
 
-- a *patient* segment runs the virtual patient in a condition (`partial`, `full`, or a shipped set with
-  parameter overrides, PATIENT.md), at a heart rate and a pump speed (default: the condition's);
+- a *patient* segment runs the virtual patient in a condition of the library (`hf-partial`, `hf-full`,
+  `hypovolemia`, ...; `partial` / `full` stay as aliases; optionally with parameter overrides), at a heart
+  rate and a pump speed (default: the condition's own);
 - a *references* segment has no patient: the reservoir set-points are explicit, with steps at given
   times (the decoupling experiment, thesis section 3.1.1).
 
@@ -133,7 +134,8 @@ class Condition(_Strict):
     """A shipped patient set (PATIENT_SET_NAMES) with optional overrides of its fields (clinical units)."""
 
     base: Annotated[str, Field(json_schema_extra={"enum": list(PATIENT_SET_NAMES)})]
-    """Name of the shipped set: partial, full (MODEL.md §4) or simaan2009 (PATIENT.md §3)."""
+    """Name of the shipped set: a condition of the library (patient_params.CONDITION_NAMES), an alias
+    (partial, full: the thesis's, MODEL.md §4) or simaan2009 (PATIENT.md §3)."""
     overrides: dict[str, float] = {}
     """Field -> value, e.g. {p_peak_mmHg: 60}; ranges from patient_params."""
 
@@ -231,7 +233,7 @@ class Segment(_Strict):
     references: ExplicitReferences | None = None
     """References segment: explicit set-points, no patient."""
     hr_bpm: HeartRate | None = None
-    """Heart rate, bpm (patient segments; required there)."""
+    """Heart rate, bpm (patient segments; default: the condition's default_heart_rate_bpm)."""
     pump_speed_rpm: PumpSpeed | None = None
     """Blood-pump speed, rpm (default: the condition's; required in references segments)."""
     transition: Literal["step", "ramp"] = "step"
@@ -245,8 +247,6 @@ class Segment(_Strict):
     def _consistent(self):
         if (self.condition is None) == (self.references is None):
             raise _field_error("condition", "a segment needs exactly one of condition (patient) or references")
-        if self.condition is not None and self.hr_bpm is None:
-            raise _field_error("hr_bpm", "a patient segment needs a heart rate")
         if self.references is not None:
             if self.hr_bpm is not None:
                 raise _field_error("hr_bpm", "a references segment has no patient, so no heart rate")
@@ -420,6 +420,7 @@ class _ResolvedSegment(NamedTuple):
     patient_set: PatientSet | None
     patient_params: tuple | None
     pump_speed_rpm: float
+    hr_bpm: float | None
     reference_times_s: tuple[float, ...]
     reference_values: tuple[tuple[float, float, float], ...]
 
@@ -451,10 +452,11 @@ class Schedule:
         for segment in protocol.segments:
             patient = segment.condition.patient_set() if segment.condition is not None else None
             speed = segment.pump_speed_rpm if segment.pump_speed_rpm is not None else patient.default_pump_speed_rpm
+            hr = segment.hr_bpm if segment.hr_bpm is not None or patient is None else patient.default_heart_rate_bpm
             times, values = _reference_table(segment.references) if segment.references is not None else ((), ())
             self._segments.append(_ResolvedSegment(start, segment, patient,
                                                    patient.kernel_params() if patient is not None else None,
-                                                   speed, times, values))
+                                                   speed, hr, times, values))
             start += segment.duration_s
         self.duration_s = start
         self._starts = [s.start_s for s in self._segments]
@@ -494,13 +496,13 @@ class Schedule:
         current = self._segments[index]
         segment = current.segment
         local = t_s - current.start_s
-        hr, speed, params = segment.hr_bpm, current.pump_speed_rpm, current.patient_params
+        hr, speed, params = current.hr_bpm, current.pump_speed_rpm, current.patient_params
         if index > 0 and segment.transition == "ramp" and local < segment.ramp_s:
             previous = self._segments[index - 1]
             f = max(0.0, local / segment.ramp_s)
             speed = _lerp(previous.pump_speed_rpm, speed, f)
-            if hr is not None and previous.segment.hr_bpm is not None:
-                hr = _lerp(previous.segment.hr_bpm, hr, f)
+            if hr is not None and previous.hr_bpm is not None:
+                hr = _lerp(previous.hr_bpm, hr, f)
             if params is not None and type(previous.patient_params) is type(params):
                 params = type(params)(*(_lerp(a, b, f) for a, b in zip(previous.patient_params, params)))
         references = None

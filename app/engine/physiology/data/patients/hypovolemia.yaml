@@ -1,6 +1,7 @@
 # Condition 'hypovolemia' of the library (issue 13 item 3). Hypovolemia (bleeding, dehydration): 500 mL less stressed volume. At 5450 rpm the LV still fills; raising the speed sucks it empty (suction, Simaan 2009).
-# Model: the Colacino-type patient of patient.py; every value not commented here is hf-full's.
+# Model: the Colacino-type patient of patient.py; every parameter not listed here is hf-full's (base).
 name: hypovolemia
+base: hf-full
 description: "Hypovolemia (stressed volume -500 mL) on full support: suction within the HeartMate 3's speeds"
 default_pump_speed_rpm: 5450
 default_heart_rate_bpm: 91
@@ -16,41 +17,4 @@ targets:
   - {quantity: mean_p_la_mmHg, low: 0, high: 10, source: "low filling pressure"}
   - {quantity: suction_beats, low: 0, high: 0, source: "no suction yet at the full-support speed"}
 parameters:
-  model: colacino2008
-  p0_mmHg: 0.0                     # PATIENT.md §2
-  edpvr_a_mmHg: 0.35               # PATIENT.md §2
-  edpvr_k_per_mL: 0.012391         # fit
-  v_d0_mL: 0.0                     # PATIENT.md §2
-  p_peak_mmHg: 40.0                # thesis 2.2.1
-  v_s0_mL: 73.591                  # fit
-  v_pk_mL: 308.33                  # fit
-  t_max_ref_s: 0.15037             # fit
-  relaxation_exponent: 8.4369      # fit
-  hr_ref_bpm: 91.0                 # thesis heart rate
-  timing_exponent: 0.5             # T_max, d_A ~ sqrt(t_c) (patient.py docstring)
-  atrial_duration_ref_s: 0.16      # PATIENT.md §1
-  e_a_min_mmHg_per_mL: 0.15        # PATIENT.md §2
-  e_a_max_mmHg_per_mL: 0.30        # PATIENT.md §2
-  v_a0_mL: 4.0                     # PATIENT.md §2
-  r_mv_mmHg_s_per_mL: 0.005        # PATIENT.md §2
-  l_mv_mmHg_s2_per_mL: 1.0e-4      # PATIENT.md §2
-  r_av_mmHg_s_per_mL: 0.005        # PATIENT.md §2
-  l_av_mmHg_s2_per_mL: 1.0e-4      # PATIENT.md §2
-  p_pv_mmHg: 11.385                # fit
-  r_pv_mmHg_s_per_mL: 0.0056       # Ursino 1998: pulmonary veins 0.0056 mmHg.s/mL
-  r_c_mmHg_s_per_mL: 0.0079545     # fit
-  c_a_mL_per_mmHg: 1.2485          # fit
-  r_s_mmHg_s_per_mL: 0.85261       # fit
-  p_ra_mmHg: 10.0                  # thesis 2.2.1
-  circulation: closed              # issue 13 item 2
-  c_sv_mL_per_mmHg: 111.0          # Ursino 1998: splanchnic 61.11 + extrasplanchnic 50 mL/mmHg
-  c_pv_mL_per_mmHg: 31.9           # Ursino 1998: pulmonary arteries 0.76 + peripheral 5.8 + veins 25.37 mL/mmHg
-  rh_gain_mL_s_per_mmHg: 8.2724    # derived (scripts/fit_patient.py)
-  rh_threshold_mmHg: 0.0           # Guyton 1955: right-heart output falls to zero near a right atrial pressure of 0
-  suction_alpha_s_per_mL: 3.5      # Simaan 2009 eq. 8
-  suction_threshold_mmHg: 1.0      # Simaan 2009 eq. 8
-  initial_v_lv_mL: 283.45          # derived (scripts/fit_patient.py)
-  initial_v_la_mL: 64.108          # derived (scripts/fit_patient.py)
-  initial_p_a_mmHg: 80.355         # derived (scripts/fit_patient.py)
   initial_v_sv_mL: 610             # 1110 - 500 mL: hypovolemia
-  initial_v_pv_mL: 363.17          # derived (scripts/fit_patient.py)

@@ -1,6 +1,7 @@
 # Condition 'severe-hf' of the library (issue 13 item 3). Severe heart failure: contractility below the thesis's full-support patient, vasoconstriction; the pump carries the whole output.
-# Model: the Colacino-type patient of patient.py; every value not commented here is hf-full's.
+# Model: the Colacino-type patient of patient.py; every parameter not listed here is hf-full's (base).
 name: severe-hf
+base: hf-full
 description: "Severe heart failure (ESPVR peak 30 mmHg, higher SVR) on full support at 5450 rpm"
 default_pump_speed_rpm: 5450
 default_heart_rate_bpm: 91
@@ -19,41 +20,5 @@ targets:
   - {quantity: mean_p_la_mmHg, low: 18, high: 45, speed_rpm: 3000, source: "congested when the pump slows to 3000 rpm"}
   - {quantity: suction_beats, low: 0, high: 0, source: "no suction at 5450 rpm"}
 parameters:
-  model: colacino2008
-  p0_mmHg: 0.0                     # PATIENT.md §2
-  edpvr_a_mmHg: 0.35               # PATIENT.md §2
-  edpvr_k_per_mL: 0.012391         # fit
-  v_d0_mL: 0.0                     # PATIENT.md §2
   p_peak_mmHg: 30                  # lower than the thesis's full support (40)
-  v_s0_mL: 73.591                  # fit
-  v_pk_mL: 308.33                  # fit
-  t_max_ref_s: 0.15037             # fit
-  relaxation_exponent: 8.4369      # fit
-  hr_ref_bpm: 91.0                 # thesis heart rate
-  timing_exponent: 0.5             # T_max, d_A ~ sqrt(t_c) (patient.py docstring)
-  atrial_duration_ref_s: 0.16      # PATIENT.md §1
-  e_a_min_mmHg_per_mL: 0.15        # PATIENT.md §2
-  e_a_max_mmHg_per_mL: 0.30        # PATIENT.md §2
-  v_a0_mL: 4.0                     # PATIENT.md §2
-  r_mv_mmHg_s_per_mL: 0.005        # PATIENT.md §2
-  l_mv_mmHg_s2_per_mL: 1.0e-4      # PATIENT.md §2
-  r_av_mmHg_s_per_mL: 0.005        # PATIENT.md §2
-  l_av_mmHg_s2_per_mL: 1.0e-4      # PATIENT.md §2
-  p_pv_mmHg: 11.385                # fit
-  r_pv_mmHg_s_per_mL: 0.0056       # Ursino 1998: pulmonary veins 0.0056 mmHg.s/mL
-  r_c_mmHg_s_per_mL: 0.0079545     # fit
-  c_a_mL_per_mmHg: 1.2485          # fit
   r_s_mmHg_s_per_mL: 1             # vasoconstricted: +17 % over the fit
-  p_ra_mmHg: 10.0                  # thesis 2.2.1
-  circulation: closed              # issue 13 item 2
-  c_sv_mL_per_mmHg: 111.0          # Ursino 1998: splanchnic 61.11 + extrasplanchnic 50 mL/mmHg
-  c_pv_mL_per_mmHg: 31.9           # Ursino 1998: pulmonary arteries 0.76 + peripheral 5.8 + veins 25.37 mL/mmHg
-  rh_gain_mL_s_per_mmHg: 8.2724    # derived (scripts/fit_patient.py)
-  rh_threshold_mmHg: 0.0           # Guyton 1955: right-heart output falls to zero near a right atrial pressure of 0
-  suction_alpha_s_per_mL: 3.5      # Simaan 2009 eq. 8
-  suction_threshold_mmHg: 1.0      # Simaan 2009 eq. 8
-  initial_v_lv_mL: 283.45          # derived (scripts/fit_patient.py)
-  initial_v_la_mL: 64.108          # derived (scripts/fit_patient.py)
-  initial_p_a_mmHg: 80.355         # derived (scripts/fit_patient.py)
-  initial_v_sv_mL: 1110            # derived (scripts/fit_patient.py)
-  initial_v_pv_mL: 363.17          # derived (scripts/fit_patient.py)

@@ -1,0 +1,66 @@
+"""Validation against the thesis on the thesis-rig realism (issue 13 items 5-6): Tables 3.4 and 3.5, cell by cell.
+
+Runs the MIMO cells of scripts/validate.py (both designs, partial and full support, 60 / 91 / 120 bpm:
+12 closed-loop runs of 20 s on two processes, about two minutes). Cells that the calibration does not
+reach yet are listed in KNOWN_OUTSIDE and marked strict xfail, so a cell that starts to pass fails the
+suite until the list is updated (docs/validation.md shows every ratio).
+"""
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+
+import validate  # noqa: E402
+from app.engine.protocols.thesis_tables import LEVEL_SPREAD_MM, TABLE_3_4_MIMO_91, TABLE_3_5_MIMO_60_120  # noqa: E402
+
+CELLS = list(TABLE_3_4_MIMO_91)
+KNOWN_OUTSIDE = set()
+"""(design, condition, signal, measure) of Table 3.4 / growth cells outside their band today."""
+
+
+@pytest.fixture(scope="module")
+def results():
+    keys = [(d, "mimo", c, hr) for hr in (91, 60, 120) for d, c in CELLS]
+    return validate.run_all(keys)
+
+
+def _cases():
+    for design, condition in CELLS:
+        for signal in validate.SIGNALS:
+            for measure in validate.TOLERANCE:
+                key = (design, condition, signal, measure)
+                marks = [pytest.mark.xfail(strict=True, reason="outside its band")] if key in KNOWN_OUTSIDE else []
+                yield pytest.param(*key, marks=marks, id="-".join(key))
+
+
+@pytest.mark.parametrize("design, condition, signal, measure", list(_cases()))
+def test_table_3_4_cell_within_its_band(results, design, condition, signal, measure):
+    thesis = TABLE_3_4_MIMO_91[(design, condition)][signal][measure]
+    hmcl = results[(design, "mimo", condition, 91)][signal][measure]
+    assert abs(hmcl / thesis - 1.0) <= validate.TOLERANCE[measure], (hmcl, thesis)
+
+
+def _growth_cases():
+    for design, condition in CELLS:
+        for signal in validate.SIGNALS:
+            key = (design, condition, signal, "growth")
+            marks = [pytest.mark.xfail(strict=True, reason="outside its band")] if key in KNOWN_OUTSIDE else []
+            yield pytest.param(design, condition, signal, marks=marks, id="-".join(key))
+
+
+@pytest.mark.parametrize("design, condition, signal", list(_growth_cases()))
+def test_e_star_growth_with_heart_rate_within_half_of_table_3_5(results, design, condition, signal):
+    thesis = validate.growth_per_bpm(TABLE_3_5_MIMO_60_120[60][(design, condition)],
+                                     TABLE_3_5_MIMO_60_120[120][(design, condition)], signal)
+    hmcl = validate.growth_per_bpm(results[(design, "mimo", condition, 60)],
+                                   results[(design, "mimo", condition, 120)], signal)
+    assert abs(hmcl / thesis - 1.0) <= validate.GROWTH_TOLERANCE, (hmcl, thesis)
+
+
+@pytest.mark.parametrize("design", validate.DESIGNS)
+def test_level_spread_is_the_thesis_s(results, design):
+    spread = max(results[(design, "mimo", c, 91)]["h_ao"]["std_mm"] for c in validate.CONDITIONS)
+    assert 0.6 * LEVEL_SPREAD_MM[design] <= spread <= 1.4 * LEVEL_SPREAD_MM[design]
