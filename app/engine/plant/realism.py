@@ -62,15 +62,20 @@ IDEAL = Realism(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0)
 THESIS_RIG = DEFAULT_REALISM._replace(
     pressure_noise_Pa=0.25 * PA_PER_MMHG,
     level_noise_m=mm_to_m(0.3),
-    valve_time_constant_s=4e-3,
+    valve_time_constant_s=5e-3,
     delay_steps=4,
+    mismatch=0.01,
 )
-"""As imperfect as the thesis's rig (issue 13 item 5), calibrated on MIMO's e* at 91 bpm (Table 3.4):
-pressure noise 0.25 mmHg std (TruWave on a pulsating line), level noise 0.3 mm std (Balluff capacitive
-sensors, foam and adhesion: the thesis's ±0.3 mm state-of-the-art level spread), a 4 ms spool response
-and 2 ms (4 steps) of measurement-to-actuation delay (sensor filtering, the MicroLabBox's I/O).
-Measured with `python3 scripts/validate.py` (docs/validation.md): e* LV 0.96-1.18x and AO 0.63-1.05x
-the thesis's measured cells; the AO cells of partial support stay low (0.63x / 0.81x)."""
+"""As imperfect as the thesis's rig (issue 13 item 5), calibrated on MIMO's e* at 91 bpm (Table 3.4) over
+seeds 0 and 3: pressure noise 0.25 mmHg std (TruWave on a pulsating line: sets the AO e* of full support,
+0.26-0.29 mmHg), level noise 0.3 mm std (Balluff capacitive sensors with foam and adhesion: the thesis's
+± 0.3 mm state-of-the-art level spread), a 5 ms spool response and 2 ms (4 steps) from measurement to
+actuation (sensor filtering, the MicroLabBox's I/O), ±1 % parameter mismatch (the thesis identified its
+rig; ±3 % made e* depend on the seed by ±25 %). Measured by `python3 scripts/validate.py`
+(docs/validation.md). What it does not reach: the AO e* of partial support (0.63-0.69 mmHg in the
+thesis, about half here). The AO reference is gentle there (Table 3.4: AO e <= e*), so the thesis's AO
+error came from the plant, most likely the pump-flow pulsatility (2.1 ± 2.1 L/min) entering the
+decoupling through a lagging flow sensor; that needs a flow-sensor state in the step, not a profile."""
 
 REALISM_PROFILES = {"default": DEFAULT_REALISM, "ideal": IDEAL, "thesis-rig": THESIS_RIG}
 """Realism profiles of the simulated rig by name (protocol field realism.profile, `hmcl run --realism`)."""
