@@ -18,7 +18,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from app.engine.execution.closed_loop import run_protocol, run_summary  # noqa: E402
+from app.engine.execution.fast import run_fast, run_summary  # noqa: E402
 from app.engine.physiology.conditions import evaluate, library  # noqa: E402
 from app.engine.protocols.protocol import load_protocol  # noqa: E402
 from app.engine.protocols.thesis_tables import (LEVEL_SPREAD_MM, TABLE_3_3_SISO_91, TABLE_3_4_MIMO_91,  # noqa: E402
@@ -40,7 +40,7 @@ def run_cell(design: str, controller: str, condition: str, hr_bpm: int, realism:
     """Metrics of one cell (the analysis window of protocols/{condition}-{hr}.yaml), JSON keys of `hmcl run`."""
     protocol = load_protocol(ROOT / "protocols" / f"{condition}-{hr_bpm}.yaml")
     protocol = protocol.model_copy(update={"realism": protocol.realism.model_copy(update={"profile": realism})})
-    summary = run_summary(run_protocol(protocol, design, controller, None, paced=False))
+    summary = run_summary(run_fast(protocol, design, controller, None, keep_rows=False))
     return summary["segments"][0]["metrics"]
 
 
