@@ -33,7 +33,10 @@ PROCESSES = 2
 TOLERANCE = {"e_rmse_mmHg": 0.20, "e_max_mmHg": 0.30, "e_star_rmse_mmHg": 0.15}
 """Issue 13: e RMSE within ± 20 %, e max within ± 30 %, e* RMSE within ± 15 % of Table 3.4."""
 GROWTH_TOLERANCE = 0.5
-"""Issue 13: the e* growth with heart rate within ± 50 % of Table 3.5's."""
+"""Issue 13: the e* growth with heart rate within ± 50 % of Table 3.5's (checked on the mean over the cells
+and on each LV cell; the AO cells grow by 0.000-0.005 mmHg/bpm, too little for a ratio to mean anything)."""
+LEVEL_TOLERANCE = 0.3
+"""The level spread within ± 30 % of the thesis's (issue 13: 'the level spread is the thesis's')."""
 
 
 def run_cell(design: str, controller: str, condition: str, hr_bpm: int, realism: str = REALISM) -> dict:
@@ -90,7 +93,8 @@ def table_3_4(results) -> list[str]:
                 lines.append(_ratio_row(f"{design} {condition} {signal} {measure}", value, got[signal][measure],
                                         TOLERANCE.get(measure)))
         spread = got["h_ao"]["std_mm"]
-        lines.append(_ratio_row(f"{design} {condition} h_AO std (mm)", LEVEL_SPREAD_MM[design], spread))
+        lines.append(_ratio_row(f"{design} {condition} h_AO std (mm)", LEVEL_SPREAD_MM[(design, condition)], spread,
+                                LEVEL_TOLERANCE))
     return lines + [""]
 
 
@@ -113,8 +117,18 @@ def table_3_5(results) -> list[str]:
                                         TABLE_3_5_MIMO_60_120[120][(design, condition)], signal)
                 hmcl = growth_per_bpm(results[(design, "mimo", condition, 60)],
                                       results[(design, "mimo", condition, 120)], signal)
-                lines.append(_ratio_row(f"{design} {condition} {signal}", thesis, hmcl, GROWTH_TOLERANCE))
+                lines.append(_ratio_row(f"{design} {condition} {signal}", thesis, hmcl,
+                                        GROWTH_TOLERANCE if signal == "p_lv" else None))
+    lines.append(_ratio_row("mean of the eight cells", *mean_growth(results), GROWTH_TOLERANCE))
     return lines + [""]
+
+
+def mean_growth(results) -> tuple[float, float]:
+    """(thesis, hmcl) e* growth with heart rate averaged over both designs, conditions and signals, mmHg/bpm."""
+    pairs = [(growth_per_bpm(TABLE_3_5_MIMO_60_120[60][(d, c)], TABLE_3_5_MIMO_60_120[120][(d, c)], s),
+              growth_per_bpm(results[(d, "mimo", c, 60)], results[(d, "mimo", c, 120)], s))
+             for d in DESIGNS for c in CONDITIONS for s in SIGNALS]
+    return sum(t for t, _ in pairs) / len(pairs), sum(h for _, h in pairs) / len(pairs)
 
 
 def conditions_section() -> list[str]:

@@ -5,7 +5,7 @@ Profiles (`REALISM_PROFILES`): `ideal`, `default` and `thesis-rig` (as imperfect
 (MODEL.md §10, notes/models.md §6):
 
 - pressure sensors (TruWave, accuracy class ±1 mmHg): a constant offset per sensor drawn uniformly in
-  ±1 mmHg for the run, plus white noise of 0.15 mmHg std;
+  ±1 mmHg for the run, plus white noise of 0.15 mmHg std (LV and AO each);
 - level sensors (Balluff BCW capacitive): white noise 0.03 mm std, then quantised to 0.032 mm
   (a 12-bit converter over the 73 mm reservoir height, rig_params.RESERVOIR_HEIGHT_M);
 - flow sensors (Sonotec Sonoflow CO.55, pump line and backflow line): white noise 0.05 L/min std;
@@ -39,7 +39,7 @@ class Realism(NamedTuple):
     """Sensor errors, delay, valve lag and mismatch of the simulated rig (module docstring for defaults)."""
 
     pressure_noise_Pa: float = 0.15 * PA_PER_MMHG
-    """Pressure-sensor white noise, std, Pa."""
+    """LV pressure-sensor white noise, std, Pa."""
     pressure_offset_Pa: float = 1.0 * PA_PER_MMHG
     """Pressure-sensor offset bound: each sensor's offset is uniform in ±this for a run, Pa (TruWave ±1 mmHg)."""
     level_noise_m: float = mm_to_m(0.03)
@@ -54,28 +54,34 @@ class Realism(NamedTuple):
     """Measurement delay, whole engine steps."""
     mismatch: float = 0.03
     """Bound of the relative parameter mismatch δ (uniform in ±mismatch), −."""
+    pressure_noise_ao_Pa: float = 0.15 * PA_PER_MMHG
+    """AO pressure-sensor white noise, std, Pa (its port sits in the pump's outflow jet)."""
 
 
 DEFAULT_REALISM = Realism()
-IDEAL = Realism(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0)
+IDEAL = Realism(pressure_noise_Pa=0.0, pressure_offset_Pa=0.0, level_noise_m=0.0, level_quantum_m=0.0,
+                flow_noise_m3_s=0.0, valve_time_constant_s=0.0, delay_steps=0, mismatch=0.0, pressure_noise_ao_Pa=0.0)
 """No sensor error, no delay, no valve lag, no mismatch: the plant is the controller's model."""
 THESIS_RIG = DEFAULT_REALISM._replace(
-    pressure_noise_Pa=0.25 * PA_PER_MMHG,
-    level_noise_m=mm_to_m(0.3),
-    valve_time_constant_s=5e-3,
-    delay_steps=4,
+    pressure_noise_Pa=0.2 * PA_PER_MMHG,
+    pressure_noise_ao_Pa=0.25 * PA_PER_MMHG,
+    level_noise_m=mm_to_m(0.25),
+    valve_time_constant_s=8e-3,
+    delay_steps=8,
     mismatch=0.01,
 )
-"""As imperfect as the thesis's rig (issue 13 item 5), calibrated on MIMO's e* at 91 bpm (Table 3.4) over
-seeds 0 and 3: pressure noise 0.25 mmHg std (TruWave on a pulsating line: sets the AO e* of full support,
-0.26-0.29 mmHg), level noise 0.3 mm std (Balluff capacitive sensors with foam and adhesion: the thesis's
-± 0.3 mm state-of-the-art level spread), a 5 ms spool response and 2 ms (4 steps) from measurement to
-actuation (sensor filtering, the MicroLabBox's I/O), ±1 % parameter mismatch (the thesis identified its
-rig; ±3 % made e* depend on the seed by ±25 %). Measured by `python3 scripts/validate.py`
-(docs/validation.md). What it does not reach: the AO e* of partial support (0.63-0.69 mmHg in the
-thesis, about half here). The AO reference is gentle there (Table 3.4: AO e <= e*), so the thesis's AO
-error came from the plant, most likely the pump-flow pulsatility (2.1 ± 2.1 L/min) entering the
-decoupling through a lagging flow sensor; that needs a flow-sensor state in the step, not a profile."""
+"""As imperfect as the thesis's rig (issue 13 item 5), calibrated on MIMO's e* at 91 bpm (Table 3.4) with
+the engine's one step, over seeds 0 and 3: pressure noise 0.2 mmHg std on LV and 0.25 mmHg on AO (TruWave
+on a pulsating line; the AO port sits in the pump's outflow jet; the AO noise sets the AO e* of full
+support, 0.26-0.29 mmHg), level noise 0.25 mm std (Balluff capacitive sensors with foam and adhesion: the
+thesis's 0.3 / 0.2 mm state-of-the-art level spread in partial / full support), an 8 ms valve response (the MPYE spool's small-stroke
+response with the pneumatic line to the reservoir) and 4 ms (8 steps) from measurement to actuation
+(sensor filtering, the MicroLabBox's I/O), ±1 % parameter mismatch (the thesis identified its rig; ±3 %
+made e* depend on the seed by ±25 %). Measured by `python3 scripts/validate.py` (docs/validation.md).
+What it does not reach: the AO e* of partial support (0.63-0.69 mmHg in the thesis, about half here).
+The AO reference is gentle there (Table 3.4: AO e <= e*), so the thesis's AO error came from the plant,
+most likely the pump-flow pulsatility (2.1 ± 2.1 L/min) entering the decoupling through a lagging flow
+sensor; that needs a flow-sensor state in the step, not a profile."""
 
 REALISM_PROFILES = {"default": DEFAULT_REALISM, "ideal": IDEAL, "thesis-rig": THESIS_RIG}
 """Realism profiles of the simulated rig by name (protocol field realism.profile, `hmcl run --realism`)."""
@@ -118,7 +124,7 @@ def measure(rig_state, realism, offsets_Pa, noise, frame):
     fills time stamp, pump speed and the stepper's position.
     """
     frame[F.S_P_LV] = rig_state[I_P_LV] + offsets_Pa[0] + realism.pressure_noise_Pa * noise[0]
-    frame[F.S_P_AO] = rig_state[I_P_AO] + offsets_Pa[1] + realism.pressure_noise_Pa * noise[1]
+    frame[F.S_P_AO] = rig_state[I_P_AO] + offsets_Pa[1] + realism.pressure_noise_ao_Pa * noise[1]
     frame[F.S_H_LV] = _quantise(rig_state[I_H_LV] + realism.level_noise_m * noise[2], realism.level_quantum_m)
     frame[F.S_H_AO] = _quantise(rig_state[I_H_AO] + realism.level_noise_m * noise[3], realism.level_quantum_m)
     frame[F.S_Q_PUMP] = rig_state[I_Q_P] + realism.flow_noise_m3_s * noise[4]

@@ -44,5 +44,7 @@ TABLE_3_5_MIMO_60_120 = {
 }
 """Table 3.5: decoupling MIMO control at 60 and 120 bpm, e and e*."""
 
-LEVEL_SPREAD_MM = {"sota": 0.3, "atraumatic": 1.5}
-"""Section 3.2.2: AO level 35.0 ± 0.3 mm (state of the art) and ± 1.5 mm (atraumatic), MIMO."""
+LEVEL_SPREAD_MM = {("sota", "partial"): 0.3, ("sota", "full"): 0.2,
+                   ("atraumatic", "partial"): 1.4, ("atraumatic", "full"): 0.5}
+"""Section 3.2.2, MIMO: AO level RMSE about its 35 mm target (35.0 ± 0.3 mm state of the art, ± 1.5 mm
+atraumatic overall; 0.3 / 0.2 mm and 1.4 / 0.5 mm in partial / full support)."""
