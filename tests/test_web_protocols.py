@@ -13,6 +13,7 @@ import pytest
 
 from api_support import bearer, open_context, LiveServer
 from web_support import ARTIFACTS, TIMEOUT_MS, signed_in
+from app.engine.physiology.patient_params import PATIENT_SET_NAMES
 from app.engine.protocols.protocol import Protocol
 
 PREFLIGHT_TIMEOUT_MS = 60_000
@@ -55,7 +56,7 @@ def test_the_schema_states_the_ranges_and_choices_the_form_shows(server):
     schema = httpx.get(live.url + "/api/v1/schemas/protocol", headers=bearer(tokens["viewer"])).json()
     hr = next(v for v in schema["$defs"]["Segment"]["properties"]["hr_bpm"]["anyOf"] if v["type"] == "number")
     assert (hr["minimum"], hr["maximum"]) == (30.0, 220.0)
-    assert schema["$defs"]["Condition"]["properties"]["base"]["enum"] == ["partial", "full", "simaan2009"]
+    assert schema["$defs"]["Condition"]["properties"]["base"]["enum"] == list(PATIENT_SET_NAMES)
     Protocol.model_validate({"name": "x", "rig": "sota", "segments": [
         {"name": "a", "duration_s": 1, "condition": "partial", "hr_bpm": 30}]})  # the bounds themselves validate
 

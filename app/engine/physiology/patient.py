@@ -1,4 +1,4 @@
-"""Virtual patient: Colacino-type left heart in open loop with the blood pump (thesis eq. 2.1, section 2.2.1).
+"""Virtual patient: Colacino-type left heart with the blood pump, open or closed circulation (thesis eq. 2.1, 2.2.1).
 
 Equations (PATIENT.md §1, MODEL.md §4), SI inside (Pa gauge, m³, m³/s, s):
 
@@ -6,7 +6,8 @@ Equations (PATIENT.md §1, MODEL.md §4), SI inside (Pa gauge, m³, m³/s, s):
     φ_D(V) = A (exp(k (V − V_d0)) − 1)                                                EDPVR
     φ_S(V) = P_peak max(0, 1 − ((V − V_pk)/(V_pk − V_s0))²) for V > V_s0, else 0      parabolic ESPVR
     P_LA = (E_Amin + (E_Amax − E_Amin) e_A) (V_LA − V_A0)
-    e(t_n) = h(t_n; m2) / max h: double Hill (Stergiopulos 1996) with the relaxation exponent m2 a parameter
+    e(t_n) = h(t_n; m2) / max h: double Hill (Stergiopulos 1996); its relaxation exponent m2 is a parameter
+             (21.9 in the normal heart; the failing heart's slower relaxation fits near 10, issue 13)
     Q_in = (P_pv − P_LA)/R_pv                               pulmonary venous inflow
     L_MV dQ_MV/dt = P_LA − P_LV − R_MV Q_MV,  Q_MV ≥ 0       mitral valve
     L_AV dQ_AV/dt = P_LV − P_AO − R_AV Q_AV,  Q_AV ≥ 0       aortic valve
