@@ -17,7 +17,7 @@ from app.drivers.sim import SimDriver, parse_fault
 from app.drivers.udp_frames import link_auth, load_key
 from app.engine.control.controller import DESIGNS
 from app.engine.limits import ENGINE_STEP_S, Range
-from app.engine.protocols.protocol import REALISM_PROFILES
+from app.engine.plant.realism import REALISM_PROFILES
 from app.runtime.engine_process import REALTIME_PRIORITY, request_realtime_priority
 
 PORT = Range(0, 65535)
@@ -123,7 +123,7 @@ def register(subparsers) -> None:
     parser.add_argument("--insecure-loopback", action="store_true",
                         help="no key: unauthenticated version-1 frames, allowed on a loopback address only")
     parser.add_argument("--design", default="sota", help="rig design: sota | atraumatic (default sota)")
-    parser.add_argument("--realism", default="default", help="realism profile: default | ideal (default default)")
+    parser.add_argument("--realism", default="default", help=f"realism profile: {' | '.join(REALISM_PROFILES)} (default default)")
     parser.add_argument("--latency-ms", default="0", help="added latency of the sensor frames, 0-1000 ms")
     parser.add_argument("--jitter-ms", default="0", help="jitter: ± uniform around the latency, 0-1000 ms")
     parser.add_argument("--loss", default="0", help="fraction of sensor datagrams dropped, each copy on its own, 0-1")
