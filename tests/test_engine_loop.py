@@ -181,14 +181,14 @@ def test_overrun_policy_warns_and_goes_on_with_the_simulated_rig():
     program = protocol_program(0.3)
     driver = SimDriver(design="sota", seed=0, realism=program.realism)
     driver.plant[:] = program.initial_plant_state()
-    original_read = driver.read
+    original_prepare = program.prepare
 
-    def slow_read():
+    def slow_prepare(t_s, last_q_pump_m3_s):  # the Python side of steps 100-109 takes 1.2 ms each
         if 100 <= driver.k < 110:
             time.sleep(0.0012)
-        return original_read()
+        original_prepare(t_s, last_q_pump_m3_s)
 
-    driver.read = slow_read
+    program.prepare = slow_prepare
     engine, _, events = make_engine(driver, program, OverrunPolicy(max_missed_cycles=5, window_steps=2000))
     report = engine.run(paced=True)
     assert report.state is RunState.STOPPED and report.timing["overrun_fault"]

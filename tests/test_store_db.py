@@ -193,7 +193,9 @@ def test_connections_of_ended_threads_are_closed(tmp_path):
         threading.Thread(target=store.runs).start()  # a new thread's first use sweeps the ended ones
         time.sleep(0.2)
         assert store.open_connections <= 2
-        assert _open_files_on(path) <= baseline + 10  # SQLite keeps a few closed descriptors for reuse (its POSIX locks)
+        # SQLite defers closing a descriptor while another connection of the process holds a POSIX lock on the
+        # file, so a few closed ones linger; unswept, the 100 threads' connections held ~300 (db, -wal, -shm each)
+        assert _open_files_on(path) <= baseline + 30
 
 
 def test_data_files_are_private(tmp_path):
