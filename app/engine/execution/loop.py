@@ -37,7 +37,8 @@ from app.engine import frames as F
 from app.engine.compiled import entry_point
 from app.engine.execution.run_state import RunState, transition
 from app.engine.execution.safety import SafetySupervisor
-from app.engine.execution.step import E_EXEC, E_LATE, PROGRAM_COLUMN0, SENSOR_COLUMN0, engine_step, sim_chunk
+from app.engine.execution.program import P_SUCTION
+from app.engine.execution.step import E_EXEC, E_LATE, E_T, PROGRAM_COLUMN0, SENSOR_COLUMN0, engine_step, sim_chunk
 from app.engine.execution.timing import LoopTiming, OverrunPolicy
 from app.engine.plant.simulated import SimulatedRig
 
@@ -49,6 +50,10 @@ WARMUP_STEPS = 20
 
 MAX_COMMANDS_PER_STEP = 4
 """Queued commands applied per step at most, so a burst of requests cannot stretch a step."""
+
+SUCTION_WARNING_S = 10.0
+"""Suction is reported as a warning event at its first onset, then at most once per this many seconds of run
+time with the number of onsets since (a pump speed that sucks every beat must not flood the event log)."""
 
 CHUNK_ROWS = 4096
 """Most steps an unpaced chunk runs (2 s of simulated time): the size of its block of telemetry rows."""
@@ -128,6 +133,9 @@ class Engine:
         self._overrun_detail: str | None = None
         """Set when the overrun policy asks for a fault: the next step latches it before it writes anything."""
         self._overrun_warned = False
+        self._sucking = False
+        self._suction_onsets = 0
+        self._suction_warned_s = -math.inf
         self._simulated_rig = driver if isinstance(driver, SimulatedRig) else getattr(driver, "simulated_rig", None)
         self._rig_state = None if self._simulated_rig is None else self._simulated_rig.kernel_state()
         self._chunked = chunked and self._simulated_rig is not None
@@ -210,6 +218,20 @@ class Engine:
         self.program.prepare(t_s, self._row[SENSOR_COLUMN0 + F.S_Q_PUMP])
         return tripped_before
 
+    def _watch_suction(self, t_s: np.ndarray, suction_r: np.ndarray) -> None:
+        """Warn of LV suction (the patient's inlet obstruction) at its onsets in these rows (SUCTION_WARNING_S)."""
+        sucking = suction_r > 0.0
+        onsets = np.flatnonzero(sucking & ~np.concatenate(([self._sucking], sucking[:-1])))
+        self._sucking = bool(sucking[-1])
+        for onset in onsets:
+            self._suction_onsets += 1
+            if t_s[onset] - self._suction_warned_s >= SUCTION_WARNING_S:
+                self._emit("warning", t_s=float(t_s[onset]), source="patient",
+                           message=f"LV suction: the pump inlet is obstructed at t = {t_s[onset]:.2f} s "
+                                   f"({self._suction_onsets} onset(s) since the last warning); lower the pump speed "
+                                   "or give volume")
+                self._suction_warned_s, self._suction_onsets = float(t_s[onset]), 0
+
     def _after_step(self, t_s: float, tripped_before: bool, usable: bool) -> None:
         """Report a trip latched since tripped_before (the run faults) and a completed protocol."""
         if usable and self.program.is_last_step(t_s) and self.state is RunState.RUNNING:
@@ -243,6 +265,8 @@ class Engine:
                                        self._command, self._row)
             self.driver.write(self._command)
         self._after_step(t_s, tripped_before, usable)
+        if self._row[SUCTION_COLUMN] > 0.0 or self._sucking:
+            self._watch_suction(self._row[E_T:E_T + 1], self._row[SUCTION_COLUMN:SUCTION_COLUMN + 1])
         self._row[E_EXEC] = time.perf_counter() - started
         self.telemetry.write(self._row)
 
@@ -257,6 +281,7 @@ class Engine:
         done, usable = sim_chunk(n, steps, self.dt_s, self._rig_state, self.supervisor.arrays,
                                  self.program.setpoints, self.program.arrays, self._command, self._row, self._block)
         rig.advanced(done)
+        self._watch_suction(self._block[:done, E_T], self._block[:done, SUCTION_COLUMN])
         self.telemetry.write_block(self._block[:done])
         self._after_step((steps + done - 1) * self.dt_s, tripped_before, usable)
         return done
@@ -334,6 +359,10 @@ class Engine:
             self.timing.unwatch_gc()
             self.driver.safe_state()
         return EngineReport(self.state, steps, steps * self.dt_s, self.timing.summary(), self.supervisor.trip)
+
+
+SUCTION_COLUMN = PROGRAM_COLUMN0 + P_SUCTION
+"""Telemetry column of the patient's suction resistance."""
 
 
 def _wait_until(deadline: float) -> None:

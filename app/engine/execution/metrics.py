@@ -227,4 +227,6 @@ def segment_schema(m: dict) -> dict:
     out["q_pump"] = {k: m["q_pump"][k] for k in ("mean_L_min", "min_L_min")}
     out["q_back"] = {"mean_L_min": m["q_back"]["mean_L_min"]}
     out["saturated_fraction"] = dict(m["saturated_fraction"])
+    if "suction_beats" in m:
+        out["suction_beats"] = m["suction_beats"]
     return out

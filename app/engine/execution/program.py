@@ -36,11 +36,12 @@ PROGRAM_SIGNALS = (
     ("w_lv_Pa", "Pa"), ("w_ao_Pa", "Pa"), ("w_h_ao_m", "m"), ("y_ref_lv_Pa", "Pa"), ("y_ref_ao_Pa", "Pa"),
     ("hr_bpm", "bpm"), ("new_beat", "1"), ("segment_index", "1"), ("in_analysis", "1"),
     ("mdot_lv_kg_s", "kg/s"), ("mdot_ao_kg_s", "kg/s"), ("sat_lv", "1"), ("sat_ao", "1"), ("sat_back", "1"),
-    ("back_target_m3_s", "m3/s"), ("v_lv_m3", "m3"),
+    ("back_target_m3_s", "m3/s"), ("v_lv_m3", "m3"), ("suction_r_Pa_s_m3", "Pa.s/m3"),
 )
-"""Telemetry columns of the program (after the engine's sensor and actuator columns)."""
+"""Telemetry columns of the program (after the engine's sensor and actuator columns); suction_r_Pa_s_m3 is the
+patient's inlet-obstruction resistance, > 0 while the LV sucks (physiology/suction.py)."""
 (P_W_LV, P_W_AO, P_W_H, P_YREF_LV, P_YREF_AO, P_HR, P_NEW_BEAT, P_SEGMENT, P_IN_ANALYSIS, P_MDOT_LV, P_MDOT_AO,
- P_SAT_LV, P_SAT_AO, P_SAT_BACK, P_BACK_TARGET, P_V_LV) = range(len(PROGRAM_SIGNALS))
+ P_SAT_LV, P_SAT_AO, P_SAT_BACK, P_BACK_TARGET, P_V_LV, P_SUCTION) = range(len(PROGRAM_SIGNALS))
 
 LIVE_CONDITIONS = ("partial", "full")
 """Conditions an operator may switch to during a run (the calibrated sets of app/engine/physiology/data/patients)."""
@@ -76,6 +77,7 @@ def program_step(setpoints, sensors, arrays, actuators, row):
     row[P_SAT_BACK] = ctl[C.C_SAT_BACK]
     row[P_BACK_TARGET] = ctl[C.C_BACK_TARGET]
     row[P_V_LV] = arrays.patient_out[patient.Y_V_LV_M3] if patient_on else np.nan
+    row[P_SUCTION] = arrays.patient_out[patient.Y_SUCTION_R_PA_S_PER_M3] if patient_on else 0.0
 
 
 def _steps_to(t_s: float, dt_s: float) -> int:

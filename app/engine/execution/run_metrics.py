@@ -4,7 +4,8 @@
 from a recording) in the engine's column layout, accumulates the current beat and the current analysis
 window with `metrics.accumulate`, and keeps the finished beats' and windows' metrics. A beat starts at a
 row whose `new_beat` column is 1; a window is the run of rows whose `in_analysis` column is 1 inside one
-segment.
+segment. A beat is a suction beat when the patient's suction resistance is > 0 in any of its rows (the rule
+of physiology/suction.py); each window counts the beats that sucked inside it (`suction_beats`).
 """
 
 import numpy as np
@@ -43,6 +44,12 @@ class RunMetrics:
         self._window_col = names.index("in_analysis")
         self._segment_col = names.index("segment_index")
         self._t_col = names.index("t_s")
+        self._suction_col = names.index("suction_r_Pa_s_m3")
+        self._beat_sucked = False
+        self._window_beat_sucked = False
+        self._window_suction_beats = 0
+        self.suction_beats = 0
+        """Complete beats of the run in which the LV sucked."""
         self.design, self.dt_s, self.level_target_m = design, dt_s, level_target_m
         self.segment_names = segment_names
         self._beat = metrics.new_accumulator()
@@ -60,22 +67,27 @@ class RunMetrics:
 
     def _finish_window(self) -> None:
         if self._window_segment >= 0 and self._window[metrics.N] > 0:
+            window = metrics.finish(self._window, self.dt_s, self.design, self.level_target_m)
+            window["suction_beats"] = self._window_suction_beats + self._window_beat_sucked
             self.windows.append({"name": self.segment_names[self._window_segment], "start_s": self._window_start_s,
-                                 "end_s": self._window_end_s + self.dt_s,
-                                 "metrics": metrics.finish(self._window, self.dt_s, self.design,
-                                                           self.level_target_m)})
+                                 "end_s": self._window_end_s + self.dt_s, "metrics": window})
         metrics.reset(self._window)
         self._window_segment = -1
+        self._window_suction_beats, self._window_beat_sucked = 0, False
 
     def _finish_beat(self, t_s: float) -> None:
         if self._beat_start_s is not None and self._beat[metrics.N] > 0:
             self.beat_count += 1
-            entry = {"beat": self.beat_count, "start_s": self._beat_start_s,
+            entry = {"beat": self.beat_count, "start_s": self._beat_start_s, "suction": self._beat_sucked,
                      "metrics": metrics.finish(self._beat, self.dt_s, self.design, self.level_target_m)}
             self.beats.append(entry)
             del self.beats[:-self._max_beats]
+            self.suction_beats += self._beat_sucked
         metrics.reset(self._beat)
         self._beat_start_s = t_s
+        self._beat_sucked = False
+        self._window_suction_beats += self._window_beat_sucked
+        self._window_beat_sucked = False
 
     def feed(self, rows: np.ndarray) -> None:
         """Accumulate a block of telemetry rows (2-D, engine column layout), in time order."""
@@ -93,12 +105,15 @@ class RunMetrics:
             if rows[start, self._beat_col] != 0.0:
                 self._finish_beat(t0)
             segment = int(segments[start])
+            sucked = bool(np.any(rows[start:stop, self._suction_col] > 0.0))
+            self._beat_sucked |= sucked
             if windows[start]:
                 if self._window_segment != segment:
                     self._finish_window()
                     self._window_segment, self._window_start_s = segment, t0
                 _accumulate_rows(self._window, rows, self._cols, start, stop, x_hv_used)
                 self._window_end_s = float(rows[stop - 1, self._t_col])
+                self._window_beat_sucked |= sucked
             elif self._window_segment >= 0:
                 self._finish_window()
             if self._beat_start_s is not None:
