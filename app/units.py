@@ -70,6 +70,11 @@ def m3_to_ml(v_m3):
     return v_m3 / M3_PER_ML
 
 
+def pa_s_per_m3_to_mmhg_s_per_ml(r_Pa_s_per_m3):
+    """Hydraulic resistance Pa·s/m³ -> mmHg·s/mL (the unit the patient's resistances are given in)."""
+    return r_Pa_s_per_m3 / PA_PER_MMHG * M3_PER_ML
+
+
 def mm_to_m(h_mm):
     """Length mm -> m."""
     return h_mm * M_PER_MM

@@ -45,7 +45,7 @@ def test_json_follows_the_issue_schema(capsys, short_protocol):
     (seg,) = out["segments"]
     assert (seg["name"], seg["start_s"], seg["end_s"]) == ("partial", 1.0, 2.0)
     m = seg["metrics"]
-    assert set(m) == {"p_lv", "p_ao", "h_ao", "x_hv", "q_pump", "q_back", "saturated_fraction"}
+    assert set(m) == {"p_lv", "p_ao", "h_ao", "x_hv", "q_pump", "q_back", "saturated_fraction", "suction_beats"}
     assert set(m["p_lv"]) == set(m["p_ao"]) == ERROR_KEYS
     assert set(m["h_ao"]) == {"mean_mm", "std_mm", "max_dev_pct"}
     assert set(m["x_hv"]) == {"mean_steps", "std_steps"}

@@ -3,7 +3,8 @@
 Inside the engine a signal carries an SI unit (its name ends in it: `p_lv_Pa`, `h_ao_m`). At an edge
 it becomes the clinical unit, renamed to match: Pa -> mmHg gauge (`p_lv_mmHg`; every pressure signal
 of the engine is an absolute reservoir or reference pressure, app/engine/frames.py), m -> mm,
-m³/s -> L/min, m³ -> mL, 1/s (revolutions) -> rpm. Other units (s, V, kg/s, steps, 1) pass unchanged.
+m³/s -> L/min, m³ -> mL, 1/s (revolutions) -> rpm, Pa·s/m³ -> mmHg·s/mL. Other units (s, V, kg/s, steps, 1)
+pass unchanged.
 Every conversion is a function of app/units.py.
 """
 
@@ -12,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from app.units import abs_pa_to_gauge_mmhg, hz_to_rpm, m3_to_ml, m3s_to_lmin, m_to_mm
+from app.units import abs_pa_to_gauge_mmhg, hz_to_rpm, m3_to_ml, m3s_to_lmin, m_to_mm, pa_s_per_m3_to_mmhg_s_per_ml
 
 
 class Conversion(NamedTuple):
@@ -30,6 +31,7 @@ CONVERSIONS = {
     "m3/s": Conversion("_m3_s", "_L_min", "L/min", m3s_to_lmin),
     "m3": Conversion("_m3", "_mL", "mL", m3_to_ml),
     "1/s": Conversion("_Hz", "_rpm", "rpm", hz_to_rpm),
+    "Pa.s/m3": Conversion("_Pa_s_m3", "_mmHg_s_mL", "mmHg·s/mL", pa_s_per_m3_to_mmhg_s_per_ml),
 }
 """SI unit (as recordings spell it) -> its clinical form."""
 
