@@ -87,7 +87,8 @@ def test_operator_runs_watches_estops_and_acknowledges(browser, server):
     assert text(page, "#run-remaining").endswith("of 20 s") and "(1 of 1)" in text(page, "#run-segment")
     page.wait_for_function("f => parseFloat(document.getElementById('progress-fill').style.width) > f", arg=fill,
                            timeout=TIMEOUT_MS)
-    assert float(text(page, "#run-remaining").split(" s of ")[0]) < remaining
+    page.wait_for_function("r => parseFloat(document.getElementById('run-remaining').textContent) < r", arg=remaining,
+                           timeout=TIMEOUT_MS)
     page.wait_for_function("() => document.getElementById('m-pao').textContent.endsWith('mmHg')", timeout=TIMEOUT_MS)
     mean_ao = float(text(page, "#m-pao").removesuffix(" mmHg"))
     lv_max, lv_min = (float(v.removesuffix(" mmHg")) for v in text(page, "#m-plv").split(" / "))
