@@ -22,3 +22,8 @@ def _numba_cache_dir() -> str:
 
 
 os.environ.setdefault("NUMBA_CACHE_DIR", _numba_cache_dir())
+# One BLAS thread: every matrix hmcl hands to BLAS is at most 4 x 4 (reference-filter design), and OpenBLAS's
+# worker threads spin on the other core after each call. Measured with benchmarks/closed_loop_speed.py: the
+# process's CPU time was twice its wall time (100x against 198x real time); with one thread both read 210x.
+# Takes effect where hmcl is imported before numpy: the server, the engine and pre-flight processes, the CLI.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")

@@ -18,6 +18,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 
 import httpx
@@ -49,6 +50,8 @@ def first_start(cache_home: str) -> dict:
                     raise RuntimeError("the server ended before it printed its admin token")
                 match = TOKEN_LINE.search(line)
                 token = match.group(1) if match else None
+            # the server keeps logging: drain its output, or a full pipe stalls it
+            threading.Thread(target=server.stdout.read, daemon=True).start()
             base = f"http://127.0.0.1:{port}/api/v1"
             headers = {"Authorization": f"Bearer {token}"}
             with httpx.Client(base_url=base, headers=headers, timeout=600) as http:
