@@ -30,11 +30,17 @@ from app.engine.protocols.protocol import ControllerSettings
 WARM_UP_DESIGN = "atraumatic"
 
 
-def compile_step_kernels() -> None:
-    """The program's and the supervisor's kernels (every controller: the kind is a run-time argument)."""
+def _program_state() -> ProgramState:
+    """A MIMO program's state on the warm-up design, at rest."""
     rig = rig_for_design(WARM_UP_DESIGN)
     settings = ControllerSettings()
-    state = ProgramState(WARM_UP_DESIGN, "mimo", gains_for(settings, rig, "mimo"), rig, settings.reference_poles)
+    return ProgramState(WARM_UP_DESIGN, "mimo", gains_for(settings, rig, "mimo"), rig, settings.reference_poles)
+
+
+def compile_step_kernels() -> None:
+    """The program's and the supervisor's kernels (every controller: the kind is a run-time argument)."""
+    state = _program_state()
+    rig = state.rig_nominal
     patient_set = load_patient_set("partial")
     sensors = np.zeros(F.N_SENSORS)
     sensors[F.S_P_LV] = sensors[F.S_P_AO] = 1.1e5
@@ -47,9 +53,8 @@ def compile_step_kernels() -> None:
 
 def compile_plant_kernels() -> None:
     """The set-up's, the simulated rig's and the metrics' kernels."""
-    rig = rig_for_design(WARM_UP_DESIGN)
-    settings = ControllerSettings()
-    state = ProgramState(WARM_UP_DESIGN, "mimo", gains_for(settings, rig, "mimo"), rig, settings.reference_poles)
+    state = _program_state()
+    rig = state.rig_nominal
     patient_set = load_patient_set("partial")
     params = patient_set.kernel_params()
     state.start_patient(patient_set, params, 91.0, 4450.0, settle_beats=1)

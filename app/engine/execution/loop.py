@@ -218,19 +218,21 @@ class Engine:
         self.program.prepare(t_s, self._row[SENSOR_COLUMN0 + F.S_Q_PUMP])
         return tripped_before
 
+    def _suction_onset(self, t_s: float) -> None:
+        """An onset of LV suction (the patient's inlet obstruction) at t_s: warned at most every SUCTION_WARNING_S."""
+        self._suction_onsets += 1
+        if t_s - self._suction_warned_s >= SUCTION_WARNING_S:
+            self._emit("warning", t_s=t_s, source="patient",
+                       message=f"LV suction: the pump inlet is obstructed at t = {t_s:.2f} s ({self._suction_onsets} "
+                               "onset(s) since the last warning); lower the pump speed or give volume")
+            self._suction_warned_s, self._suction_onsets = t_s, 0
+
     def _watch_suction(self, t_s: np.ndarray, suction_r: np.ndarray) -> None:
-        """Warn of LV suction (the patient's inlet obstruction) at its onsets in these rows (SUCTION_WARNING_S)."""
+        """The suction onsets in a chunk's rows (the per-period path checks its one row without arrays)."""
         sucking = suction_r > 0.0
-        onsets = np.flatnonzero(sucking & ~np.concatenate(([self._sucking], sucking[:-1])))
+        for onset in np.flatnonzero(sucking & ~np.concatenate(([self._sucking], sucking[:-1]))):
+            self._suction_onset(float(t_s[onset]))
         self._sucking = bool(sucking[-1])
-        for onset in onsets:
-            self._suction_onsets += 1
-            if t_s[onset] - self._suction_warned_s >= SUCTION_WARNING_S:
-                self._emit("warning", t_s=float(t_s[onset]), source="patient",
-                           message=f"LV suction: the pump inlet is obstructed at t = {t_s[onset]:.2f} s "
-                                   f"({self._suction_onsets} onset(s) since the last warning); lower the pump speed "
-                                   "or give volume")
-                self._suction_warned_s, self._suction_onsets = float(t_s[onset]), 0
 
     def _after_step(self, t_s: float, tripped_before: bool, usable: bool) -> None:
         """Report a trip latched since tripped_before (the run faults) and a completed protocol."""
@@ -265,8 +267,10 @@ class Engine:
                                        self._command, self._row)
             self.driver.write(self._command)
         self._after_step(t_s, tripped_before, usable)
-        if self._row[SUCTION_COLUMN] > 0.0 or self._sucking:
-            self._watch_suction(self._row[E_T:E_T + 1], self._row[SUCTION_COLUMN:SUCTION_COLUMN + 1])
+        sucking = bool(self._row[SUCTION_COLUMN] > 0.0)
+        if sucking and not self._sucking:
+            self._suction_onset(t_s)
+        self._sucking = sucking
         self._row[E_EXEC] = time.perf_counter() - started
         self.telemetry.write(self._row)
 
