@@ -8,7 +8,7 @@ import numpy as np
 
 from app.drivers.sim import SimDriver
 from app.engine import frames as F
-from app.engine.execution.loop import WARMUP_STEPS, Command, Engine
+from app.engine.execution.loop import INBOX_POLL_STEPS, WARMUP_STEPS, Command, Engine
 from app.engine.execution.program import PROGRAM_SIGNALS, P_HR, ProtocolProgram
 from app.engine.execution.run_state import RunState
 from app.engine.execution.safety import SafetySupervisor
@@ -75,11 +75,11 @@ class ScriptedDriver:
         self.safe_calls += 1
 
 
-def make_engine(driver, program, policy=OverrunPolicy()):
+def make_engine(driver, program, policy=OverrunPolicy(), inbox=None):
     events = []
     buffer = TelemetryBuffer(telemetry_signals(PROGRAM_SIGNALS), capacity=8192)
     engine = Engine(driver, program, SafetySupervisor(), buffer, DT_S, policy,
-                    emit=lambda kind, **fields: events.append((kind, fields)))
+                    emit=lambda kind, **fields: events.append((kind, fields)), inbox=inbox)
     return engine, buffer, events
 
 
@@ -142,6 +142,21 @@ def test_commands_are_applied_at_step_boundaries_and_logged():
     assert any(kind == "rejected" and "500" in f["message"] for kind, f in events)
     hr = buffer.latest(100)[:, PROGRAM_COLUMN0 + P_HR]
     assert hr[0] == 91.0 < hr[-1] <= 120.0 and np.all(np.diff(hr) >= 0.0)  # ramped at its live rate
+
+
+def test_another_processs_inbox_is_polled_every_few_steps_by_the_loop_itself():
+    driver, program = ScriptedDriver(), protocol_program(1.0)
+    polls = []
+
+    def inbox():
+        polls.append(driver.k)
+        return [Command("stop", "api:alice")] if len(polls) == 3 else []
+
+    engine, _, events = make_engine(driver, program, inbox=inbox)
+    report = engine.run(paced=False)
+    assert polls == [0, INBOX_POLL_STEPS, 2 * INBOX_POLL_STEPS]  # driver.k: steps read before the poll
+    assert report.state is RunState.STOPPED and report.steps == 2 * INBOX_POLL_STEPS + 1
+    assert ("stopping", "api:alice") in [(f["new"], f["source"]) for kind, f in events if kind == "state"]
 
 
 def test_abort_ends_the_run_at_once():

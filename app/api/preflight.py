@@ -69,6 +69,14 @@ def _finite(value):
     return value
 
 
+def _json_floats(values: np.ndarray) -> list:
+    """A float array as a list with None for every non-finite value (vectorised: _finite's walk of the 30 000
+    waveform values took 20 ms of a 60 s pre-flight)."""
+    out = values.astype(object)
+    out[~np.isfinite(values)] = None
+    return out.tolist()
+
+
 def _episodes(flag: np.ndarray) -> list[tuple[int, int]]:
     """(first, last + 1) step index of every run of nonzero flags."""
     on = np.concatenate(([0], (flag != 0).astype(np.int8), [0]))
@@ -138,22 +146,23 @@ def evaluate(protocol: Protocol, *, revision: int | None, sha256: str, design: s
     if n_episodes:
         reasons.append(f"{n_episodes} actuator saturation episode(s): see saturations")
 
-    shown = decimate(np.column_stack([result.column(name) for name in WAVEFORM_SIGNALS]), points)
+    names = [name for name, _ in result.signals]
+    shown = decimate(result.rows[:, [names.index(name) for name in WAVEFORM_SIGNALS]], points)
     units_by_name = dict(result.signals)
     columns, units = {}, {}
     for i, name in enumerate(WAVEFORM_SIGNALS):
         column = clinical_column(name, units_by_name[name])
-        columns[column.name] = column.values(shown[:, i]).tolist()
+        columns[column.name] = _json_floats(column.values(shown[:, i]))
         units[column.name] = column.unit
-    report = {
+    report = _finite({
         "verdict": "fail" if fail else "pass", "reasons": reasons, "protocol": protocol.name, "revision": revision,
         "sha256": sha256, "design": result.design, "controller": result.controller,
         "seed": protocol.realism.seed if seed is None else seed, "duration_s": protocol.duration_s,
         "segments": segment_reports, "saturations": episodes, "saturation_episodes": n_episodes,
-        "warnings": warnings, "waveforms": {"points": int(shown.shape[0]), "units": units, "columns": columns},
-    }
+        "warnings": warnings})
+    report["waveforms"] = {"points": int(shown.shape[0]), "units": units, "columns": columns}
     report["compute_s"] = time.perf_counter() - started
-    return _finite(report)
+    return report
 
 
 class WorkerDied(RuntimeError):

@@ -7,17 +7,19 @@ load leaves it alone. So the parent (web server, recorder, database writer) and 
 share only:
 
 - the telemetry ring buffer, in shared memory (the engine writes, the parent reads, nobody blocks);
-- a command queue parent -> engine, drained by a relay thread into the engine's own queue;
+- a command queue parent -> engine, polled by the loop itself every few steps (`CommandInbox`);
 - an E-stop flag in shared memory, read by the loop at the start of every step (never queued);
 - an event queue engine -> parent (state changes, parameter changes, faults, the final report).
 
-The relay thread also watches the parent: if the parent process disappears, the run is aborted and
-the rig driven to its safe state.
+The inbox also watches the parent: if the parent process disappears, the run is aborted and the rig driven
+to its safe state. There is no relay thread: one at normal priority, holding the GIL while the scheduler
+preempted it, stalled the real-time loop for whole scheduler ticks (issue 15: single 11-16 ms stalls faulted
+paced runs under 100 light requests per second).
 """
 
 import gc
 import os
-import threading
+import queue
 from dataclasses import dataclass, field
 
 from app.engine import frames as F
@@ -31,10 +33,6 @@ from app.engine.execution.timing import OverrunPolicy
 
 REALTIME_PRIORITY = 50
 """SCHED_FIFO priority the engine process asks for (1-99); where the OS refuses, it runs at normal priority."""
-
-PARENT_CHECK_S = 0.05
-"""How often the relay thread checks that the parent still lives, s."""
-
 
 @dataclass(frozen=True)
 class RunSpec:
@@ -104,18 +102,24 @@ def request_realtime_priority(priority: int = REALTIME_PRIORITY, pin: bool = Fal
     return f"SCHED_FIFO {priority} on CPU {cpu}"
 
 
-def _relay(engine: Engine, commands, parent_pid: int, done: threading.Event) -> None:
-    """Move parent commands into the engine's queue; abort the run if the parent dies."""
-    while not done.is_set():
-        try:
-            command = commands.get(timeout=PARENT_CHECK_S)
-        except Exception:  # queue.Empty, or the pipe closed because the parent died
-            command = None
-        if os.getppid() != parent_pid:
-            engine.submit(Command("abort", "engine: parent process gone"))
-            return
-        if command is not None:
-            engine.submit(command)
+class CommandInbox:
+    """The parent's command queue as the engine loop polls it (Engine's `inbox`): never waits; an abort once the
+    parent process is gone (or its end of the queue broke)."""
+
+    def __init__(self, commands, parent_pid: int) -> None:
+        self._commands, self._parent_pid = commands, parent_pid
+
+    def __call__(self) -> list[Command]:
+        if os.getppid() != self._parent_pid:
+            return [Command("abort", "engine: parent process gone")]
+        arrived = []
+        while True:
+            try:
+                arrived.append(self._commands.get_nowait())
+            except queue.Empty:
+                return arrived
+            except (OSError, EOFError, ValueError):  # the pipe closed: the parent died
+                return arrived + [Command("abort", "engine: parent process gone")]
 
 
 def _make_driver(spec: RunSpec, program: ProtocolProgram):
@@ -147,11 +151,7 @@ def engine_main(spec: RunSpec, commands, events, estop_flag, estop_who, parent_p
     supervisor = SafetySupervisor(spec.safety, required_signals=(F.S_P_LV, F.S_P_AO, F.S_H_LV, F.S_H_AO,
                                                                   F.S_Q_PUMP))
     engine = Engine(driver, program, supervisor, telemetry, ENGINE_STEP_S, spec.policy, emit,
-                    estop_flag=_EstopFlag(estop_flag, estop_who))
-    done = threading.Event()
-    relay = threading.Thread(target=_relay, args=(engine, commands, parent_pid, done), name="hmcl-relay",
-                             daemon=True)
-    relay.start()  # before the real-time request: a thread inherits its creator's policy and CPU
+                    estop_flag=_EstopFlag(estop_flag, estop_who), inbox=CommandInbox(commands, parent_pid))
     engine.warm_up()
     supervisor.warm_up()
     gc.collect()
@@ -160,7 +160,6 @@ def engine_main(spec: RunSpec, commands, events, estop_flag, estop_who, parent_p
     try:  # the link goes live only now, so a target does not wait out the set-up in its watchdog's safe state
         driver.open()
     except Exception as error:
-        done.set()
         telemetry.close()
         emit("setup_failed", message=f"{type(error).__name__}: {error}")
         return
@@ -173,6 +172,5 @@ def engine_main(spec: RunSpec, commands, events, estop_flag, estop_who, parent_p
     except Exception as error:
         emit("engine_error", message=f"{type(error).__name__}: {error}")
     finally:
-        done.set()
         driver.close()
         telemetry.close()

@@ -56,18 +56,30 @@ class RunResult(NamedTuple):
 
 
 class _RowSink:
-    """Where the chunks' rows go: the run's metrics, and the kept rows."""
+    """Where the chunks' rows go: the run's metrics, and (keep_rows) one array of the run's rows, allocated for the
+    protocol's steps at the start and filled in place (copying blocks and concatenating them at the end cost 30 ms
+    of a 60 s pre-flight's 0.27 s). An engine run never passes its program's total_steps (it stops after them)."""
 
-    def __init__(self, metrics: RunMetrics, keep_rows: bool) -> None:
-        self.metrics, self.blocks = metrics, [] if keep_rows else None
+    def __init__(self, metrics: RunMetrics, keep_rows: bool, expected_rows: int, n_columns: int) -> None:
+        self.metrics = metrics
+        self._rows = np.empty((expected_rows, n_columns)) if keep_rows else None
+        self.n_rows = 0
 
     def write_block(self, rows: np.ndarray) -> None:
         self.metrics.feed(rows)
-        if self.blocks is not None:
-            self.blocks.append(rows.copy())
+        if self._rows is None:
+            return
+        end = self.n_rows + len(rows)
+        self._rows[self.n_rows:end] = rows
+        self.n_rows = end
 
     def write(self, row: np.ndarray) -> None:
         self.write_block(row[np.newaxis, :])
+
+    @property
+    def rows(self) -> np.ndarray | None:
+        """The kept rows, in step order (None without keep_rows)."""
+        return None if self._rows is None else self._rows[:self.n_rows]
 
 
 def run_fast(protocol, design: str | None = None, controller: str | None = None, seed: int | None = None,
@@ -80,17 +92,15 @@ def run_fast(protocol, design: str | None = None, controller: str | None = None,
     rig.plant[:] = program.initial_plant_state()
     metrics = RunMetrics(program.design, dt_s, [s.name for s in protocol.segments],
                          program.rig_nominal.level_target_m)
-    sink = _RowSink(metrics, keep_rows)
+    signals = telemetry_signals(program.signals)
+    sink = _RowSink(metrics, keep_rows, program.total_steps, len(signals))
     events: list = []
     engine = Engine(rig, program, SafetySupervisor(limits), sink, dt_s,
                     emit=lambda kind, **fields: events.append((kind, fields)), chunked=True)
     report = engine.run(paced=paced)
     metrics.close()
-    signals = telemetry_signals(program.signals)
-    rows = np.concatenate(sink.blocks) if keep_rows and sink.blocks else (
-        np.empty((0, len(signals))) if keep_rows else None)
     return RunResult(protocol.name, program.design, program.controller, report.state.value, report.trip,
-                     metrics.windows, events, signals, rows, rig.edges(), rig.plant_params)
+                     metrics.windows, events, signals, sink.rows, rig.edges(), rig.plant_params)
 
 
 def run_summary(result: RunResult) -> dict:

@@ -8,10 +8,11 @@ as it computes. Unpaced on the simulated rig with `chunked=True` (hmcl run --fas
 between two set-point changes run as one compiled `step.sim_chunk` and the sink takes their rows as a
 block; commands and the E-stop are then taken between chunks. The step code is the same in all of them.
 
-Other threads (or processes) talk to the engine only through its command queue, applied at step
-boundaries (at most `MAX_COMMANDS_PER_STEP` per step, never waiting), and through `estop()`, which
-sets a flag that the next step reads before anything else: an E-stop never queues behind other
-requests. Everything the engine reports goes out through `emit(kind, **fields)`, a non-blocking
+Other threads talk to the engine only through its command queue, applied at step boundaries (at most
+`MAX_COMMANDS_PER_STEP` per step, never waiting), and through `estop()`, which sets a flag that the next
+step reads before anything else: an E-stop never queues behind other requests. Another process's commands
+come through an `inbox` the loop itself polls every `INBOX_POLL_STEPS` steps (no thread of the engine
+competes with the step for the GIL); its E-stop is a shared flag read every step. Everything the engine reports goes out through `emit(kind, **fields)`, a non-blocking
 callback (a queue's put_nowait), and the telemetry ring buffer.
 
 Overruns: a step that starts one or more periods late has missed cycles; the loop counts them
@@ -54,6 +55,11 @@ MAX_COMMANDS_PER_STEP = 4
 SUCTION_WARNING_S = 10.0
 """Suction is reported as a warning event at its first onset, then at most once per this many seconds of run
 time with the number of onsets since (a pump speed that sucks every beat must not flood the event log)."""
+
+INBOX_POLL_STEPS = 20
+"""Another process's command inbox is polled every this many steps (10 ms at 2 kHz): a poll of a
+multiprocessing queue costs a lock and a system call, too much for every period, and a command may wait
+that long (the E-stop never does: its flag is read every step)."""
 
 CHUNK_ROWS = 4096
 """Most steps an unpaced chunk runs (2 s of simulated time): the size of its block of telemetry rows."""
@@ -117,11 +123,14 @@ class Engine:
 
     def __init__(self, driver: Driver, program: StepProgram, supervisor: SafetySupervisor, telemetry,
                  dt_s: float, policy: OverrunPolicy = OverrunPolicy(),
-                 emit: Callable[..., None] | None = None, estop_flag=None, chunked: bool = False) -> None:
+                 emit: Callable[..., None] | None = None, estop_flag=None, chunked: bool = False,
+                 inbox: Callable[[], list] | None = None) -> None:
         """estop_flag: optional object whose truth value is read every step (a flag in shared memory set
         by another process), its `source` (if it has one) naming who pressed it; while true the supervisor
         holds an E-stop. chunked: run unpaced on the simulated rig in compiled chunks (module docstring); the
-        telemetry sink then needs `write_block(rows)`."""
+        telemetry sink then needs `write_block(rows)`. inbox: optional callable returning, without waiting,
+        the Commands that arrived from another process since its last call (polled every INBOX_POLL_STEPS
+        steps, or every chunk)."""
         self.driver, self.program, self.supervisor, self.telemetry = driver, program, supervisor, telemetry
         self.dt_s = dt_s
         self.timing = LoopTiming(dt_s, policy)
@@ -130,6 +139,8 @@ class Engine:
         self.state = RunState.IDLE
         self._estop_source: str | None = None
         self._estop_flag = estop_flag
+        self._inbox = inbox
+        self._steps_to_poll = 0
         self._overrun_detail: str | None = None
         """Set when the overrun policy asks for a fault: the next step latches it before it writes anything."""
         self._overrun_warned = False
@@ -175,7 +186,18 @@ class Engine:
         self.state = transition(old, target)
         self._emit("state", t_s=t_s, source=source, old=old.value, new=target.value, message=reason)
 
+    def _poll_inbox(self) -> None:
+        """Queue what the inbox holds, every INBOX_POLL_STEPS calls (each step, or each chunk)."""
+        self._steps_to_poll -= 1
+        if self._steps_to_poll > 0:
+            return
+        self._steps_to_poll = INBOX_POLL_STEPS
+        for command in self._inbox():
+            self.commands.put_nowait(command)
+
     def _apply_commands(self, t_s: float) -> None:
+        if self._inbox is not None:
+            self._poll_inbox()
         if self.commands.empty():  # the common case, without raising queue.Empty
             return
         for _ in range(MAX_COMMANDS_PER_STEP):

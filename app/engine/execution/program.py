@@ -52,7 +52,7 @@ SETPOINT_FIELDS = ("kind", "design", "gains", "rig_nominal", "patient_on", "pati
 """The tuple `ProtocolProgram.setpoints` hands the compiled step, in this order (constant between re-reads)."""
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def program_step(setpoints, sensors, arrays, actuators, row):
     """The program's part of one step: references, controller (actuators written in place), its telemetry columns."""
     kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, speed_Hz, explicit_refs, segment_index, \

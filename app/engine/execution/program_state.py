@@ -52,7 +52,7 @@ class ProgramArrays(NamedTuple):
     """int64 [program steps run]: the reference filters start from the first step's measured pressures."""
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def loop_step(kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, explicit_refs, dt_s, sensors,
               patient_state, patient_out, refs, control, history, actuators):
     """The engine's step: sensor frame in, actuator frame out (written in place); same code paced or not.
@@ -83,7 +83,7 @@ def loop_step(kind, design, gains, rig_nominal, patient_on, patient_params, hr_b
     C.controller_step(kind, design, gains, rig_nominal, dt_s, sensors, refs, control, history, actuators)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def step_with_references(kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, explicit_refs, dt_s,
                          sensors, arrays, actuators):
     """loop_step on a ProgramArrays, then the reference filters y_ref = G_c w of the characteristic error (at rest

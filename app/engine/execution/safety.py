@@ -138,7 +138,7 @@ def _limit_table(limits: SafetyLimits) -> np.ndarray:
     return table
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def check_sensors(sensors, validity, previous, frozen_count, table, required_mask, periods):
     """Check one sensor frame against the limit table; `periods` (≥ 1) engine periods passed since the frame
     that set `previous`, so the largest credible change is L_MAX_STEP per period (lost frames, a stall).
@@ -182,7 +182,7 @@ def check_sensors(sensors, validity, previous, frozen_count, table, required_mas
     return code, culprit, warn_mask
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def clamp_commands(command, low, high, clamp_counts):
     """Clamp every actuator value into [low, high] in place and count each clamp; returns False on a NaN/inf."""
     finite = True
@@ -264,7 +264,7 @@ def _latch(sv, code, signal, t_s, value, sensors):
         sv.snapshot[:] = np.nan
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def supervise_frame(sv, t_s, sensors, validity, have_frame):
     """Check this step's sensor frame (have_frame False: none arrived) and the E-stop request; returns whether the
     frame may reach the controller. A signal invalid for fewer periods than the watchdog allows is not usable
@@ -299,7 +299,7 @@ def supervise_frame(sv, t_s, sensors, validity, have_frame):
     return usable
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def guard_command(sv, t_s, command):
     """Make the actuator frame safe in place: clamp to Table 3.1, or the safe state while a trip is latched.
 

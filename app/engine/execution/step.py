@@ -11,6 +11,14 @@ As ros2_control runs one controller manager against mock or real hardware, every
 So both paths produce the same telemetry rows from the same seed, to rounding. The row's layout,
 `telemetry_signals(program_signals)`: the engine's columns (ENGINE_SIGNALS), the sensor frame as read (NaN when
 none arrived), the actuator frame as sent, then the program's columns (program.PROGRAM_SIGNALS).
+
+The thin kernels between `sim_chunk` and the models (engine_step, program_step, the program state's step, the
+supervisor's check and guard, the simulated rig's read and write) are compiled `inline="always"`: numba's calls
+pass each NamedTuple of arrays by value, with a reference-count increment and decrement per array (atomic
+operations), and LLVM did not inline them. Measured with partial-91 on the atraumatic design (best of 9, the
+compiled chunk alone): 2.03 µs per step with the calls, 1.43-1.52 µs inlined; the cold compile stayed at
+42-43 s of a loaded machine either way. The models' kernels (patient, controller, rig) stay calls: inlining
+them too measured no gain (1.49 µs).
 """
 
 import numpy as np
@@ -37,7 +45,7 @@ def telemetry_signals(program_signals) -> tuple:
     return ENGINE_SIGNALS + sensors + actuators + tuple(program_signals)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def engine_step(t_s, late_s, sensors, validity, have_frame, supervisor, setpoints, program, command, row):
     """One period (module docstring); returns whether the frame reached the program.
 

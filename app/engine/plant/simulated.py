@@ -121,7 +121,7 @@ def fault_table(faults, dt_s: float) -> np.ndarray:
     return table
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _apply_faults(frame, validity, k, faults):
     """Apply the faults active at step k to a fresh sensor frame in place; returns the validity bits."""
     for j in range(faults.shape[0]):
@@ -144,7 +144,7 @@ def _apply_faults(frame, validity, k, faults):
     return validity
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sim_read(k, plant, height_m, realism, offsets_Pa, noise, applied, dt_s, faults, ring, ring_valid, out):
     """Measure the plant at step k into the ring, then copy the frame the controller sees (delayed by
     realism.delay_steps) into out; returns its validity bits. height_m: the reservoirs' height (a level at
@@ -172,7 +172,7 @@ def sim_read(k, plant, height_m, realism, offsets_Pa, noise, applied, dt_s, faul
     return ring_valid[seen]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sim_write(plant, params, design, command, applied, dt_s):
     """Take the actuator frame (A_SAFE: the safe state of the last command; non-finite: refused, the last
     command holds) and advance the plant one dt with it. Returns False if the frame was refused."""
