@@ -39,7 +39,8 @@ from app.engine.compiled import entry_point
 from app.engine.execution.run_state import RunState, transition
 from app.engine.execution.safety import SafetySupervisor
 from app.engine.execution.program import P_SUCTION
-from app.engine.execution.step import E_EXEC, E_LATE, E_T, PROGRAM_COLUMN0, SENSOR_COLUMN0, engine_step, sim_chunk
+from app.engine.execution.period import hardware_period, new_period_context, sim_period
+from app.engine.execution.step import E_EXEC, E_LATE, E_T, PROGRAM_COLUMN0, SENSOR_COLUMN0, sim_chunk
 from app.engine.execution.timing import LoopTiming, OverrunPolicy
 from app.engine.plant.simulated import SimulatedRig
 
@@ -155,23 +156,28 @@ class Engine:
         self._command = np.zeros(F.N_ACTUATORS)
         self._no_frame = np.zeros(F.N_SENSORS)
         self._block = np.zeros((CHUNK_ROWS, len(self._row))) if self._chunked else None
-        self._step_kernel = self._period_kernel = None
+        self._period_kernel = self._context = None
         self._one_row = np.zeros((1, len(self._row)))
 
     def warm_up(self) -> None:
-        """Load the step kernel now (from numba's cache, or compiled on a cold one) on scratch copies of every
-        array, so that a live link's first step does not wait for it; keep its compiled entry point. With the
-        simulated rig that kernel is `sim_chunk` of one period (its read and write inside: one call, not three)."""
+        """Load the period kernel now (from numba's cache, or compiled on a cold one) on scratch copies of every
+        array, so that a live link's first step does not wait for it; keep its compiled entry point and the run's
+        own period.PeriodContext. With the simulated rig that kernel is `sim_chunk` of one period (its read and
+        write inside: one call, not three)."""
         supervisor = type(self.supervisor.arrays)(*(np.copy(a) for a in self.supervisor.arrays))
         program = type(self.program.arrays)(*(np.copy(a) for a in self.program.arrays))
-        command, row = np.zeros(F.N_ACTUATORS), np.zeros_like(self._row)
-        if self._simulated_rig is not None:
-            rig = tuple(np.copy(a) if isinstance(a, np.ndarray) else a for a in self._simulated_rig.kernel_state())
-            self._period_kernel = entry_point(sim_chunk, 0, 0, self.dt_s, rig, supervisor, self.program.setpoints,
-                                              program, command, row, np.zeros((1, len(row))))
+        command, row, rows = np.zeros(F.N_ACTUATORS), np.zeros_like(self._row), np.zeros_like(self._one_row)
+        rig = self._simulated_rig
+        scratch_rig = None if rig is None else tuple(np.copy(a) if isinstance(a, np.ndarray) else a
+                                                     for a in rig.kernel_state())
+        scratch = new_period_context(scratch_rig, supervisor, program, command, row, rows)
+        if rig is not None:
+            self._period_kernel = entry_point(sim_period, scratch, self.program.setpoints, 0, self.dt_s)
         else:
-            self._step_kernel = entry_point(engine_step, 0.0, 0.0, self._no_frame.copy(), 0, False, supervisor,
-                                            self.program.setpoints, program, command, row)
+            self._period_kernel = entry_point(hardware_period, scratch, self.program.setpoints, 0.0, 0.0,
+                                              self._no_frame.copy(), 0, False)
+        self._context = new_period_context(self._rig_state, self.supervisor.arrays, self.program.arrays,
+                                           self._command, self._row, self._one_row)
 
     def estop(self, source: str) -> None:
         """E-stop from any thread: the next step trips before it does anything else."""
@@ -276,17 +282,14 @@ class Engine:
         rig = self._simulated_rig
         if rig is not None:
             rig.noise_steps_left()
-            _, usable = self._period_kernel(1, rig.k, self.dt_s, self._rig_state, self.supervisor.arrays,
-                                            self.program.setpoints, self.program.arrays, self._command, self._row,
-                                            self._one_row)
+            _, usable = self._period_kernel(self._context, self.program.setpoints, rig.k, self.dt_s)
             rig.advanced(1)
             self._row[E_LATE] = late_s
         else:
             sensors, validity = self.driver.read()
             have_frame = sensors is not None
-            usable = self._step_kernel(t_s, late_s, sensors if have_frame else self._no_frame, validity, have_frame,
-                                       self.supervisor.arrays, self.program.setpoints, self.program.arrays,
-                                       self._command, self._row)
+            usable = self._period_kernel(self._context, self.program.setpoints, t_s, late_s,
+                                         sensors if have_frame else self._no_frame, validity, have_frame)
             self.driver.write(self._command)
         self._after_step(t_s, tripped_before, usable)
         sucking = bool(self._row[SUCTION_COLUMN] > 0.0)
@@ -334,7 +337,7 @@ class Engine:
 
     def run(self, paced: bool = True, max_steps: int | None = None) -> EngineReport:
         """Run until the program completes (stopping -> stopped), an abort, a fault, or max_steps."""
-        if self._step_kernel is None and self._period_kernel is None:
+        if self._period_kernel is None:
             self.warm_up()
         self._set_state(RunState.RUNNING, 0.0, "engine", "run started")
         self.timing.watch_gc()

@@ -17,25 +17,23 @@ import numpy as np
 
 _BIN_EDGES_S = np.concatenate(([0.0], np.logspace(-7, 0, 701)))
 """Histogram edges, s: 0, then 100 ns to 1 s in 1 % steps (701 edges, 700 log bins + one below)."""
-_LOG_LOW = math.log10(_BIN_EDGES_S[1])
+_FIRST_EDGE_S = float(_BIN_EDGES_S[1])
+_LOG_LOW = math.log10(_FIRST_EDGE_S)
 _BINS_PER_DECADE = 100.0
-
-
-def _bin_index(value_s: float) -> int:
-    """Index of the histogram bin holding value_s (values above 1 s go to the last bin)."""
-    if value_s < _BIN_EDGES_S[1]:
-        return 0
-    index = int((math.log10(value_s) - _LOG_LOW) * _BINS_PER_DECADE) + 1
-    return min(index, len(_BIN_EDGES_S) - 2)
+_LAST_BIN = len(_BIN_EDGES_S) - 2
 
 
 class DurationStats:
-    """Streaming min/mean/max and histogram percentiles of a duration in seconds."""
+    """Streaming min/mean/max and histogram percentiles of a duration in seconds.
+
+    `add` runs twice in every engine period, so it is plain Python on a list (a numpy scalar update and the
+    bin search as a function call made `LoopTiming.record` cost 3.0 µs of the period)."""
 
     __slots__ = ("counts", "n", "total_s", "min_s", "max_s")
 
     def __init__(self) -> None:
-        self.counts = np.zeros(len(_BIN_EDGES_S) - 1, dtype=np.int64)
+        self.counts = [0] * (len(_BIN_EDGES_S) - 1)
+        """Samples per histogram bin (bin i: _BIN_EDGES_S[i] to [i + 1]; values above 1 s in the last)."""
         self.n = 0
         self.total_s = 0.0
         self.min_s = math.inf
@@ -43,9 +41,13 @@ class DurationStats:
 
     def add(self, value_s: float) -> None:
         """Record one duration (negative values count as 0)."""
-        if value_s < 0.0:
-            value_s = 0.0
-        self.counts[_bin_index(value_s)] += 1
+        if value_s < _FIRST_EDGE_S:
+            index = 0
+            if value_s < 0.0:
+                value_s = 0.0
+        else:
+            index = min(int((math.log10(value_s) - _LOG_LOW) * _BINS_PER_DECADE) + 1, _LAST_BIN)
+        self.counts[index] += 1
         self.n += 1
         self.total_s += value_s
         if value_s < self.min_s:

@@ -1,0 +1,58 @@
+"""The paced engine's call per period: the one step (step.py) with its long-lived arguments held in one object.
+
+A call from Python into a numba kernel unboxes every argument each time: each array costs a MemInfo, each
+NamedTuple a float conversion per field. The step's arguments are the simulated rig's kernel state, the
+supervisor's and the program's arrays, the command, the row: measured on partial-91 (`benchmarks/
+closed_loop_speed.py`, "per-period path"), unboxing them took 4.3 µs of every period, more than the step
+computes (1.5-2 µs). They live as long as the run and are changed only in place, so `PeriodContext` (a numba
+StructRef) holds them and a period unboxes that one object (0.3 µs) plus the set-points, which the program
+replaces at its re-reads (program.SETPOINT_FIELDS, 1.25 µs).
+
+    sim_period(context, setpoints, k, dt_s)       the simulated rig: step.sim_chunk of one period
+    hardware_period(context, setpoints, t_s, late_s, sensors, validity, have_frame)
+                                                  any other driver: step.engine_step between its read and write
+
+Both return what the step does; `rig` is None in a hardware context.
+"""
+
+from numba import njit, types
+from numba.experimental import structref
+
+from app.engine.execution.step import engine_step, sim_chunk
+
+
+@structref.register
+class PeriodContextType(types.StructRef):
+    """numba's type of a PeriodContext (one per combination of its fields' types)."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class PeriodContext(structref.StructRefProxy):
+    """The step's long-lived arguments (module docstring); build it with `new_period_context`."""
+
+
+structref.define_proxy(PeriodContext, PeriodContextType, ["rig", "supervisor", "program", "command", "row", "rows"])
+
+
+@njit(cache=True)
+def new_period_context(rig, supervisor, program, command, row, rows):
+    """A PeriodContext of these objects (not copies: the kernels write into the caller's arrays). rig: the simulated
+    rig's kernel_state() or None; supervisor: safety.SupervisorArrays; program: program_state.ProgramArrays; command:
+    the actuator frame; row: the telemetry row; rows: a (1, len(row)) block (sim_chunk's output)."""
+    return PeriodContext(rig, supervisor, program, command, row, rows)
+
+
+@njit(cache=True)
+def sim_period(context, setpoints, k, dt_s):
+    """Step k on the simulated rig (step.sim_chunk of one period); returns (steps run, whether the frame was used)."""
+    return sim_chunk(1, k, dt_s, context.rig, context.supervisor, setpoints, context.program, context.command,
+                     context.row, context.rows)
+
+
+@njit(cache=True)
+def hardware_period(context, setpoints, t_s, late_s, sensors, validity, have_frame):
+    """One period between a driver's read and write (step.engine_step); returns whether the frame was used."""
+    return engine_step(t_s, late_s, sensors, validity, have_frame, context.supervisor, setpoints, context.program,
+                       context.command, context.row)
