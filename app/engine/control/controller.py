@@ -13,6 +13,7 @@ Gains are settings (`ControlGains`, built by `control_gains` from the reference 
 gains), never literals in the kernels.
 """
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -92,6 +93,14 @@ class ControlGains(NamedTuple):
     """Level law (2.63) integral gain per beat, −."""
 
 
+@functools.lru_cache(maxsize=64)
+def _reference_bandwidths_rad_s(poles: ReferencePoles, dt_s: float) -> tuple[float, float]:
+    """−3 dB bandwidths of G_c1 and G_c3 at these poles, rad/s (a frequency sweep and a root search: 4 ms a run,
+    so kept per poles)."""
+    return (2.0 * math.pi * response_figures(pressure_filter(poles, dt_s)).bandwidth_Hz,
+            2.0 * math.pi * response_figures(level_filter(poles, dt_s)).bandwidth_Hz)
+
+
 def control_gains(poles: ReferencePoles, rig, ilc_kp: float, ilc_ki: float, siso_design_head_Pa: float,
                   dt_s: float = ENGINE_STEP_S, siso_tuned: bool = True) -> ControlGains:
     """Gains for the poles (Table 3.2) and level-law gains; the SISO loops tuned to the same bandwidths.
@@ -100,8 +109,7 @@ def control_gains(poles: ReferencePoles, rig, ilc_kp: float, ilc_ki: float, siso
     neither their sine-test tuning nor its kernel is computed or compiled."""
     a32, a31, a30 = level_coefficients(poles)
     a10 = pressure_coefficient(poles)
-    pressure_bw = 2.0 * math.pi * response_figures(pressure_filter(poles, dt_s)).bandwidth_Hz
-    level_bw = 2.0 * math.pi * response_figures(level_filter(poles, dt_s)).bandwidth_Hz
+    pressure_bw, level_bw = _reference_bandwidths_rad_s(poles, dt_s)
     kp, ki = siso.pressure_pi_gains(rig, pressure_bw, dt_s) if siso_tuned else (math.nan, math.nan)
     kp_h, ki_h = siso.level_pi_gains(rig, level_bw)
     q_open = pinch_flow_max_m3_s(rig, siso_design_head_Pa)

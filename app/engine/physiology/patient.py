@@ -54,6 +54,7 @@ w = (p_LV at the pump inlet, p_AO), gauge and absolute, and their time derivativ
 own right-hand side at the new state; dQ_p/dt in ẇ is the backward difference of the input Q_p.
 """
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -227,8 +228,10 @@ def double_hill(tn, m2):
     return h1 * h2, dh1 * h2 + h1 * dh2
 
 
+@functools.lru_cache(maxsize=64)
 def double_hill_peak(m2: float) -> float:
-    """Maximum over t_n of the double-Hill product at relaxation exponent m2 (0.64262 at m2 = 21.9)."""
+    """Maximum over t_n of the double-Hill product at relaxation exponent m2 (0.64262 at m2 = 21.9); kept per m2
+    (a 17 001-point search, read whenever a patient set's kernel parameters are built)."""
     tn = np.linspace(0.3, 2.0, 17001)
     u = (tn / 0.7) ** 1.9
     return float(np.max(u / (1.0 + u) / (1.0 + (tn / 1.17) ** m2)))
