@@ -39,8 +39,8 @@ from app.engine.compiled import entry_point
 from app.engine.execution.run_state import RunState, transition
 from app.engine.execution.safety import SafetySupervisor
 from app.engine.execution.program import P_SUCTION
-from app.engine.execution.period import hardware_period, new_period_context, sim_period
-from app.engine.execution.step import E_EXEC, E_LATE, E_T, PROGRAM_COLUMN0, SENSOR_COLUMN0, sim_chunk
+from app.engine.execution.period import hardware_period, new_period_context, sim_periods
+from app.engine.execution.step import E_EXEC, E_LATE, E_T, PROGRAM_COLUMN0, SENSOR_COLUMN0
 from app.engine.execution.timing import LoopTiming, OverrunPolicy
 from app.engine.plant.simulated import SimulatedRig
 
@@ -155,29 +155,29 @@ class Engine:
         self._row[SENSOR_COLUMN0 + F.S_Q_PUMP] = math.nan
         self._command = np.zeros(F.N_ACTUATORS)
         self._no_frame = np.zeros(F.N_SENSORS)
-        self._block = np.zeros((CHUNK_ROWS, len(self._row))) if self._chunked else None
+        self._block = np.zeros((CHUNK_ROWS if self._chunked else 1, len(self._row)))
+        """The simulated rig's rows of one call (a chunk unpaced; one period paced)."""
         self._period_kernel = self._context = None
-        self._one_row = np.zeros((1, len(self._row)))
 
     def warm_up(self) -> None:
         """Load the period kernel now (from numba's cache, or compiled on a cold one) on scratch copies of every
         array, so that a live link's first step does not wait for it; keep its compiled entry point and the run's
-        own period.PeriodContext. With the simulated rig that kernel is `sim_chunk` of one period (its read and
-        write inside: one call, not three)."""
+        own period.PeriodContext. With the simulated rig that kernel is period.sim_periods (its read and write
+        inside: one call, not three), for one period paced and for a chunk unpaced."""
         supervisor = type(self.supervisor.arrays)(*(np.copy(a) for a in self.supervisor.arrays))
         program = type(self.program.arrays)(*(np.copy(a) for a in self.program.arrays))
-        command, row, rows = np.zeros(F.N_ACTUATORS), np.zeros_like(self._row), np.zeros_like(self._one_row)
+        command, row, rows = np.zeros(F.N_ACTUATORS), np.zeros_like(self._row), np.zeros_like(self._block)
         rig = self._simulated_rig
         scratch_rig = None if rig is None else tuple(np.copy(a) if isinstance(a, np.ndarray) else a
                                                      for a in rig.kernel_state())
         scratch = new_period_context(scratch_rig, supervisor, program, command, row, rows)
         if rig is not None:
-            self._period_kernel = entry_point(sim_period, scratch, self.program.setpoints, 0, self.dt_s)
+            self._period_kernel = entry_point(sim_periods, scratch, self.program.setpoints, 1, 0, self.dt_s)
         else:
             self._period_kernel = entry_point(hardware_period, scratch, self.program.setpoints, 0.0, 0.0,
                                               self._no_frame.copy(), 0, False)
         self._context = new_period_context(self._rig_state, self.supervisor.arrays, self.program.arrays,
-                                           self._command, self._row, self._one_row)
+                                           self._command, self._row, self._block)
 
     def estop(self, source: str) -> None:
         """E-stop from any thread: the next step trips before it does anything else."""
@@ -282,7 +282,7 @@ class Engine:
         rig = self._simulated_rig
         if rig is not None:
             rig.noise_steps_left()
-            _, usable = self._period_kernel(self._context, self.program.setpoints, rig.k, self.dt_s)
+            _, usable = self._period_kernel(self._context, self.program.setpoints, 1, rig.k, self.dt_s)
             rig.advanced(1)
             self._row[E_LATE] = late_s
         else:
@@ -307,8 +307,7 @@ class Engine:
         n = min(self.program.steps_until_refresh(t_s), rig.noise_steps_left(), CHUNK_ROWS)
         if max_steps is not None:
             n = min(n, max_steps - steps)
-        done, usable = sim_chunk(n, steps, self.dt_s, self._rig_state, self.supervisor.arrays,
-                                 self.program.setpoints, self.program.arrays, self._command, self._row, self._block)
+        done, usable = self._period_kernel(self._context, self.program.setpoints, n, steps, self.dt_s)
         rig.advanced(done)
         self._watch_suction(self._block[:done, E_T], self._block[:done, SUCTION_COLUMN])
         self.telemetry.write_block(self._block[:done])

@@ -8,10 +8,14 @@ computes (1.5-2 µs). They live as long as the run and are changed only in place
 StructRef) holds them and a period unboxes that one object (0.3 µs) plus the set-points, which the program
 replaces at its re-reads (program.SETPOINT_FIELDS, 1.25 µs).
 
-    sim_period(context, setpoints, k, dt_s)       the simulated rig: step.sim_chunk of one period
+    sim_periods(context, setpoints, n_steps, k0, dt_s)
+                                                  the simulated rig: step.sim_chunk, one period paced or
+                                                  a chunk of them unpaced (its rows into context.rows)
     hardware_period(context, setpoints, t_s, late_s, sensors, validity, have_frame)
                                                   any other driver: step.engine_step between its read and write
 
+One kernel serves the paced and the unpaced simulated rig, so a cold start compiles sim_chunk once (called
+with a literal 1 it was a second specialisation: 12 s more of a loaded machine's first pre-flight).
 Both return what the step does; `rig` is None in a hardware context.
 """
 
@@ -40,14 +44,15 @@ structref.define_proxy(PeriodContext, PeriodContextType, ["rig", "supervisor", "
 def new_period_context(rig, supervisor, program, command, row, rows):
     """A PeriodContext of these objects (not copies: the kernels write into the caller's arrays). rig: the simulated
     rig's kernel_state() or None; supervisor: safety.SupervisorArrays; program: program_state.ProgramArrays; command:
-    the actuator frame; row: the telemetry row; rows: a (1, len(row)) block (sim_chunk's output)."""
+    the actuator frame; row: the telemetry row; rows: the block of rows sim_periods writes ((n, len(row)))."""
     return PeriodContext(rig, supervisor, program, command, row, rows)
 
 
 @njit(cache=True)
-def sim_period(context, setpoints, k, dt_s):
-    """Step k on the simulated rig (step.sim_chunk of one period); returns (steps run, whether the frame was used)."""
-    return sim_chunk(1, k, dt_s, context.rig, context.supervisor, setpoints, context.program, context.command,
+def sim_periods(context, setpoints, n_steps, k0, dt_s):
+    """n_steps periods on the simulated rig from step k0 (step.sim_chunk; context.rows holds at least n_steps rows);
+    returns (steps run, whether the last frame was used)."""
+    return sim_chunk(n_steps, k0, dt_s, context.rig, context.supervisor, setpoints, context.program, context.command,
                      context.row, context.rows)
 
 

@@ -101,7 +101,7 @@ def step_with_references(kind, design, gains, rig_nominal, patient_on, patient_p
 
 
 @njit(cache=True)
-def _settle_patient(x, p, hm3, n_Hz, hr_bpm, dt_s, n_steps, y, last_q_p, last_head, q_p=0.0):
+def _settle_patient(x, p, hm3, n_Hz, hr_bpm, dt_s, n_steps, y, last_q_p, last_head, q_p):
     """Patient + HeartMate 3 without the rig for n_steps from pump flow q_p (as heart_sim couples them);
     returns the final Q_p.
 
@@ -163,7 +163,7 @@ class ProgramState:
         n_cycle = int(round(60.0 / hr_bpm / self.dt_s))
         last_q_p, last_head = np.zeros(n_cycle), np.zeros(n_cycle)
         q_p = _settle_patient(x, params, self.rig_nominal.hm3, rpm_to_hz(speed_rpm), float(hr_bpm), self.dt_s,
-                              settle_beats * n_cycle, y, last_q_p, last_head)
+                              settle_beats * n_cycle, y, last_q_p, last_head, 0.0)  # from rest; q_p given: one compile
         self.set_rig_pressures(y[patient.Y_P_LV_ABS_PA], y[patient.Y_P_AO_ABS_PA])
         plant = self.plant
         plant[rig.I_Q_P] = q_p
@@ -201,7 +201,8 @@ class ProgramState:
         last = history[level_ilc.HIST_HEAD, (int(control[C.C_HIST_POS]) - 1 - np.arange(n_last)) % history.shape[1]]
         x_hv = control[C.C_X_HV]
         ratio = (level_ilc.pulsation_factor(self.rig_nominal, x_hv, head, self.dt_s)
-                 / level_ilc.pulsation_factor(self.rig_nominal, x_hv, last[::-1], self.dt_s)) if n_last > 0 else 1.0
+                 / level_ilc.pulsation_factor(self.rig_nominal, x_hv, np.ascontiguousarray(last[::-1]),
+                                              self.dt_s)) if n_last > 0 else 1.0  # contiguous: one specialisation
         refs = self.arrays.refs
         refs[C.R_FF_SPEED], refs[C.R_FF_Q_P], refs[C.R_FF_HEAD] = rpm_to_hz(speed_rpm), np.mean(q_p), np.mean(head)
         refs[C.R_FF_BETA_RATIO] = ratio
