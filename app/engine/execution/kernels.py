@@ -3,10 +3,12 @@
 On a fresh numba cache the step kernels take ~25 s of CPU to compile, one function after another (measured:
 112 compilations, none above 2 s; the time is numba's per-function typing and lowering, not LLVM). Numba
 caches each function on disk and a caller's compilation loads a callee it finds there, so the work splits in
-two: a second process compiles the program and supervisor kernels (`compile_step_kernels`: patient,
-controller, references, safety checks) while this one compiles the plant and set-up kernels
-(`compile_plant_kernels`: settling the patient, the simulated rig, the metrics); then this one compiles
-`sim_chunk`, which finds the rest cached. `benchmarks/cold_start.py` measures the effect.
+two: a second process compiles the program's kernels (`compile_step_kernels`: patient, controller,
+references) while this one compiles the plant and set-up kernels (`compile_plant_kernels`: settling the
+patient, the simulated rig, the metrics, the supervisor's checks for its Python calls); then this one compiles
+the step itself (`period.sim_periods`, the first run), which finds the models cached and compiles the thin
+layers it inlines. Measured on a loaded machine (numba's compile events): the program's half 45 s, the
+plant's 10 s before the supervisor moved to it, the step 20 s. `benchmarks/cold_start.py` measures the effect.
 
 Each function runs its kernels once on scratch state, with the argument types a run gives them.
 """
@@ -38,7 +40,7 @@ def _program_state() -> ProgramState:
 
 
 def compile_step_kernels() -> None:
-    """The program's and the supervisor's kernels (every controller: the kind is a run-time argument)."""
+    """The program's kernels: patient, controller (every controller: the kind is a run-time argument), references."""
     state = _program_state()
     rig = state.rig_nominal
     patient_set = load_patient_set("partial")
@@ -48,11 +50,11 @@ def compile_step_kernels() -> None:
                  np.full(3, np.nan), 0.0, 0.0, ENGINE_STEP_S)
     row = np.zeros(len(telemetry_signals(PROGRAM_SIGNALS)))
     program_step(setpoints, sensors, state.arrays, np.zeros(F.N_ACTUATORS), row[len(row) - len(PROGRAM_SIGNALS):])
-    SafetySupervisor().warm_up()
 
 
 def compile_plant_kernels() -> None:
-    """The set-up's, the simulated rig's and the metrics' kernels."""
+    """The set-up's, the simulated rig's, the metrics' and the supervisor's own kernels (the latter for Python's
+    calls: the step inlines them)."""
     state = _program_state()
     rig = state.rig_nominal
     patient_set = load_patient_set("partial")
@@ -63,6 +65,7 @@ def compile_plant_kernels() -> None:
     metrics = RunMetrics(WARM_UP_DESIGN, ENGINE_STEP_S, ["warm-up"], rig.level_target_m)
     metrics.feed(np.zeros((4, len(telemetry_signals(PROGRAM_SIGNALS)))))
     metrics.close()
+    SafetySupervisor().warm_up()
 
 
 def _compile_step_kernels_in_child(initializer, initargs) -> None:
