@@ -204,7 +204,8 @@ class HmclClient:
         return Acknowledged.model_validate(self._request("POST", "/faults/acknowledge"))
 
     def change(self, run_id: str, **values) -> RunChanges:
-        """Live change of the active run: hr_bpm=, pump_speed_rpm=, condition=, pressure_pole_rad_s=."""
+        """Live change of the active run: any field of RunPatch (hr_bpm=, pump_speed_rpm=, contractility=,
+        systemic_resistance=, condition=, pressure_pole_rad_s=)."""
         return RunChanges.model_validate(self._request("PATCH", f"/runs/{run_id}", json=values))
 
     def metrics(self, run_id: str) -> list[SegmentMetrics]:

@@ -181,6 +181,8 @@ def test_paced_run_conflict_live_changes_stream_and_estop(server, clients):
     for body, field, words in (({"hr_bpm": 250}, "body.hr_bpm", "30 to 220 bpm"),
                                ({"pump_speed_rpm": -5}, "body.pump_speed_rpm", "0 to 9000 rpm"),
                                ({"pressure_pole_rad_s": 5}, "body.pressure_pole_rad_s", "-500 to -10 rad/s"),
+                               ({"contractility": 5}, "body.contractility", "0.2 to 2.5 x condition"),
+                               ({"systemic_resistance": 0.1}, "body.systemic_resistance", "0.3 to 3 x condition"),
                                ({"condition": "healthy"}, "body.condition", ""),
                                ({"hr_bpm": "fast"}, "body.hr_bpm", ""),
                                ({"hr_bpm": 90, "volume": 1}, "body.volume", "unknown"),
@@ -190,6 +192,7 @@ def test_paced_run_conflict_live_changes_stream_and_estop(server, clients):
         problem = response.json()
         assert problem["errors"][0]["field"] == field and words in problem["errors"][0]["message"], problem
     assert operator.change(run_id, hr_bpm=100).requested == {"hr_bpm": 100.0}
+    assert operator.change(run_id, contractility=1.2).requested == {"contractility": 1.2}
 
     messages = []
     for message in viewer.stream(signals=["sensor_p_lv_mmHg", "sensor_h_ao_m"], rate_hz=20, sample_hz=100):

@@ -10,7 +10,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.api.models import ApiModel, ControllerKind, Design
-from app.engine.limits import CONDITION_RAMP_S, HEART_RATE_BPM, LIVE_RATES, PRESSURE_POLE_RAD_S, PUMP_SPEED_RPM, Range
+from app.engine.limits import CONDITION_RAMP_S, LIVE_PARAMETERS
 
 RUN_STATES = ("idle", "running", "stopping", "stopped", "aborted", "faulted")
 RunStateName = Literal[RUN_STATES]
@@ -124,26 +124,35 @@ class RunDetail(RunSummary):
     """The engine's final report (steps, timing, trip, link), once the run has ended in this server."""
 
 
-def _live_range(allowed: Range, rate_per_s: float | None) -> dict:
-    """JSON Schema extras of a live parameter: its allowed range and, when ramped, its rate per second."""
-    extra = {"minimum": allowed.low, "maximum": allowed.high}
-    return extra if rate_per_s is None else {**extra, "x-ramp-rate-per-s": rate_per_s}
+def _live_field(name: str):
+    """A live parameter's field: optional, with its range, unit and (when ramped) rate from limits.LIVE_PARAMETERS in
+    its JSON Schema."""
+    spec = LIVE_PARAMETERS[name]
+    extra = {"minimum": spec.allowed.low, "maximum": spec.allowed.high, "x-unit": spec.unit}
+    if spec.rate_per_s is not None:
+        extra["x-ramp-rate-per-s"] = spec.rate_per_s
+    return Field(default=None, json_schema_extra=extra)
 
 
 class RunPatch(ApiModel):
-    """Live parameters of the active run; each is validated here, then ramped by the engine."""
+    """Live parameters of the active run (ranges and rates: limits.LIVE_PARAMETERS); each is validated here, then
+    ramped by the engine."""
 
     model_config = ConfigDict(json_schema_extra={"examples": [{"hr_bpm": 120}, {"pump_speed_rpm": 4800},
+                                                              {"contractility": 1.3, "systemic_resistance": 0.8},
                                                               {"condition": "full", "pressure_pole_rad_s": -90}]})
 
-    hr_bpm: float | None = Field(default=None, json_schema_extra=_live_range(HEART_RATE_BPM, LIVE_RATES["hr_bpm"]))
-    """Heart rate of the virtual patient, bpm (ramped at LIVE_RATES)."""
-    pump_speed_rpm: float | None = Field(default=None, json_schema_extra=_live_range(PUMP_SPEED_RPM,
-                                                                                     LIVE_RATES["pump_speed_rpm"]))
-    """Blood-pump speed, rpm (ramped at LIVE_RATES)."""
+    hr_bpm: float | None = _live_field("hr_bpm")
+    """Heart rate of the virtual patient, bpm (ramped)."""
+    pump_speed_rpm: float | None = _live_field("pump_speed_rpm")
+    """Blood-pump speed, rpm (ramped)."""
+    contractility: float | None = _live_field("contractility")
+    """Factor on the condition's ESPVR, − (ramped)."""
+    systemic_resistance: float | None = _live_field("systemic_resistance")
+    """Factor on the condition's systemic vascular resistance, − (ramped)."""
     condition: Condition | None = Field(default=None, json_schema_extra={"x-ramp-s": CONDITION_RAMP_S})
     """Patient condition (every parameter ramped over CONDITION_RAMP_S)."""
-    pressure_pole_rad_s: float | None = Field(default=None, json_schema_extra=_live_range(PRESSURE_POLE_RAD_S, None))
+    pressure_pole_rad_s: float | None = _live_field("pressure_pole_rad_s")
     """Closed-loop pole of the pressure reference behaviour, rad/s (applied at once)."""
 
 

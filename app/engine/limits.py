@@ -25,8 +25,15 @@ HEART_RATE_BPM = Range(30.0, 220.0)
 PUMP_SPEED_RPM = Range(0.0, 9000.0)
 """Blood-pump speeds accepted, rpm (the HeartMate 3 HQ data reach 9000 rpm, notes/models.md §3.4)."""
 
-LIVE_RATES = {"hr_bpm": 20.0, "pump_speed_rpm": 1000.0}
-"""Largest rate of a live change during a run, per s (bpm/s, rpm/s): a 60 -> 120 bpm change takes 3 s."""
+CONTRACTILITY_FACTOR = Range(0.2, 2.5)
+"""Factor on the patient's end-systolic pressure-volume relation (the ESPVR's peak pressure, or E_max), −: 1 is the
+condition's own. The thesis sets contractility the same way: its full-support patient is 0.43 of the partial one
+(ESPVR peak 40 against 92.5 mmHg, notes/models.md §1.1); 0.2 is a near-arrested ventricle, 2.5 room for an
+inotropic stimulus."""
+
+SYSTEMIC_RESISTANCE_FACTOR = Range(0.3, 3.0)
+"""Factor on the patient's systemic vascular resistance R_s, −: 1 is the condition's own; 0.3 vasodilatory shock
+(SVR ~300 dyn·s/cm⁵ against ~1000-1200 at rest), 3 a hypertensive crisis or strong vasoconstriction."""
 
 CONDITION_RAMP_S = 5.0
 """A live change of condition moves every patient parameter linearly over this time, s."""
@@ -47,6 +54,29 @@ PRESSURE_POLE_RAD_S = Range(-500.0, -10.0)
 """Closed-loop pole of the pressure reference behaviour G_c1 = G_c2, rad/s (Table 3.2: −120; section 4: −70).
 Faster than −500 rad/s (time constant 2 ms = 4 steps of 0.5 ms) outruns the MPYE valve's ~80 Hz spool lag
 (MODEL.md §2.2); slower than −10 rad/s (1.6 Hz bandwidth) cannot follow a heartbeat's fundamental."""
+
+class LiveParameter(NamedTuple):
+    """A parameter an operator may change during a run: its range, unit, and the rate it is ramped at."""
+
+    allowed: Range
+    unit: str
+    rate_per_s: float | None
+    """Largest rate of change, unit per s (None: applied at once)."""
+    patient: bool
+    """Whether it acts on the virtual patient (refused in a segment without one)."""
+
+
+LIVE_PARAMETERS = {
+    "hr_bpm": LiveParameter(HEART_RATE_BPM, "bpm", 20.0, True),
+    "pump_speed_rpm": LiveParameter(PUMP_SPEED_RPM, "rpm", 1000.0, False),
+    "contractility": LiveParameter(CONTRACTILITY_FACTOR, "x condition", 0.1, True),
+    "systemic_resistance": LiveParameter(SYSTEMIC_RESISTANCE_FACTOR, "x condition", 0.2, True),
+    "pressure_pole_rad_s": LiveParameter(PRESSURE_POLE_RAD_S, "rad/s", None, False),
+}
+"""The numeric live parameters of a run, the one table the API's models, the engine's program and the dashboard
+read (a 60 -> 120 bpm change takes 3 s; contractility 1 -> 1.5 takes 5 s; the pressure pole changes the controller's
+gains at once). The condition (ramped over CONDITION_RAMP_S) is the other live change."""
+
 
 LEVEL_POLE_RAD_S = Range(-50.0, -0.5)
 """Closed-loop poles of the level reference behaviour G_c3 (state-of-the-art design), rad/s (Table 3.2:

@@ -23,7 +23,7 @@ from app.api.run_models import (
     BeatMetrics, RunSummary, SegmentMetrics, finite,
 )
 from app.drivers.base import check_driver_spec
-from app.engine.limits import HEART_RATE_BPM, PRESSURE_POLE_RAD_S, PUMP_SPEED_RPM
+from app.engine.limits import LIVE_PARAMETERS
 from app.engine.protocols.protocol import ProtocolError
 from app.runtime.manager import FaultLatched, RunActive, StorageFull
 from app.store.clinical import clinical_column
@@ -35,9 +35,6 @@ router = APIRouter(tags=["runs"])
 
 MAX_LISTED = 1000
 """Most runs one GET /runs answers with."""
-LIVE_RANGES = {"hr_bpm": (HEART_RATE_BPM, "bpm"), "pump_speed_rpm": (PUMP_SPEED_RPM, "rpm"),
-               "pressure_pole_rad_s": (PRESSURE_POLE_RAD_S, "rad/s")}
-"""Numeric live parameters -> (allowed range, unit), from app/engine/limits.py."""
 
 
 def _invalid(field: str, message: str) -> ApiProblem:
@@ -214,10 +211,10 @@ async def change_run(request: Request, run_id: str, body: RunPatch, principal: O
     manager = _manager(request)
     changes = body.model_dump(exclude_none=True)
     if not changes:
-        raise _invalid("body", "name at least one of hr_bpm, pump_speed_rpm, condition, pressure_pole_rad_s")
+        raise _invalid("body", f"name at least one of {', '.join(RunPatch.model_fields)}")
     for name, value in changes.items():
-        if name in LIVE_RANGES:
-            allowed, unit = LIVE_RANGES[name]
+        if name in LIVE_PARAMETERS:
+            allowed, unit = LIVE_PARAMETERS[name].allowed, LIVE_PARAMETERS[name].unit
             if not allowed.contains(value):
                 raise _invalid(f"body.{name}", f"{value:g} {unit} is outside the allowed range "
                                                f"{allowed.low:g} to {allowed.high:g} {unit}")

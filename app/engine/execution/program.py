@@ -11,8 +11,8 @@ this program's telemetry columns.
 Set-points come from the protocol's schedule, re-read (`prepare`) at its breakpoints and every
 `program_state.RAMP_CHUNK_STEPS` steps during a ramp; between two re-reads they are constant, so an
 unpaced run computes the steps in between as one compiled chunk (`steps_until_refresh`). Live changes
-from an operator (`change`) override the schedule for the rest of the run, ramped at `LIVE_RATES` where
-a step would be unsafe.
+from an operator (`change`) override the schedule for the rest of the run, ramped at the rates of
+`limits.LIVE_PARAMETERS` where a step would be unsafe.
 """
 
 import math
@@ -26,8 +26,8 @@ from app.engine import frames as F
 from app.engine.physiology import patient
 from app.engine.control import controller as C
 from app.engine.control.reference import ReferencePoles
-from app.engine.limits import CONDITION_RAMP_S, ENGINE_STEP_S, HEART_RATE_BPM, LIVE_RATES, PUMP_SPEED_RPM
-from app.engine.physiology.patient_params import load_patient_set
+from app.engine.limits import CONDITION_RAMP_S, ENGINE_STEP_S, LIVE_PARAMETERS
+from app.engine.physiology.patient_params import load_patient_set, modulated
 from app.engine.plant.rig_params import rig_for_design
 from app.engine.protocols.protocol import Schedule
 from app.units import rpm_to_hz
@@ -157,22 +157,24 @@ class ProtocolProgram:
         """Re-read the schedule (plus live overrides) at t and cache the kernel arguments until the next change."""
         point = self.schedule.at(t_s)
         self.point = point
-        if point.patient_params is not None and not self.state.patient_started:
-            self.state.start_patient(point.patient_set, point.patient_params, point.hr_bpm, point.pump_speed_rpm,
-                                     PS.SETTLE_BEATS)
-        hr = point.hr_bpm if point.hr_bpm is not None else 60.0
-        speed_rpm = point.pump_speed_rpm
-        if "hr_bpm" in self._overrides:
-            hr = self._overrides["hr_bpm"].at(t_s)
-        if "pump_speed_rpm" in self._overrides:
-            speed_rpm = self._overrides["pump_speed_rpm"].at(t_s)
+        scheduled = {"hr_bpm": point.hr_bpm if point.hr_bpm is not None else 60.0,
+                     "pump_speed_rpm": point.pump_speed_rpm, "contractility": point.contractility,
+                     "systemic_resistance": point.systemic_resistance}
+        self.live = {name: float(ramp.at(t_s)) if (ramp := self._overrides.get(name)) is not None else float(value)
+                     for name, value in scheduled.items()}
+        """The ramped live parameters in force (limits.LIVE_PARAMETERS names, their units)."""
         params = point.patient_params
         if self._condition_ramp is not None and params is not None:
             old, new, t0 = self._condition_ramp
             params = _blend_params(old, new, min(1.0, (t_s - t0) / CONDITION_RAMP_S))
-        self.hr_bpm, self.speed_rpm = float(hr), float(speed_rpm)
+        self.hr_bpm, self.speed_rpm = self.live["hr_bpm"], self.live["pump_speed_rpm"]
         patient_on = params is not None
-        params = params if params is not None else self._type_params
+        self._condition_params = params
+        """The condition's kernel parameters in force (a live condition change blended in), before the factors."""
+        params = (modulated(params, self.live["contractility"], self.live["systemic_resistance"]) if patient_on
+                  else self._type_params)
+        if patient_on and not self.state.patient_started:
+            self.state.start_patient(point.patient_set, params, self.hr_bpm, self.speed_rpm, PS.SETTLE_BEATS)
         self.state.prepare_set_points(params, self.hr_bpm, self.speed_rpm, patient_on, self._last_q_pump)
         refs = (np.full(3, np.nan) if point.references_abs_Pa_m is None
                 else np.asarray(point.references_abs_Pa_m, dtype=np.float64))
@@ -208,52 +210,47 @@ class ProtocolProgram:
         """Whether the present segment runs the virtual patient."""
         return self.setpoints[SETPOINT_FIELDS.index("patient_on")]
 
-    @property
-    def patient_params(self):
-        """The patient's kernel parameters of the present set-points."""
-        return self.setpoints[SETPOINT_FIELDS.index("patient_params")]
-
     def is_last_step(self, t_s: float) -> bool:
         """Whether the step at t_s completes the protocol."""
         return t_s + 1.5 * self.dt_s >= self.duration_s
 
     def change(self, name: str, value: Any) -> tuple[Any, Any]:
-        """Live change of hr_bpm, pump_speed_rpm, condition (partial | full) or pressure_pole_rad_s.
+        """Live change of a limits.LIVE_PARAMETERS parameter or of the condition (partial | full).
 
-        Validated against limits.py (ValueError naming the value and range); heart rate and speed ramp at
-        LIVE_RATES, a condition over CONDITION_RAMP_S; a pole changes the controller gains at once.
+        Validated against its range (ValueError naming the value and range); ramped at its rate, a condition over
+        CONDITION_RAMP_S; the pressure pole changes the controller gains at once.
         """
         t_s = self._t_s
-        if name in LIVE_RATES:
-            allowed = HEART_RATE_BPM if name == "hr_bpm" else PUMP_SPEED_RPM
-            unit = "bpm" if name == "hr_bpm" else "rpm"
-            value = float(value)
-            if not allowed.contains(value):
-                raise ValueError(f"{name} {value:g} {unit} is outside the allowed range "
-                                 f"{allowed.low:g}-{allowed.high:g} {unit}")
-            if name == "hr_bpm" and not self.patient_on:
-                raise ValueError("hr_bpm cannot change in a segment without a virtual patient")
-            old = self.hr_bpm if name == "hr_bpm" else self.speed_rpm
-            self._overrides[name] = _Ramp(old, value, LIVE_RATES[name], t_s)
-        elif name == "condition":
+        if name == "condition":
             if value not in self._conditions:
                 raise ValueError(f"condition {value!r} is not one of {', '.join(self._conditions)}")
             if not self.patient_on:
                 raise ValueError("condition cannot change in a segment without a virtual patient")
-            old, new = self.patient_params, self._conditions[value]
+            old, new = self._condition_params, self._conditions[value]
             if type(old) is not type(new):
                 raise ValueError(f"condition {value!r} uses another patient model than the running one")
             self._condition_ramp = (old, new, t_s)
             old = self._condition or self.point.patient_set.name
             self._condition = value
-        elif name == "pressure_pole_rad_s":
-            poles = ReferencePoles(pressure_pole_rad_s=float(value), level_poles_rad_s=self.poles.level_poles_rad_s)
+            self._refresh(t_s)
+            return old, value
+        if name not in LIVE_PARAMETERS:
+            raise ValueError(f"{name!r} cannot be changed live; allowed: {', '.join(LIVE_PARAMETERS)}, condition")
+        spec = LIVE_PARAMETERS[name]
+        value = float(value)
+        if not spec.allowed.contains(value):
+            raise ValueError(f"{name} {value:g} {spec.unit} is outside the allowed range "
+                             f"{spec.allowed.low:g}-{spec.allowed.high:g} {spec.unit}")
+        if spec.patient and not self.patient_on:
+            raise ValueError(f"{name} cannot change in a segment without a virtual patient")
+        if name == "pressure_pole_rad_s":
+            poles = ReferencePoles(pressure_pole_rad_s=value, level_poles_rad_s=self.poles.level_poles_rad_s)
             settings = self.protocol.controller.model_copy(update={"reference_poles": poles})
             old = self.poles.pressure_pole_rad_s
             self.poles = poles
             self.state.gains = PS.gains_for(settings, self.rig_nominal, self.controller, self.dt_s)
         else:
-            raise ValueError(f"{name!r} cannot be changed live; allowed: hr_bpm, pump_speed_rpm, condition, "
-                             "pressure_pole_rad_s")
+            old = self.live[name]
+            self._overrides[name] = _Ramp(old, value, spec.rate_per_s, t_s)
         self._refresh(t_s)
         return old, value

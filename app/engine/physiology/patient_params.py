@@ -371,3 +371,15 @@ def patient_set_with_overrides(base: str, overrides: dict) -> PatientSet:
             raise ValueError(f"{base}: unknown patient parameter '{key}' (allowed: {allowed})")
     return _validate(data, f"{base} with overrides")
 
+
+
+_ESPVR_FIELD = {patient.PatientParams: "p_peak_Pa", simaan.SimaanParams: "e_max_Pa_per_m3"}
+"""The kernel parameter a contractility factor scales, per patient model (the ESPVR's peak pressure; E_max)."""
+
+
+def modulated(params, contractility: float, systemic_resistance: float):
+    """Kernel parameters (PatientParams or SimaanParams) with the ESPVR scaled by contractility and the systemic
+    resistance R_s by systemic_resistance (limits.CONTRACTILITY_FACTOR, SYSTEMIC_RESISTANCE_FACTOR; 1 = as is)."""
+    espvr = _ESPVR_FIELD[type(params)]
+    return params._replace(**{espvr: getattr(params, espvr) * contractility,
+                              "r_s_Pa_s_per_m3": params.r_s_Pa_s_per_m3 * systemic_resistance})

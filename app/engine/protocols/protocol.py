@@ -31,6 +31,7 @@ from pydantic_core import PydanticCustomError
 
 from app.engine.control.reference import ReferencePoles
 from app.engine.limits import (
+    CONTRACTILITY_FACTOR,
     HEART_RATE_BPM,
     LEVEL_LAW_GAIN,
     LEVEL_WARN_MM,
@@ -38,6 +39,7 @@ from app.engine.limits import (
     REFERENCE_PRESSURE_MMHG,
     SEGMENT_DURATION_S,
     SISO_DESIGN_HEAD_MMHG,
+    SYSTEMIC_RESISTANCE_FACTOR,
     Range,
 )
 from app.engine.physiology.patient_params import PATIENT_SET_NAMES, PatientSet, patient_set_with_overrides
@@ -70,6 +72,8 @@ def _in_range(allowed: Range, unit: str):
 
 HeartRate = Annotated[float, _in_range(HEART_RATE_BPM, "bpm")]
 PumpSpeed = Annotated[float, _in_range(PUMP_SPEED_RPM, "rpm")]
+Contractility = Annotated[float, _in_range(CONTRACTILITY_FACTOR, "x condition")]
+SystemicResistance = Annotated[float, _in_range(SYSTEMIC_RESISTANCE_FACTOR, "x condition")]
 Duration = Annotated[float, _in_range(SEGMENT_DURATION_S, "s")]
 Offset = Annotated[float, _in_range(Range(0.0, SEGMENT_DURATION_S.high), "s")]
 Pressure = Annotated[float, _in_range(REFERENCE_PRESSURE_MMHG, "mmHg")]
@@ -236,6 +240,10 @@ class Segment(_Strict):
     """Heart rate, bpm (patient segments; default: the condition's default_heart_rate_bpm)."""
     pump_speed_rpm: PumpSpeed | None = None
     """Blood-pump speed, rpm (default: the condition's; required in references segments)."""
+    contractility: Contractility = 1.0
+    """Factor on the condition's ESPVR (patient segments), − (limits.CONTRACTILITY_FACTOR)."""
+    systemic_resistance: SystemicResistance = 1.0
+    """Factor on the condition's systemic vascular resistance (patient segments), − (limits.SYSTEMIC_RESISTANCE_FACTOR)."""
     transition: Literal["step", "ramp"] = "step"
     """How the segment's heart rate, pump speed and patient parameters are reached."""
     ramp_s: Offset | None = None
@@ -248,8 +256,9 @@ class Segment(_Strict):
         if (self.condition is None) == (self.references is None):
             raise _field_error("condition", "a segment needs exactly one of condition (patient) or references")
         if self.references is not None:
-            if self.hr_bpm is not None:
-                raise _field_error("hr_bpm", "a references segment has no patient, so no heart rate")
+            for name in ("hr_bpm", "contractility", "systemic_resistance"):
+                if name in self.model_fields_set:
+                    raise _field_error(name, f"a references segment has no patient, so no {name}")
             if self.pump_speed_rpm is None:
                 raise _field_error("references", "a references segment needs pump_speed_rpm")
             late = [s.t_s for s in self.references.steps if s.t_s >= self.duration_s]
@@ -462,7 +471,12 @@ class SetPoints(NamedTuple):
     patient_set: PatientSet | None
     """The segment's patient set (model kind, initial state); None in a references segment."""
     patient_params: tuple | None
-    """SI kernel parameters of the patient (PatientParams or SimaanParams), ramped; None without a patient."""
+    """SI kernel parameters of the patient's condition (PatientParams or SimaanParams), ramped, before the factors
+    below; None without a patient."""
+    contractility: float
+    """Factor on the ESPVR, −, ramped (patient_params.modulated applies it)."""
+    systemic_resistance: float
+    """Factor on R_s, −, ramped."""
     references_abs_Pa_m: tuple[float, float, float] | None
     """Explicit (p_LV, p_AO in Pa absolute, h_AO in m), or None when the patient gives w."""
     in_analysis: bool
@@ -552,10 +566,13 @@ class Schedule:
         segment = current.segment
         local = t_s - current.start_s
         hr, speed, params = current.hr_bpm, current.pump_speed_rpm, current.patient_params
+        contractility, resistance = segment.contractility, segment.systemic_resistance
         if index > 0 and segment.transition == "ramp" and local < segment.ramp_s:
             previous = self._segments[index - 1]
             f = max(0.0, local / segment.ramp_s)
             speed = _lerp(previous.pump_speed_rpm, speed, f)
+            contractility = _lerp(previous.segment.contractility, contractility, f)
+            resistance = _lerp(previous.segment.systemic_resistance, resistance, f)
             if hr is not None and previous.hr_bpm is not None:
                 hr = _lerp(previous.hr_bpm, hr, f)
             if params is not None and type(previous.patient_params) is type(params):
@@ -567,4 +584,5 @@ class Schedule:
         window = segment.analysis
         in_analysis = (window is not None
                        and window.start_s - TIME_TOLERANCE_S <= local < window.end_s - TIME_TOLERANCE_S)
-        return SetPoints(index, segment.name, local, hr, speed, current.patient_set, params, references, in_analysis)
+        return SetPoints(index, segment.name, local, hr, speed, current.patient_set, params, contractility, resistance,
+                         references, in_analysis)
