@@ -1,16 +1,20 @@
-"""Patient parameters as protocol and live inputs (issue 13 part 4): contractility and systemic resistance per
-segment, ramped, and changed live; ranges from limits.LIVE_PARAMETERS, the one table the API reads too."""
+"""Patient parameters as protocol and live inputs (issue 13 part 4): contractility, systemic resistance and blood
+volume per segment, ramped, and changed live; ranges from limits.LIVE_PARAMETERS, the one table the API reads too."""
 
 import numpy as np
 import pytest
 
 from app.api.run_models import RunPatch
 from app.engine.execution.fast import run_fast
+from app.engine.execution.loop import Engine
 from app.engine.execution.program import SETPOINT_FIELDS, ProtocolProgram
-from app.engine.limits import LIVE_PARAMETERS
+from app.engine.execution.safety import SafetySupervisor
+from app.engine.limits import ENGINE_STEP_S, LIVE_PARAMETERS
+from app.engine.physiology.patient import X_BOUNDARY, stored_volume_m3
 from app.engine.physiology.patient_params import load_patient_set
+from app.engine.plant.simulated import SimulatedRig
 from app.engine.protocols.protocol import ProtocolError, Schedule, parse_protocol
-from app.units import abs_pa_to_gauge_mmhg
+from app.units import abs_pa_to_gauge_mmhg, m3_to_ml
 
 PROTOCOL = """name: inputs
 rig: sota
@@ -104,3 +108,41 @@ def test_the_api_declares_every_live_parameter_of_the_one_table():
         assert (field["minimum"], field["maximum"], field["x-unit"]) == (spec.allowed.low, spec.allowed.high, spec.unit)
         assert field.get("x-ramp-rate-per-s") == spec.rate_per_s
     assert set(RunPatch.model_fields) == set(LIVE_PARAMETERS) | {"condition"}
+
+
+def _engine_run(proto):
+    """A fast run as fast.run_fast makes it, keeping the program (its patient state) for the test."""
+    program = ProtocolProgram(proto)
+    rig = SimulatedRig(program.design, program.seed, program.realism)
+    rig.plant[:] = program.initial_plant_state()
+    sink = type("Sink", (), {"write_block": lambda self, rows: None, "write": lambda self, row: None})()
+    report = Engine(rig, program, SafetySupervisor(), sink, ENGINE_STEP_S, chunked=True).run(paced=False)
+    return program, report
+
+
+def test_blood_given_in_a_ramp_is_all_there_at_its_end_and_the_circulation_conserves_it():
+    program, report = _engine_run(protocol("blood_volume_change_mL: 300, ", base_s=1.0))
+    assert report.state.value == "stopped"
+    x, params = program.arrays.patient, params_of(program)
+    start = load_patient_set("partial")
+    stored_at_start = stored_volume_m3(start.initial_state(), start.kernel_params())
+    assert m3_to_ml(x[X_BOUNDARY]) == pytest.approx(300.0, abs=1e-9)
+    assert m3_to_ml(stored_volume_m3(x, params) - stored_at_start) == pytest.approx(300.0, abs=1e-6)
+
+
+def test_more_blood_raises_the_aortic_pressure_and_less_lowers_it():
+    def mean_aop_mmHg(change_mL):
+        result = run_fast(protocol(f"blood_volume_change_mL: {change_mL}, ", base_s=1.0))
+        assert result.state == "stopped", result.fault_cause
+        late = result.column("t_s") > 5.0
+        return abs_pa_to_gauge_mmhg(np.mean(result.column("w_ao_Pa")[late]))
+    base = mean_aop_mmHg(0)
+    assert mean_aop_mmHg(400) > base + 3.0 > base > base - 3.0 > mean_aop_mmHg(-400)
+
+
+def test_blood_volume_needs_a_closed_circulation():
+    text = PROTOCOL.replace("condition: partial, hr_bpm: 91, {inputs}", "condition: simaan2009, hr_bpm: 75, "
+                            "blood_volume_change_mL: 100, ").format(base_s=1.0)
+    with pytest.raises(ProtocolError) as error:
+        parse_protocol(text, "open.yaml")
+    assert "blood_volume_change_mL" in str(error.value) and "closed" in str(error.value)

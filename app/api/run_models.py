@@ -150,6 +150,8 @@ class RunPatch(ApiModel):
     """Factor on the condition's ESPVR, − (ramped)."""
     systemic_resistance: float | None = _live_field("systemic_resistance")
     """Factor on the condition's systemic vascular resistance, − (ramped)."""
+    blood_volume_change_mL: float | None = _live_field("blood_volume_change_mL")
+    """Blood given (+) or withdrawn (−) relative to the condition, mL (closed circulation; ramped: an infusion)."""
     condition: Condition | None = Field(default=None, json_schema_extra={"x-ramp-s": CONDITION_RAMP_S})
     """Patient condition (every parameter ramped over CONDITION_RAMP_S)."""
     pressure_pole_rad_s: float | None = _live_field("pressure_pole_rad_s")

@@ -35,6 +35,10 @@ SYSTEMIC_RESISTANCE_FACTOR = Range(0.3, 3.0)
 """Factor on the patient's systemic vascular resistance R_s, −: 1 is the condition's own; 0.3 vasodilatory shock
 (SVR ~300 dyn·s/cm⁵ against ~1000-1200 at rest), 3 a hypertensive crisis or strong vasoconstriction."""
 
+BLOOD_VOLUME_CHANGE_ML = Range(-1000.0, 1000.0)
+"""Blood given (+) or withdrawn (−) relative to the condition, mL (closed circulation only): ± 20 % of an adult's
+5 L, from a class III haemorrhage (30-40 % lost counts from a healthy volume) to a large fluid bolus."""
+
 CONDITION_RAMP_S = 5.0
 """A live change of condition moves every patient parameter linearly over this time, s."""
 
@@ -71,11 +75,12 @@ LIVE_PARAMETERS = {
     "pump_speed_rpm": LiveParameter(PUMP_SPEED_RPM, "rpm", 1000.0, False),
     "contractility": LiveParameter(CONTRACTILITY_FACTOR, "x condition", 0.1, True),
     "systemic_resistance": LiveParameter(SYSTEMIC_RESISTANCE_FACTOR, "x condition", 0.2, True),
+    "blood_volume_change_mL": LiveParameter(BLOOD_VOLUME_CHANGE_ML, "mL", 25.0, True),
     "pressure_pole_rad_s": LiveParameter(PRESSURE_POLE_RAD_S, "rad/s", None, False),
 }
 """The numeric live parameters of a run, the one table the API's models, the engine's program and the dashboard
-read (a 60 -> 120 bpm change takes 3 s; contractility 1 -> 1.5 takes 5 s; the pressure pole changes the controller's
-gains at once). The condition (ramped over CONDITION_RAMP_S) is the other live change."""
+read (a 60 -> 120 bpm change takes 3 s; contractility 1 -> 1.5 takes 5 s; 500 mL of blood are given in 20 s, a rapid
+infusion; the pressure pole changes the controller's gains at once). The condition (ramped over CONDITION_RAMP_S) is the other live change."""
 
 
 LEVEL_POLE_RAD_S = Range(-50.0, -0.5)

@@ -30,7 +30,7 @@ from app.engine.limits import CONDITION_RAMP_S, ENGINE_STEP_S, LIVE_PARAMETERS
 from app.engine.physiology.patient_params import load_patient_set, modulated
 from app.engine.plant.rig_params import rig_for_design
 from app.engine.protocols.protocol import Schedule
-from app.units import rpm_to_hz
+from app.units import ml_to_m3, rpm_to_hz
 
 PROGRAM_SIGNALS = (
     ("w_lv_Pa", "Pa"), ("w_ao_Pa", "Pa"), ("w_h_ao_m", "m"), ("y_ref_lv_Pa", "Pa"), ("y_ref_ao_Pa", "Pa"),
@@ -142,6 +142,8 @@ class ProtocolProgram:
         self._last_q_pump: float | None = None
         """The pump flow measured in the last step, m³/s (None before the first: the set-up's own flow is used)."""
         self._next_refresh_s = 0.0
+        self._closed = False
+        """Whether the running patient's circulation is closed (set when it starts)."""
         first = self.schedule.at(0.0)
         if first.patient_params is None:
             self.state.set_rig_pressures(*first.references_abs_Pa_m[:2])
@@ -159,7 +161,8 @@ class ProtocolProgram:
         self.point = point
         scheduled = {"hr_bpm": point.hr_bpm if point.hr_bpm is not None else 60.0,
                      "pump_speed_rpm": point.pump_speed_rpm, "contractility": point.contractility,
-                     "systemic_resistance": point.systemic_resistance}
+                     "systemic_resistance": point.systemic_resistance,
+                     "blood_volume_change_mL": point.blood_volume_change_mL}
         self.live = {name: float(ramp.at(t_s)) if (ramp := self._overrides.get(name)) is not None else float(value)
                      for name, value in scheduled.items()}
         """The ramped live parameters in force (limits.LIVE_PARAMETERS names, their units)."""
@@ -174,7 +177,11 @@ class ProtocolProgram:
         params = (modulated(params, self.live["contractility"], self.live["systemic_resistance"]) if patient_on
                   else self._type_params)
         if patient_on and not self.state.patient_started:
-            self.state.start_patient(point.patient_set, params, self.hr_bpm, self.speed_rpm, PS.SETTLE_BEATS)
+            self._closed = point.patient_set.closed
+            self.state.start_patient(point.patient_set, params, self.hr_bpm, self.speed_rpm, PS.SETTLE_BEATS,
+                                     self._volume_target_m3())
+        elif patient_on and self._closed:
+            patient.infuse(self.arrays.patient, self._volume_target_m3() - self.arrays.patient[patient.X_BOUNDARY])
         self.state.prepare_set_points(params, self.hr_bpm, self.speed_rpm, patient_on, self._last_q_pump)
         refs = (np.full(3, np.nan) if point.references_abs_Pa_m is None
                 else np.asarray(point.references_abs_Pa_m, dtype=np.float64))
@@ -187,6 +194,10 @@ class ProtocolProgram:
         upcoming = [t for t in self._breakpoints if t > t_s + 0.5 * self.dt_s]
         next_break = upcoming[0] if upcoming else math.inf
         self._next_refresh_s = min(next_break, t_s + PS.RAMP_CHUNK_STEPS * self.dt_s) if ramping else next_break
+
+    def _volume_target_m3(self) -> float:
+        """The blood given so far should be this, m³ (the live or scheduled change; X_BOUNDARY holds what was given)."""
+        return ml_to_m3(self.live["blood_volume_change_mL"])
 
     def prepare(self, t_s: float, last_q_pump_m3_s: float) -> None:
         """Before the step at t_s: re-read the set-points if they are due (module docstring). last_q_pump_m3_s: the
@@ -243,6 +254,9 @@ class ProtocolProgram:
                              f"{spec.allowed.low:g}-{spec.allowed.high:g} {spec.unit}")
         if spec.patient and not self.patient_on:
             raise ValueError(f"{name} cannot change in a segment without a virtual patient")
+        if name == "blood_volume_change_mL" and not self._closed:
+            raise ValueError("blood_volume_change_mL needs a condition with a closed circulation (this one has fixed "
+                             "venous pressures)")
         if name == "pressure_pole_rad_s":
             poles = ReferencePoles(pressure_pole_rad_s=value, level_poles_rad_s=self.poles.level_poles_rad_s)
             settings = self.protocol.controller.model_copy(update={"reference_poles": poles})

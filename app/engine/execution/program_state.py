@@ -151,14 +151,18 @@ class ProgramState:
         self.patient_started = False
         self.predicted_speed_Hz = np.nan
 
-    def start_patient(self, patient_set, params, hr_bpm: float, speed_rpm: float, settle_beats: int) -> None:
-        """Start at the periodic state: the patient after settle_beats beats with the HeartMate 3 alone
+    def start_patient(self, patient_set, params, hr_bpm: float, speed_rpm: float, settle_beats: int,
+                      volume_change_m3: float = 0.0) -> None:
+        """Start at the periodic state: the patient (with volume_change_m3 of blood given, closed circulation: see
+        patient.infuse) after settle_beats beats with the HeartMate 3 alone
         (as heart_sim couples them), the rig's pressures and pump flow where the patient is, and, on the
         atraumatic design, the AO level at its phase of the periodic level cycle (mean on target) with
         that cycle in the level law's history and the valve factor β at its pulsation factor
         (level_ilc.pulsation_factor at the balancing slide), so the first beat starts from a balanced valve."""
         x = self.arrays.patient
         x[:] = patient_set.initial_state()
+        if volume_change_m3 != 0.0:
+            patient.infuse(x, volume_change_m3)
         y = self.arrays.patient_out
         n_cycle = int(round(60.0 / hr_bpm / self.dt_s))
         last_q_p, last_head = np.zeros(n_cycle), np.zeros(n_cycle)

@@ -78,7 +78,8 @@ X_V_SV = 5
 X_V_PV = 6
 """Stressed pulmonary volume V_pv, m³ (closed circulation; constant 0 in the open one)."""
 X_BOUNDARY = 7
-"""Cumulated boundary volume ∫(Q_in − Q_out) dt, m³ (open circulation: preload source in, right atrium out)."""
+"""Cumulated boundary volume, m³: open circulation ∫(Q_in − Q_out) dt (preload source in, right atrium out); closed
+circulation the blood given (+) or withdrawn (−) from outside (`infuse`)."""
 X_PHASE = 8
 """Cardiac phase in [0, 1): fraction of the current cycle elapsed."""
 X_TN = 9
@@ -413,6 +414,16 @@ def _model(p, x, q_p, e, e_a, f, jac):
 def stored_volume_m3(x, p):
     """Stressed volume stored in the patient, V_LV + V_LA + C_a P_a + V_sv + V_pv, m³ (for the volume balance)."""
     return x[X_V_LV] + x[X_V_LA] + p.c_a_m3_per_Pa * x[X_P_A] + x[X_V_SV] + x[X_V_PV]
+
+
+def infuse(x, volume_m3: float) -> float:
+    """Give (+) or withdraw (−) volume_m3 of blood to or from the systemic veins of a closed circulation (a bolus, a
+    haemorrhage), at most until their stressed volume is empty; the volume moved is counted in X_BOUNDARY, so the
+    stored volume minus it stays constant. Returns the volume moved, m³."""
+    moved = max(volume_m3, -x[X_V_SV])
+    x[X_V_SV] += moved
+    x[X_BOUNDARY] += moved
+    return moved
 
 
 def initial_state(v_lv_m3, v_la_m3, p_a_Pa, q_p_m3_s=0.0, v_sv_m3=0.0, v_pv_m3=0.0):

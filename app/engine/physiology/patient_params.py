@@ -262,6 +262,11 @@ class PatientSet(_Strict):
         """SI NamedTuple for the set's kernel."""
         return self.parameters.kernel_params()
 
+    @property
+    def closed(self) -> bool:
+        """Whether the set's circulation is closed (a finite blood volume, which `patient.infuse` may change)."""
+        return getattr(self.parameters, "circulation", "open") == "closed"
+
     def initial_state(self) -> np.ndarray:
         """Fresh state array for the set's kernel."""
         return self.parameters.initial_state()

@@ -31,6 +31,7 @@ from pydantic_core import PydanticCustomError
 
 from app.engine.control.reference import ReferencePoles
 from app.engine.limits import (
+    BLOOD_VOLUME_CHANGE_ML,
     CONTRACTILITY_FACTOR,
     HEART_RATE_BPM,
     LEVEL_LAW_GAIN,
@@ -74,6 +75,7 @@ HeartRate = Annotated[float, _in_range(HEART_RATE_BPM, "bpm")]
 PumpSpeed = Annotated[float, _in_range(PUMP_SPEED_RPM, "rpm")]
 Contractility = Annotated[float, _in_range(CONTRACTILITY_FACTOR, "x condition")]
 SystemicResistance = Annotated[float, _in_range(SYSTEMIC_RESISTANCE_FACTOR, "x condition")]
+VolumeChange = Annotated[float, _in_range(BLOOD_VOLUME_CHANGE_ML, "mL")]
 Duration = Annotated[float, _in_range(SEGMENT_DURATION_S, "s")]
 Offset = Annotated[float, _in_range(Range(0.0, SEGMENT_DURATION_S.high), "s")]
 Pressure = Annotated[float, _in_range(REFERENCE_PRESSURE_MMHG, "mmHg")]
@@ -244,6 +246,9 @@ class Segment(_Strict):
     """Factor on the condition's ESPVR (patient segments), − (limits.CONTRACTILITY_FACTOR)."""
     systemic_resistance: SystemicResistance = 1.0
     """Factor on the condition's systemic vascular resistance (patient segments), − (limits.SYSTEMIC_RESISTANCE_FACTOR)."""
+    blood_volume_change_mL: VolumeChange = 0.0
+    """Blood given (+) or withdrawn (−) relative to the condition, mL (closed-circulation conditions), reached at the
+    segment's transition (a ramp: an infusion over ramp_s)."""
     transition: Literal["step", "ramp"] = "step"
     """How the segment's heart rate, pump speed and patient parameters are reached."""
     ramp_s: Offset | None = None
@@ -256,7 +261,7 @@ class Segment(_Strict):
         if (self.condition is None) == (self.references is None):
             raise _field_error("condition", "a segment needs exactly one of condition (patient) or references")
         if self.references is not None:
-            for name in ("hr_bpm", "contractility", "systemic_resistance"):
+            for name in ("hr_bpm", "contractility", "systemic_resistance", "blood_volume_change_mL"):
                 if name in self.model_fields_set:
                     raise _field_error(name, f"a references segment has no patient, so no {name}")
             if self.pump_speed_rpm is None:
@@ -265,6 +270,9 @@ class Segment(_Strict):
             if late:
                 raise _field_error("references.steps", f"a step at {late[0]:g} s is not within the segment's "
                                                        f"{self.duration_s:g} s")
+        if self.blood_volume_change_mL != 0.0 and self.condition is not None and not self.condition.patient_set().closed:
+            raise _field_error("blood_volume_change_mL", f"condition '{self.condition.base}' has an open circulation "
+                                                         "(fixed venous pressures): blood volume needs a closed one")
         if self.transition == "ramp":
             if self.ramp_s is None or not 0.0 < self.ramp_s <= self.duration_s:
                 raise _field_error("ramp_s", f"a ramp needs ramp_s in 0-{self.duration_s:g} s (the duration)")
@@ -477,6 +485,8 @@ class SetPoints(NamedTuple):
     """Factor on the ESPVR, −, ramped (patient_params.modulated applies it)."""
     systemic_resistance: float
     """Factor on R_s, −, ramped."""
+    blood_volume_change_mL: float
+    """Blood given (+) or withdrawn (−) relative to the condition, mL, ramped."""
     references_abs_Pa_m: tuple[float, float, float] | None
     """Explicit (p_LV, p_AO in Pa absolute, h_AO in m), or None when the patient gives w."""
     in_analysis: bool
@@ -566,13 +576,14 @@ class Schedule:
         segment = current.segment
         local = t_s - current.start_s
         hr, speed, params = current.hr_bpm, current.pump_speed_rpm, current.patient_params
-        contractility, resistance = segment.contractility, segment.systemic_resistance
+        contractility, resistance, volume = segment.contractility, segment.systemic_resistance, segment.blood_volume_change_mL
         if index > 0 and segment.transition == "ramp" and local < segment.ramp_s:
             previous = self._segments[index - 1]
             f = max(0.0, local / segment.ramp_s)
             speed = _lerp(previous.pump_speed_rpm, speed, f)
             contractility = _lerp(previous.segment.contractility, contractility, f)
             resistance = _lerp(previous.segment.systemic_resistance, resistance, f)
+            volume = _lerp(previous.segment.blood_volume_change_mL, volume, f)
             if hr is not None and previous.hr_bpm is not None:
                 hr = _lerp(previous.hr_bpm, hr, f)
             if params is not None and type(previous.patient_params) is type(params):
@@ -585,4 +596,4 @@ class Schedule:
         in_analysis = (window is not None
                        and window.start_s - TIME_TOLERANCE_S <= local < window.end_s - TIME_TOLERANCE_S)
         return SetPoints(index, segment.name, local, hr, speed, current.patient_set, params, contractility, resistance,
-                         references, in_analysis)
+                         volume, references, in_analysis)
