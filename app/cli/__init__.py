@@ -6,7 +6,7 @@ import sys
 from app import __version__
 from app.cli.errors import CliError
 
-COMMAND_MODULES = ("simulate", "analyze", "run", "emulator", "serve", "token")
+COMMAND_MODULES = ("simulate", "analyze", "run", "study", "emulator", "serve", "token")
 """Modules of app.cli, each with register(subparsers) that adds its parser and sets `func`."""
 
 

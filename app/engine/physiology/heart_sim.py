@@ -22,6 +22,7 @@ from app.engine.limits import ENGINE_STEP_S
 from app.engine.physiology.patient import (N_OUTPUTS, Y_BOUNDARY_M3, Y_DP_LV_PA_S, Y_NEW_BEAT, Y_P_AO_PA, Y_P_LA_PA,
                                            Y_P_LV_PA, Y_P_PV_PA, Y_P_SV_PA, Y_Q_AV_M3_S, Y_Q_MV_M3_S,
                                            Y_STORED_VOLUME_M3, Y_SUCTION_R_PA_S_PER_M3, Y_V_LV_M3)
+from app.engine.physiology.patient_params import modulated
 from app.engine.physiology.pump import HEARTMATE3, HeartMate3Params, flow_step_m3_s
 from app.engine.physiology.suction import suction_beat_starts
 from app.units import m3_to_ml, m3s_to_lmin, pa_to_mmhg, rpm_to_hz
@@ -152,16 +153,24 @@ _KERNELS = {
 
 def simulate(patient_set, hr_bpm: float, duration_s: float, speed_rpm: float | None = None,
              pump_on: bool = True, dt_s: float = ENGINE_STEP_S,
-             hm3: HeartMate3Params = HEARTMATE3) -> SimulationResult:
+             hm3: HeartMate3Params = HEARTMATE3, contractility: float = 1.0, systemic_resistance: float = 1.0,
+             blood_volume_change_m3: float = 0.0) -> SimulationResult:
     """Run patient_set (a `patient_params.PatientSet`) with the HeartMate 3 for duration_s.
 
     speed_rpm defaults to the set's default_pump_speed_rpm; pump_on=False, or a set without a pump,
-    removes the pump (Q_p = 0).
+    removes the pump (Q_p = 0). contractility, systemic_resistance: factors on the set's ESPVR and R_s
+    (patient_params.modulated); blood_volume_change_m3: blood given at the start (closed circulation only,
+    patient.infuse).
     """
     pump_on = pump_on and patient_set.pump
     run, stored_volume = _KERNELS[patient_set.model]
-    p = patient_set.kernel_params()
+    p = modulated(patient_set.kernel_params(), contractility, systemic_resistance)
     x = patient_set.initial_state()
+    given = 0.0
+    if blood_volume_change_m3 != 0.0:
+        if not patient_set.closed:
+            raise ValueError(f"condition '{patient_set.name}' has an open circulation: blood volume needs a closed one")
+        given = patient.infuse(x, blood_volume_change_m3)
     speed = patient_set.default_pump_speed_rpm if speed_rpm is None else speed_rpm
     n_steps = int(round(duration_s / dt_s))
     rec = np.empty((n_steps, N_RECORD))
@@ -170,7 +179,7 @@ def simulate(patient_set, hr_bpm: float, duration_s: float, speed_rpm: float | N
     run(x, p, hm3, rpm_to_hz(speed), pump_on, float(hr_bpm), dt_s, rec, y)
     beats = rec[:, R_BEATS]
     starts = np.concatenate(([0], np.flatnonzero(np.diff(beats) > 0) + 1))
-    drift = (y[Y_STORED_VOLUME_M3] - stored0) - y[Y_BOUNDARY_M3]
+    drift = (y[Y_STORED_VOLUME_M3] - stored0) - (y[Y_BOUNDARY_M3] - given)
     return SimulationResult(
         t_s=(np.arange(n_steps) + 1) * dt_s, p_lv_Pa=rec[:, R_P_LV], p_ao_Pa=rec[:, R_P_AO],
         p_la_Pa=rec[:, R_P_LA], v_lv_m3=rec[:, R_V_LV], q_pump_m3_s=rec[:, R_Q_P],

@@ -364,9 +364,8 @@ def _dotted(loc) -> str:
     return text
 
 
-def _model_at(loc) -> type[BaseModel] | None:
-    """The pydantic model that holds the last part of loc (walking Protocol's field annotations)."""
-    model = Protocol
+def _model_at(loc, model: type[BaseModel]) -> type[BaseModel] | None:
+    """The pydantic model that holds the last part of loc (walking the field annotations from model)."""
     for part in loc[:-1]:
         if isinstance(part, int):
             continue
@@ -384,16 +383,16 @@ def _model_at(loc) -> type[BaseModel] | None:
     return model
 
 
-def _problem(root, error: dict) -> tuple[int | None, str, str]:
-    """(line, field, message) of one pydantic error."""
+def _problem(root, error: dict, model: type[BaseModel]) -> tuple[int | None, str, str]:
+    """(line, field, message) of one pydantic error of model."""
     loc = list(error["loc"])
     message = error["msg"]
     if error["type"] == "protocol_field":
         loc += [int(p) if p.isdigit() else p for p in error["ctx"]["field"].split(".")]
         message = error["ctx"]["message"]
     elif error["type"] == "extra_forbidden":
-        model = _model_at(loc)
-        allowed = f" (allowed: {', '.join(model.model_fields)})" if model is not None else ""
+        holder = _model_at(loc, model)
+        allowed = f" (allowed: {', '.join(holder.model_fields)})" if holder is not None else ""
         message = f"unknown field{allowed}"
     message = re.sub(r"^Value error, ", "", message)
     return _node_line(root, loc), _dotted(loc), message
@@ -420,16 +419,16 @@ def _check_structure(text: str, source: str, loader: type) -> None:
             depth -= 1
 
 
-def parse_protocol(text: str, source: str = "<protocol>") -> Protocol:
-    """Validate protocol YAML text; ProtocolError naming source, line and field otherwise.
+def parse_yaml_model(text: str, source: str, model: type[BaseModel], what: str, max_items: dict | None = None):
+    """YAML text validated into a pydantic model; ProtocolError naming source, line and field otherwise.
 
     Bounded before any parse: at most MAX_PROTOCOL_BYTES of UTF-8 (ProtocolTooLarge), MAX_NESTING_DEPTH
-    levels, no aliases, at most MAX_SEGMENTS segments; parsed once (libyaml when present), checked in
-    linear time.
+    levels, no aliases; parsed once (libyaml when present), checked in linear time. max_items: top-level list
+    field -> most entries (checked before validation). what names the document in messages ("a protocol").
     """
     size = len(text.encode("utf-8", "surrogatepass"))
     if size > MAX_PROTOCOL_BYTES:
-        raise ProtocolTooLarge(source, [(None, "", f"the protocol is {size} bytes of UTF-8 (allowed: at most "
+        raise ProtocolTooLarge(source, [(None, "", f"{what} is {size} bytes of UTF-8 (allowed: at most "
                                          f"{MAX_PROTOCOL_BYTES})")])
     loader_class = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
     try:
@@ -445,15 +444,22 @@ def parse_protocol(text: str, source: str = "<protocol>") -> Protocol:
         problem = getattr(error, "problem", None) or str(error).splitlines()[0]
         raise ProtocolError(source, [(mark.line + 1 if mark else None, "", f"invalid YAML: {problem}")]) from None
     if not isinstance(data, dict):
-        raise ProtocolError(source, [(1, "", "a protocol is a mapping of fields (name, rig, segments, ...)")])
-    segments = data.get("segments")
-    if isinstance(segments, list) and len(segments) > MAX_SEGMENTS:
-        raise ProtocolError(source, [(_node_line(root, ["segments"]), "segments", f"{len(segments)} segments "
-                                      f"(allowed: at most {MAX_SEGMENTS})")])
+        raise ProtocolError(source, [(1, "", f"{what} is a mapping of fields ({', '.join(model.model_fields)})")])
+    for name, most in (max_items or {}).items():
+        items = data.get(name)
+        if isinstance(items, list) and len(items) > most:
+            raise ProtocolError(source, [(_node_line(root, [name]), name, f"{len(items)} {name} "
+                                          f"(allowed: at most {most})")])
     try:
-        return Protocol.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as error:
-        raise ProtocolError(source, [_problem(root, e) for e in error.errors()]) from None
+        raise ProtocolError(source, [_problem(root, e, model) for e in error.errors()]) from None
+
+
+def parse_protocol(text: str, source: str = "<protocol>") -> Protocol:
+    """Validate protocol YAML text (parse_yaml_model, at most MAX_SEGMENTS segments); ProtocolError naming source,
+    line and field otherwise."""
+    return parse_yaml_model(text, source, Protocol, "the protocol", {"segments": MAX_SEGMENTS})
 
 
 def load_protocol(path: str | Path) -> Protocol:

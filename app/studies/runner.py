@@ -1,0 +1,167 @@
+"""Running a study: its members on this machine's cores, a row each streamed to a Parquet table, and a summary.
+
+A member of the patient kind runs `heart_sim.simulate` (the virtual patient with the HeartMate 3) and gives the
+hemodynamics of `hmcl simulate` (its last 10 beats); one of the closed-loop kind runs `fast.run_fast` (the
+engine's own compiled step on the simulated rig, as `hmcl run --fast`) and gives its state, fault and every
+analysis window's metrics (`<window>.<group>.<measure>`, the run schema). A member that cannot run (a protocol its
+parameters make invalid, too few beats) gets its `error` and no outputs; the study goes on.
+
+Members run in a pool of worker processes (spawn; `workers`, default every core) in their fixed order, results
+come back in that order, and each batch of BATCH_ROWS rows is written as it completes, so memory stays flat and a
+cancelled study (Ctrl-C) keeps every finished row. A member's result does not depend on the worker that ran it:
+workers=1 runs them in this process, with the same rows.
+"""
+
+import json
+import math
+import multiprocessing
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from app.engine.execution.fast import run_fast
+from app.engine.execution.metrics import segment_schema
+from app.engine.physiology.heart_sim import simulate, summarize, summary_clinical
+from app.engine.physiology.patient_params import load_patient_set
+from app.engine.protocols.protocol import Protocol
+from app.studies.study import Study, members
+from app.units import ml_to_m3
+
+BATCH_ROWS = 64
+"""Rows written to the Parquet file at a time."""
+
+PATIENT_INPUTS = ("contractility", "systemic_resistance")
+"""Numeric parameters set on the patient as factors (the others: heart rate, pump speed, blood volume)."""
+
+
+def patient_member(study: Study, member: dict) -> dict:
+    """Hemodynamics of one patient-kind member (summary_clinical keys, clinical units)."""
+    patient_set = load_patient_set(member.get("condition", study.condition))
+    result = simulate(patient_set, member.get("hr_bpm", patient_set.default_heart_rate_bpm), study.duration_s,
+                      member.get("pump_speed_rpm", patient_set.default_pump_speed_rpm),
+                      contractility=member.get("contractility", 1.0),
+                      systemic_resistance=member.get("systemic_resistance", 1.0),
+                      blood_volume_change_m3=ml_to_m3(member.get("blood_volume_change_mL", 0.0)))
+    return {k: v for k, v in summary_clinical(summarize(result)).items() if not isinstance(v, list)}
+
+
+def member_protocol(protocol: Protocol, member: dict) -> Protocol:
+    """The protocol with the member's patient inputs and condition on every patient segment and its realism profile,
+    validated again (a member may make it invalid: ValueError naming why)."""
+    data = protocol.model_dump()
+    for segment in data["segments"]:
+        if segment["condition"] is None:
+            continue
+        for name in ("hr_bpm", "pump_speed_rpm", "blood_volume_change_mL", *PATIENT_INPUTS):
+            if name in member:
+                segment[name] = member[name]
+        if "condition" in member:
+            segment["condition"] = {"base": member["condition"], "overrides": {}}
+    if "realism" in member:
+        data["realism"]["profile"] = member["realism"]
+    return Protocol.model_validate(data)
+
+
+def closed_loop_member(protocol: Protocol, member: dict) -> dict:
+    """State, fault and analysis-window metrics of one closed-loop member (hmcl run --fast)."""
+    result = run_fast(member_protocol(protocol, member), controller=member.get("controller"),
+                      seed=int(member["seed"]) if "seed" in member else None, keep_rows=False)
+    row = {"state": result.state, "fault_cause": result.fault_cause}
+    for window in result.windows:
+        for group, measures in segment_schema(window["metrics"]).items():
+            for measure, value in (measures.items() if isinstance(measures, dict) else [("", measures)]):
+                row[".".join(filter(None, (window["name"], group, measure)))] = value
+    return row
+
+
+def run_member(args) -> dict:
+    """One member's row: its index, its parameters, then its outputs or its error."""
+    index, study, protocol, member = args
+    row = {"member": index, **member}
+    try:
+        row.update(patient_member(study, member) if study.kind == "patient" else closed_loop_member(protocol, member))
+        row["error"] = None
+    except ValueError as error:
+        row["error"] = str(error).splitlines()[0]
+    return row
+
+
+class _ParquetRows:
+    """Rows appended in batches to one Parquet file; the columns are the first batch's (later rows missing one get a
+    null, a column a later row adds is listed in `dropped`)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self._writer, self._names, self.dropped = path, None, None, set()
+
+    def write(self, rows: list[dict]) -> None:
+        if self._writer is None:
+            self._names = list(dict.fromkeys(k for row in rows for k in row))
+            table = pa.Table.from_pylist(rows)
+            self._writer = pq.ParquetWriter(self.path, table.select(self._names).schema)
+        self.dropped.update(k for row in rows for k in row if k not in self._names)
+        table = pa.Table.from_pylist([{k: row.get(k) for k in self._names} for row in rows],
+                                     schema=self._writer.schema)
+        self._writer.write_table(table)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+
+
+def _summary(study: Study, total: int, rows_numeric: dict, done: int, failed: int, seconds: float,
+             cancelled: bool) -> dict:
+    outputs = {name: {"min": float(np.nanmin(v)), "median": float(np.nanmedian(v)), "max": float(np.nanmax(v))}
+               for name, v in ((n, np.asarray(vals, dtype=float)) for n, vals in rows_numeric.items())
+               if np.isfinite(v).any()}
+    """min / median / max of every numeric column over the members that have it (parameters included)."""
+    return {"study": study.name, "kind": study.kind, "members": total, "completed": done, "failed": failed,
+            "cancelled": cancelled, "seconds": seconds, "members_per_s": done / seconds if seconds > 0 else None,
+            "outputs": outputs}
+
+
+def run_study(study: Study, protocol: Protocol | None, out_dir: str | Path, workers: int | None = None,
+              progress=None) -> dict:
+    """Run every member; write `members.parquet` and `summary.json` into out_dir; return the summary.
+
+    progress(done, total) is called after each member. Ctrl-C cancels: the rows finished so far are kept and the
+    summary says `cancelled`."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    todo = [(i, study, protocol, m) for i, m in enumerate(members(study))]
+    workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
+    table, batch, numeric = _ParquetRows(out / "members.parquet"), [], {}
+    done = failed = 0
+    cancelled = False
+    started = time.perf_counter()
+    pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
+    try:
+        rows = (pool.imap(run_member, todo, chunksize=max(1, len(todo) // (8 * workers))) if pool is not None
+                else map(run_member, todo))
+        for row in rows:
+            done += 1
+            failed += row["error"] is not None
+            for key, value in row.items():
+                if isinstance(value, (int, float)) and not isinstance(value, bool) and key != "member":
+                    numeric.setdefault(key, []).append(value if math.isfinite(value) else math.nan)
+            batch.append(row)
+            if len(batch) >= BATCH_ROWS:
+                table.write(batch)
+                batch = []
+            if progress is not None:
+                progress(done, len(todo))
+    except KeyboardInterrupt:
+        cancelled = True
+    finally:
+        if pool is not None:
+            pool.terminate()
+        if batch:
+            table.write(batch)
+        table.close()
+    summary = _summary(study, len(todo), numeric, done, failed, time.perf_counter() - started, cancelled)
+    summary["columns_dropped"] = sorted(table.dropped)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
