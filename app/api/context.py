@@ -16,6 +16,7 @@ from app.api.library import LoadReport, ProtocolLibrary
 from app.api.preflight import PreflightWorker
 from app.api.problems import MAX_BODY_BYTES
 from app.runtime.manager import RECORDINGS_DIR
+from app.runtime.studies import StudyJobs
 from app.store.api_db import ApiStore
 from app.store.db import RunStore
 
@@ -45,9 +46,12 @@ class AppContext:
     """What loading the protocols directory did at start."""
     audit: AuditWriter = field(init=False)
     """The audit log's writer thread (app/api/audit.py)."""
+    studies: StudyJobs = field(init=False)
+    """The studies started through the API (app/runtime/studies.py), under `<data>/studies`."""
 
     def __post_init__(self) -> None:
         self.audit = AuditWriter(self.api)
+        self.studies = StudyJobs(Path(self.data_dir) / "studies")
 
     @classmethod
     def open(cls, data_dir: str | Path, *, driver: str = "sim", protocols_dir: str | Path | None = None,
@@ -84,6 +88,7 @@ class AppContext:
     def close(self) -> None:
         """Stop the pre-flight worker and the audit writer, abort and wait for a run still active, close the databases."""
         self.preflight.close()
+        self.studies.close()
         self.audit.close()
         if self.run_manager is not None:
             self.run_manager.close()

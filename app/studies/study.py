@@ -29,7 +29,7 @@ from app.engine.control.controller import CONTROLLERS
 from app.engine.limits import LIVE_PARAMETERS, SIMULATION_DURATION_S
 from app.engine.physiology.patient_params import CONDITION_ALIASES, CONDITION_NAMES
 from app.engine.plant.realism import REALISM_PROFILES
-from app.engine.protocols.protocol import Protocol, ProtocolError, _field_error, load_protocol, parse_yaml_model
+from app.engine.protocols.protocol import Protocol, ProtocolError, field_error, load_protocol, parse_yaml_model
 
 NUMERIC_PARAMETERS = tuple(name for name in LIVE_PARAMETERS if name != "pressure_pole_rad_s")
 """Numeric parameters a study may vary (limits.LIVE_PARAMETERS ranges)."""
@@ -106,7 +106,7 @@ class Study(_Strict):
             try:
                 _check_space(self.kind, self.design.kind, name, space)
             except ValueError as error:
-                raise _field_error(f"parameters.{name}", str(error)) from None
+                raise field_error(f"parameters.{name}", str(error)) from None
         if self.design.kind == "random" and self.design.members is None:
             raise ValueError("a random design needs members")
         if self.design.kind == "grid" and self.design.members is not None:
@@ -174,16 +174,27 @@ def _plain(value):
     return value.item() if isinstance(value, np.generic) else value
 
 
+def parse_study(text: str, source: str, protocol_dir: Path | None = None) -> tuple[Study, Protocol | None]:
+    """Validate a study's YAML text and, for the closed-loop kind, load its protocol: a shipped one by name, or
+    (protocol_dir given: a file's own directory) a path relative to protocol_dir. ProtocolError (source, line,
+    field) if either is bad."""
+    study = parse_yaml_model(text, source, Study, "a study")
+    if study.kind == "patient":
+        return study, None
+    shipped = SHIPPED_PROTOCOLS / f"{study.protocol}.yaml"
+    if Path(study.protocol).name == study.protocol and shipped.exists():
+        return study, load_protocol(shipped)
+    if protocol_dir is None:
+        raise ProtocolError(source, [(None, "protocol", f"'{study.protocol}' is not a shipped protocol (allowed: "
+                                      f"{', '.join(sorted(p.stem for p in SHIPPED_PROTOCOLS.glob('*.yaml')))})")])
+    return study, load_protocol(protocol_dir / study.protocol)
+
+
 def load_study(path: str | Path) -> tuple[Study, Protocol | None]:
-    """Read and validate a study file and, for the closed-loop kind, its protocol; ProtocolError (file, line, field)
-    if either is bad."""
+    """Read and validate a study file (parse_study; its protocol may be a path relative to the file)."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as error:
         raise ProtocolError(str(path), [(None, "", f"cannot read ({error.strerror})")]) from None
-    study = parse_yaml_model(text, str(path), Study, "a study")
-    if study.kind == "patient":
-        return study, None
-    shipped = SHIPPED_PROTOCOLS / f"{study.protocol}.yaml"
-    return study, load_protocol(shipped if shipped.exists() else path.parent / study.protocol)
+    return parse_study(text, str(path), path.parent)

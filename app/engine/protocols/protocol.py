@@ -83,7 +83,7 @@ Level = Annotated[float, _in_range(LEVEL_WARN_MM, "mm")]
 Fraction = Annotated[float, _in_range(LEVEL_LAW_GAIN, "per beat")]
 
 
-def _field_error(field: str, message: str) -> PydanticCustomError:
+def field_error(field: str, message: str) -> PydanticCustomError:
     """A model-level error that points at one field (dotted path below the model) for the line lookup."""
     return PydanticCustomError("protocol_field", "{field}: {message}", {"field": field, "message": message})
 
@@ -163,11 +163,11 @@ class Condition(_Strict):
             try:
                 patient_set_with_overrides(self.base, {key: value})
             except ValueError as error:
-                raise _field_error(f"overrides.{key}", str(error)) from None
+                raise field_error(f"overrides.{key}", str(error)) from None
         try:
             patient_set_with_overrides(self.base, self.overrides)
         except ValueError as error:
-            raise _field_error("overrides", str(error)) from None
+            raise field_error("overrides", str(error)) from None
         return self
 
     def patient_set(self) -> PatientSet:
@@ -184,7 +184,7 @@ class AnalysisWindow(_Strict):
     @model_validator(mode="after")
     def _ordered(self):
         if self.end_s <= self.start_s:
-            raise _field_error("end_s", f"{self.end_s:g} s must be after start_s {self.start_s:g} s")
+            raise field_error("end_s", f"{self.end_s:g} s must be after start_s {self.start_s:g} s")
         return self
 
 
@@ -210,7 +210,7 @@ class ReferenceStep(_Strict):
     @model_validator(mode="after")
     def _changes_something(self):
         if self.p_lv_mmHg is None and self.p_ao_mmHg is None and self.h_ao_mm is None:
-            raise _field_error("t_s", "a step must set at least one of p_lv_mmHg, p_ao_mmHg, h_ao_mm")
+            raise field_error("t_s", "a step must set at least one of p_lv_mmHg, p_ao_mmHg, h_ao_mm")
         return self
 
 
@@ -224,7 +224,7 @@ class ExplicitReferences(_Strict):
     def _increasing(self):
         for i in range(1, len(self.steps)):
             if self.steps[i].t_s <= self.steps[i - 1].t_s:
-                raise _field_error(f"steps.{i}.t_s", f"{self.steps[i].t_s:g} s must be after the previous "
+                raise field_error(f"steps.{i}.t_s", f"{self.steps[i].t_s:g} s must be after the previous "
                                                      f"step at {self.steps[i - 1].t_s:g} s")
         return self
 
@@ -259,27 +259,27 @@ class Segment(_Strict):
     @model_validator(mode="after")
     def _consistent(self):
         if (self.condition is None) == (self.references is None):
-            raise _field_error("condition", "a segment needs exactly one of condition (patient) or references")
+            raise field_error("condition", "a segment needs exactly one of condition (patient) or references")
         if self.references is not None:
             for name in ("hr_bpm", "contractility", "systemic_resistance", "blood_volume_change_mL"):
                 if name in self.model_fields_set:
-                    raise _field_error(name, f"a references segment has no patient, so no {name}")
+                    raise field_error(name, f"a references segment has no patient, so no {name}")
             if self.pump_speed_rpm is None:
-                raise _field_error("references", "a references segment needs pump_speed_rpm")
+                raise field_error("references", "a references segment needs pump_speed_rpm")
             late = [s.t_s for s in self.references.steps if s.t_s >= self.duration_s]
             if late:
-                raise _field_error("references.steps", f"a step at {late[0]:g} s is not within the segment's "
+                raise field_error("references.steps", f"a step at {late[0]:g} s is not within the segment's "
                                                        f"{self.duration_s:g} s")
         if self.blood_volume_change_mL != 0.0 and self.condition is not None and not self.condition.patient_set().closed:
-            raise _field_error("blood_volume_change_mL", f"condition '{self.condition.base}' has an open circulation "
+            raise field_error("blood_volume_change_mL", f"condition '{self.condition.base}' has an open circulation "
                                                          "(fixed venous pressures): blood volume needs a closed one")
         if self.transition == "ramp":
             if self.ramp_s is None or not 0.0 < self.ramp_s <= self.duration_s:
-                raise _field_error("ramp_s", f"a ramp needs ramp_s in 0-{self.duration_s:g} s (the duration)")
+                raise field_error("ramp_s", f"a ramp needs ramp_s in 0-{self.duration_s:g} s (the duration)")
         elif self.ramp_s is not None:
-            raise _field_error("ramp_s", "ramp_s only goes with transition: ramp")
+            raise field_error("ramp_s", "ramp_s only goes with transition: ramp")
         if self.analysis is not None and self.analysis.end_s > self.duration_s:
-            raise _field_error("analysis.end_s", f"{self.analysis.end_s:g} s is after the segment's end "
+            raise field_error("analysis.end_s", f"{self.analysis.end_s:g} s is after the segment's end "
                                                  f"({self.duration_s:g} s)")
         return self
 
@@ -298,11 +298,11 @@ class Protocol(_Strict):
     @model_validator(mode="after")
     def _first_segment_steps(self):
         if self.segments[0].transition == "ramp":
-            raise _field_error("segments.0.transition", "the first segment has nothing to ramp from")
+            raise field_error("segments.0.transition", "the first segment has nothing to ramp from")
         seen: set[str] = set()  # a set: the check stays linear in the number of segments
         for i, segment in enumerate(self.segments):
             if segment.name in seen:
-                raise _field_error(f"segments.{i}.name", f"segment name '{segment.name}' is used twice")
+                raise field_error(f"segments.{i}.name", f"segment name '{segment.name}' is used twice")
             seen.add(segment.name)
         return self
 

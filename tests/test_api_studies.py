@@ -1,0 +1,95 @@
+"""Studies through the API (issue 17): start (operator), follow, read the rows as JSON, CSV and Parquet, one at a
+time, cancel with the finished rows kept; bad files are a 422 naming line and field."""
+
+import io
+import time
+
+import pyarrow.parquet as pq
+import pytest
+from fastapi.testclient import TestClient
+
+from api_support import bearer, open_context
+from app.api.app import create_app
+
+SMALL = """name: speeds
+kind: patient
+condition: hf-partial
+duration_s: 8
+parameters:
+  pump_speed_rpm: {values: [4000, 5000]}
+"""
+
+LONG = """name: cohort
+kind: patient
+condition: hf-partial
+duration_s: 30
+design: {kind: random, members: 200, seed: 1}
+parameters:
+  contractility: {low: 0.8, high: 1.2}
+"""
+
+
+@pytest.fixture()
+def api(tmp_path):
+    context, tokens = open_context(tmp_path)
+    with TestClient(create_app(context)) as client:
+        yield client, tokens
+    context.close()
+
+
+def _post(client, token, text):
+    return client.post("/api/v1/studies", content=text, headers={"Content-Type": "text/yaml", **bearer(token)})
+
+
+def _wait(client, token, location, states, timeout_s=120.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        study = client.get(location, headers=bearer(token)).json()
+        if study["state"] in states:
+            return study
+        time.sleep(0.2)
+    raise AssertionError(f"the study stayed {study['state']} ({study['completed']} of {study['members']})")
+
+
+def test_a_study_runs_in_its_own_process_and_its_rows_come_as_json_csv_and_parquet(api):
+    client, tokens = api
+    started = _post(client, tokens["operator"], SMALL)
+    assert started.status_code == 202 and started.json()["members"] == 2
+    location = started.headers["Location"]
+    done = _wait(client, tokens["viewer"], location, {"done", "failed"})
+    assert done["state"] == "done" and done["completed"] == 2 and done["summary"]["failed"] == 0
+    rows = client.get(f"{location}/members", headers=bearer(tokens["viewer"])).json()
+    assert [r["pump_speed_rpm"] for r in rows] == [4000.0, 5000.0]
+    assert rows[1]["mean_q_pump_L_min"] > rows[0]["mean_q_pump_L_min"]
+    csv = client.get(f"{location}/members?format=csv", headers=bearer(tokens["viewer"])).text
+    assert csv.splitlines()[0].startswith('"member","pump_speed_rpm"') and len(csv.splitlines()) == 3
+    parquet = client.get(f"{location}/members?format=parquet", headers=bearer(tokens["viewer"])).content
+    assert pq.read_table(io.BytesIO(parquet)).num_rows == 2
+    assert [s["id"] for s in client.get("/api/v1/studies", headers=bearer(tokens["viewer"])).json()] == [done["id"]]
+
+
+def test_one_study_at_a_time_and_a_cancelled_one_keeps_its_finished_rows(api):
+    client, tokens = api
+    location = _post(client, tokens["operator"], LONG).headers["Location"]
+    assert _post(client, tokens["operator"], SMALL).status_code == 409
+    _wait(client, tokens["viewer"], location, {"running"})
+    deadline = time.monotonic() + 120
+    while client.get(location, headers=bearer(tokens["viewer"])).json()["completed"] < 70 and time.monotonic() < deadline:
+        time.sleep(0.2)  # more than one batch of rows (BATCH_ROWS) written
+    assert client.delete(location, headers=bearer(tokens["operator"])).status_code == 202
+    cancelled = _wait(client, tokens["viewer"], location, {"cancelled", "done", "failed"})
+    assert cancelled["state"] == "cancelled" and 0 < cancelled["completed"] < 200
+    rows = client.get(f"{location}/members", headers=bearer(tokens["viewer"])).json()
+    assert len(rows) == cancelled["completed"]
+
+
+def test_a_bad_study_is_a_422_naming_line_and_field_and_starts_nothing(api):
+    client, tokens = api
+    bad = _post(client, tokens["operator"], SMALL.replace("values: [4000, 5000]", "values: [4000, 12000]"))
+    assert bad.status_code == 422
+    error = bad.json()["errors"][0]
+    assert error["field"] == "parameters.pump_speed_rpm" and error["line"] == 6 and "0-9000 rpm" in error["message"]
+    paths = _post(client, tokens["operator"], SMALL.replace("kind: patient", "kind: closed-loop").replace(
+        "condition: hf-partial\nduration_s: 8\n", "protocol: ../../etc/passwd\n"))
+    assert paths.status_code == 422 and "not a shipped protocol" in paths.text
+    assert client.get("/api/v1/studies", headers=bearer(tokens["viewer"])).json() == []
