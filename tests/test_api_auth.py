@@ -31,15 +31,15 @@ ENDPOINTS = [
     ("POST", "/api/v1/protocols", "admin", {"content": FULL_60, "headers": {"Content-Type": "text/yaml"}}),
     ("PUT", "/api/v1/protocols/full-60", "admin", {"content": FULL_60, "headers": {"Content-Type": "text/yaml"}}),
     ("POST", "/api/v1/protocols/no-such/archive", "admin", {}),
-    ("GET", "/api/v1/tokens", "admin", {}),
-    ("POST", "/api/v1/tokens", "admin", {"json": {"role": "viewer", "label": "matrix"}}),
-    ("DELETE", "/api/v1/tokens/999999", "admin", {}),
-    ("GET", "/api/v1/audit", "admin", {}),
     ("GET", "/api/v1/studies", "viewer", {}),
     ("GET", "/api/v1/studies/no-such", "viewer", {}),
     ("GET", "/api/v1/studies/no-such/members", "viewer", {}),
     ("POST", "/api/v1/studies", "operator", {"content": "name: matrix", "headers": {"Content-Type": "text/yaml"}}),
     ("DELETE", "/api/v1/studies/no-such", "operator", {}),
+    ("GET", "/api/v1/tokens", "admin", {}),
+    ("POST", "/api/v1/tokens", "admin", {"json": {"role": "viewer", "label": "matrix"}}),
+    ("DELETE", "/api/v1/tokens/999999", "admin", {}),
+    ("GET", "/api/v1/audit", "admin", {}),
 ]
 RANK = {role: i for i, role in enumerate(ROLES)}
 
