@@ -31,6 +31,7 @@ from app.units import gauge_mmhg_to_abs_pa, hz_to_rpm, lmin_to_m3s, ml_to_m3, mm
 from app.view import live as live_module
 from app.view.live import COLUMNS, LiveView
 from app.view.panels import TIME_PANELS, pv_range_ml
+from app.view.gate import SECRET_HEADER
 from app.view.proxy import COOKIE, mount_view
 from app.view.scene import PRESSURE_COLOUR_MMHG, arrow_points, pressure_colour
 from app.view.window import LiveWindow
@@ -137,10 +138,12 @@ CAMERA_HELLO = msgspec.msgpack.encode({
 
 
 class Viewer:
-    """A raw WebSocket viewer straight on a started LiveView's viser port, reading every frame in a thread."""
+    """A raw WebSocket viewer straight on a started LiveView's viser port (with its secret, as the proxy connects),
+    reading every frame in a thread."""
 
     def __init__(self, view: LiveView) -> None:
-        self.socket = connect(f"ws://127.0.0.1:{view.port}", subprotocols=["viser-v1.1.1"], max_size=None)
+        self.socket = connect(f"ws://127.0.0.1:{view.port}", subprotocols=["viser-v1.1.1"], max_size=None,
+                              additional_headers=view.upstream_headers)
         self.socket.send(CAMERA_HELLO)
         self.frames = 0
         self.thread = threading.Thread(target=self._read, daemon=True)
@@ -346,28 +349,78 @@ async def _handshake(port: int, **kwargs):
         return "refused", closed.rcvd.code if closed.rcvd else None
 
 
+def _ticket(port: int) -> str:
+    """A single-use ticket for TOKEN, as the dashboard asks for one."""
+    answer = httpx.post(f"http://127.0.0.1:{port}/view/ticket", headers={"authorization": f"Bearer {TOKEN}"})
+    assert answer.status_code == 200, answer.text
+    return answer.json()["ticket"]
+
+
+def _session(port: int) -> str:
+    """A view session's cookie value, as the dashboard's iframe gets one: a ticket for TOKEN, redeemed."""
+    page = httpx.get(f"http://127.0.0.1:{port}/view/?ticket={_ticket(port)}", follow_redirects=False)
+    assert page.status_code == 303 and page.headers["location"] == "/view/"
+    return page.cookies[COOKIE]
+
+
 def test_unauthenticated_page_and_websocket_are_refused(rig):
     _engine, _view, api = rig
+    session = _session(api.port)
     assert _http_status(api.port, "/view/") == 401
-    assert _http_status(api.port, "/view/?token=wrong") == 401
+    assert _http_status(api.port, f"/view/?token={TOKEN}") == 401  # a token in the URL is not read
+    assert _http_status(api.port, "/view/?ticket=wrong") == 401
     assert _http_status(api.port, "/view/", {"cookie": f"{COOKIE}=wrong"}) == 401
-    assert _http_status(api.port, f"/view/?token={TOKEN}") == 303
+    assert _http_status(api.port, "/view/", {"cookie": f"{COOKIE}={TOKEN}"}) == 401  # the cookie holds a session
+    assert _http_status(api.port, "/view/", {"cookie": f"{COOKIE}={session}"}) == 200
     assert _http_status(api.port, "/view/", {"authorization": f"Bearer {TOKEN}"}) == 200
     assert asyncio.run(_handshake(api.port)) == ("refused", 401)
     assert asyncio.run(_handshake(api.port, additional_headers={"cookie": f"{COOKIE}=wrong"})) == ("refused", 401)
-    cross_site = {"cookie": f"{COOKIE}={TOKEN}", "origin": "https://evil.example"}
+    cross_site = {"cookie": f"{COOKIE}={session}", "origin": "https://evil.example"}
     assert asyncio.run(_handshake(api.port, additional_headers=cross_site)) == ("refused", 403)
-    kind, frame = asyncio.run(_handshake(api.port, additional_headers={"cookie": f"{COOKIE}={TOKEN}"}))
+    kind, frame = asyncio.run(_handshake(api.port, additional_headers={"cookie": f"{COOKIE}={session}"}))
     assert kind == "accepted" and isinstance(frame, bytes) and len(frame) > 16
+
+
+async def _direct(view: LiveView, headers: dict | None = None):
+    """A WebSocket straight to viser's port, as a local user or a DNS-rebinding page would open it."""
+    try:
+        async with websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=["viser-v1.1.1"], open_timeout=5,
+                                      additional_headers=headers or {}) as ws:
+            await ws.send(CAMERA_HELLO)
+            return "accepted", await asyncio.wait_for(ws.recv(), 5)
+    except websockets.InvalidStatus as refused:
+        return "refused", refused.response.status_code
+
+
+def test_viser_port_answers_only_the_proxy(rig):
+    """Issue 15 item 5: viser's own loopback port served the view to anyone, with no credential."""
+    _engine, view, api = rig
+    assert _http_status(view.port, "/") == 403
+    assert _http_status(view.port, "/", {"origin": f"http://127.0.0.1:{view.port}"}) == 403
+    assert asyncio.run(_direct(view)) == ("refused", 403)
+    assert asyncio.run(_direct(view, {SECRET_HEADER: "guess"})) == ("refused", 403)
+    kind, frame = asyncio.run(_direct(view, view.upstream_headers))  # what the proxy presents
+    assert kind == "accepted" and len(frame) > 16
+    kind, frame = asyncio.run(_handshake(api.port, additional_headers={"cookie": f"{COOKIE}={_session(api.port)}"}))
+    assert kind == "accepted" and len(frame) > 16
+
+
+def test_every_start_has_a_new_secret():
+    with LiveView(lambda: None) as first:
+        secret = first.upstream_headers[SECRET_HEADER]
+        assert len(secret) >= 43
+    with LiveView(lambda: None) as second:
+        assert second.upstream_headers[SECRET_HEADER] != secret
 
 
 def test_a_revoked_token_is_cut_from_an_open_view(rig):
     """Issue 15 item 5: a connection already open was not cut when its token was revoked."""
     _engine, _view, api = rig
+    session = _session(api.port)
 
     async def watch():
         async with websockets.connect(f"ws://127.0.0.1:{api.port}/view", subprotocols=["viser-v1.1.1"],
-                                      additional_headers={"cookie": f"{COOKIE}={TOKEN}"}, open_timeout=5) as ws:
+                                      additional_headers={"cookie": f"{COOKIE}={session}"}, open_timeout=5) as ws:
             await asyncio.wait_for(ws.recv(), 5)
             REVOKED.set()
             revoked = time.monotonic()
@@ -414,8 +467,8 @@ def test_browser_shows_the_live_view_through_the_proxy(rig):
             page = context.new_page()
             page.on("request", lambda r: None if r.url.startswith(("http://127.0.0.1", "ws://127.0.0.1", "blob:",
                                                                    "data:")) else external.append(r.url))
-            page.goto(f"http://127.0.0.1:{api.port}/view/?token={TOKEN}")
-            assert page.url.startswith(f"http://127.0.0.1:{api.port}/view/") and TOKEN not in page.url
+            page.goto(f"http://127.0.0.1:{api.port}/view/?ticket={_ticket(api.port)}")
+            assert page.url == f"http://127.0.0.1:{api.port}/view/"
             page.wait_for_function("() => Object.keys(window.__viserTestpoints?.uplots || {}).length >= 6",
                                    timeout=30_000)
             x0 = page.evaluate(UPLOT_X0)

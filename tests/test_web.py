@@ -140,7 +140,8 @@ def test_viewer_sees_only_the_estop(browser, server):
     assert page.locator("#estop").is_visible()
     for control in ("#start", "#stop", "#ack", "#start-form"):
         assert not page.locator(control).is_visible(), control
-    assert page.locator("#view").get_attribute("src").startswith("/view/?token=")
+    view_src = page.locator("#view").get_attribute("src")
+    assert view_src.startswith("/view/?ticket=") and tokens["viewer"] not in view_src
     page.wait_for_function("() => document.getElementById('run-state').textContent === 'stopped'",
                            timeout=TIMEOUT_MS)  # a page opened between runs shows the latest run
     page.click("#estop")  # between runs: latches a fault that only an operator can acknowledge

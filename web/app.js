@@ -45,6 +45,16 @@ async function api(method, path, body, raw) {
   return data;
 }
 
+// The live view's iframe signs in with a single-use ticket (it cannot send a header; the token never goes in a URL).
+async function openView() {
+  try {
+    const { ticket } = await api("POST", "/view/ticket");
+    $("view").src = `/view/?ticket=${encodeURIComponent(ticket)}`;
+  } catch (error) {
+    say(`The live view could not open: ${error.message}`);
+  }
+}
+
 async function signIn(token) {
   sessionStorage.setItem(TOKEN_KEY, token);
   let who;
@@ -64,7 +74,7 @@ async function signIn(token) {
   $("signout").hidden = false;
   showPage("live");
   say("");
-  $("view").src = `/view/?token=${encodeURIComponent(token)}`;
+  openView();
   if (role !== "viewer") { loadProtocols(); loadLiveRanges(); }
   openStream(token);
   poll();

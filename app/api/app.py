@@ -109,8 +109,8 @@ def _mount_docs(app: FastAPI) -> None:
 def create_app(context: AppContext, live_view: bool = False) -> FastAPI:
     """The API application over `context` (which the caller opens and closes).
 
-    live_view: also serve the viser live view of the active run at /view/ (app/view), behind the viewer role;
-    needs context.run_manager.
+    live_view: also serve the viser live view of the active run at /view/ (app/view), behind the viewer role, with
+    its page's tickets at POST /api/v1/view/ticket; needs context.run_manager.
     """
     view = _live_view(context.run_manager) if live_view else None
 
@@ -135,7 +135,7 @@ def create_app(context: AppContext, live_view: bool = False) -> FastAPI:
     for router in routers:
         app.include_router(router, prefix=API_PREFIX)
     if view is not None:
-        mount_view(app, view, require_role("viewer"))
+        mount_view(app, view, require_role("viewer"), ticket_path=f"{API_PREFIX}/view/ticket")
     mount_web(app)
     app.add_middleware(BodyGuard, max_bytes=context.max_body_bytes)
     app.add_middleware(AuditLog, writer=context.audit)

@@ -22,12 +22,12 @@ SHIPPED_PROTOCOLS = Path(__file__).resolve().parents[2] / "protocols"
 """The protocol library of the source tree (the thesis's experiments)."""
 
 SECRET_PATTERNS = (
-    (re.compile(r"([?&]token=)[^&\s\"']*"), r"\1***"),
+    (re.compile(r"([?&](?:token|ticket)=)[^&\s\"']*"), r"\1***"),
     (re.compile(r"(bearer[. ])[A-Za-z0-9_\-.~+/=]{8,}", re.IGNORECASE), r"\1***"),
     (re.compile(r"hmcl_[A-Za-z0-9_\-]{16,}"), "hmcl_***"),
 )
-"""Where a token can appear in a log line: a query string (the live view's iframe, an old client's stream), a
-WebSocket subprotocol or Authorization header value, or a token's text itself (the hmcl_ prefix)."""
+"""Where a credential can appear in a log line: a query string (an old client's stream; the live view's single-use
+ticket), a WebSocket subprotocol or Authorization header value, or a token's text itself (the hmcl_ prefix)."""
 
 
 class RedactTokens(logging.Filter):

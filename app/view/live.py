@@ -10,7 +10,9 @@ process and only ever writes the shared ring, so the publisher cannot delay its 
 CPU it takes; `cpu_seconds` reports that CPU.
 
 viser has no authentication and accepts any Origin (see ../shared/notes/viser.md §3.5): the server
-binds to a loopback address only, and people reach it through app/view/proxy.py.
+binds to a loopback address only, its port answers only requests that carry a secret made anew at every
+start (app/view/gate.py; `upstream_headers` holds it), and people reach it through app/view/proxy.py,
+which presents it. viser's banner is never printed: the server's only announced URL is the API's.
 """
 
 import asyncio
@@ -23,6 +25,7 @@ from collections.abc import Callable
 import viser
 
 from app.engine.execution.telemetry import TelemetryBuffer
+from app.view.gate import SECRET_HEADER, gated_viser, new_secret, silenced
 from app.view.panels import PANEL_COLUMNS, Panels
 from app.view.scene import SCENE_COLUMNS, RigTwin
 from app.view.window import LiveWindow
@@ -51,7 +54,8 @@ def _require_loopback(host: str) -> None:
 
 
 class LiveView:
-    """viser server plus publisher thread (module docstring). `start()`, `stop()`, `port`, `frames_sent`."""
+    """viser server plus publisher thread (module docstring). `start()`, `stop()`, `port`, `upstream_headers`,
+    `frames_sent`."""
 
     def __init__(self, get_buffer: Callable[[], TelemetryBuffer | None], host: str = "127.0.0.1", port: int = 0,
                  *, rate_hz: float = 30.0) -> None:
@@ -72,6 +76,7 @@ class LiveView:
         self._window: LiveWindow | None = None
         self._seq = 0
         self._loop_cpu_s = 0.0
+        self._secret = ""
 
     @property
     def port(self) -> int:
@@ -80,14 +85,23 @@ class LiveView:
             raise RuntimeError("the live view is not started")
         return self.server.get_port()
 
+    @property
+    def upstream_headers(self) -> dict[str, str]:
+        """Headers a request to viser's port must carry (after start()): this start's secret."""
+        if self.server is None:
+            raise RuntimeError("the live view is not started")
+        return {SECRET_HEADER: self._secret}
+
     def start(self) -> None:
         """Start the viser server and the publisher thread."""
         if self.server is not None:
             raise RuntimeError("the live view is already started")
-        server = viser.ViserServer(host=self.host, port=self._requested_port, label="hmcl live view", verbose=False)
+        secret = new_secret()
+        server = gated_viser(secret, host=self.host, port=self._requested_port, label="hmcl live view", verbose=False)
         if self._requested_port and server.get_port() != self._requested_port:
             taken = server.get_port()
-            server.stop()
+            with silenced():
+                server.stop()
             raise RuntimeError(f"live view port {self._requested_port} is busy (viser moved to {taken})")
         server.gui.configure_theme(control_width="large", show_logo=False, show_share_button=False)
         server.gui.main_panel.dock_right()
@@ -97,7 +111,7 @@ class LiveView:
         self._status = server.gui.add_markdown("No run active")
         self._panels = Panels(server.gui)
         self._twin = RigTwin(server.scene)
-        self.server = server
+        self.server, self._secret = server, secret
         self.frames_sent, self.cpu_seconds, self._loop_cpu_s = 0, 0.0, 0.0
         self._stop.clear()
         self._thread = threading.Thread(target=self._publish, name="hmcl-live-view", daemon=True)
@@ -110,8 +124,9 @@ class LiveView:
             self._thread.join()
             self._thread = None
         if self.server is not None:
-            self.server.stop()
-            self.server = None
+            with silenced():
+                self.server.stop()
+            self.server, self._secret = None, ""
         self._buffer = self._window = None
 
     def __enter__(self) -> "LiveView":

@@ -1,49 +1,105 @@
 """The live view on the API's origin: viser's page under /view/ and its WebSocket at /view, both behind the API's auth.
 
-viser is not an ASGI app (it serves its own page and WebSocket on its own loopback port), so
-`mount_view(app, live_view, require_viewer)` adds two routes to a FastAPI app:
+viser is not an ASGI app (it serves its own page and WebSocket on its own loopback port, which answers
+only requests carrying the live view's per-start secret, app/view/gate.py), so
+`mount_view(app, live_view, require_viewer, ticket_path)` adds three routes to a FastAPI app:
 
-- `GET /view/` serves viser's single-file client (viser/client/build/index.html, fully offline).
-  The token comes from `?token=<token>` (an iframe cannot send headers), an `Authorization: Bearer`
-  header, or the cookie below. A query token that passes is moved into the cookie
-  `hmcl_view_token` (HttpOnly, SameSite=Strict, Path=/view, Secure over https) and answered with a
-  303 redirect to `/view/` without it, so the token leaves the address bar and history.
-- `WebSocket /view` (the client derives it from the page URL) takes the token from that cookie, or
-  from `?token=` for non-browser clients. Without a valid token the handshake is refused before it
-  is accepted: HTTP 401 (403 for a token without the viewer role, or an Origin that is not the
-  page's host) where the ASGI server supports denial responses, else close code 1008. An accepted
-  connection is relayed frame by frame to viser, offering only viser's own `viser-v<version>`
-  subprotocol.
+- `POST ticket_path` (an `Authorization: Bearer` token with the viewer role) answers a ticket: a random
+  string good for one page load within TICKET_TTL_S. The dashboard asks for one and loads its iframe
+  with it, so the token itself never travels in a URL (an iframe cannot send headers).
+- `GET /view/` serves viser's single-file client (viser/client/build/index.html, fully offline) to a
+  request with an `Authorization: Bearer` header or the session cookie below. `?ticket=<ticket>`
+  redeems a ticket (once; an unknown, used or expired one is 401) for a new view session: the cookie
+  `hmcl_view_session` (a random id, HttpOnly, SameSite=Strict, Path=/view, Secure over https), answered
+  with a 303 redirect to `/view/` without the ticket. A token in the query string is not read.
+- `WebSocket /view` (the client derives it from the page URL) takes that cookie (or an
+  `Authorization: Bearer` header, for non-browser clients). Without a valid one the handshake is
+  refused before it is accepted: HTTP 401 (403 for a token without the viewer role, or an Origin that
+  is not the page's host) where the ASGI server supports denial responses, else close code 1008. An
+  accepted connection is relayed frame by frame to viser, presenting the live view's secret and
+  offering only viser's own `viser-v<version>` subprotocol.
 
-`require_viewer(connection)` is the API's auth (for example `app.api.auth.require_role("viewer")`):
-called with a starlette HTTPConnection of an http scope (for the WebSocket, its handshake request)
-that carries the token as an `Authorization: Bearer` header; it returns (or awaits to) anything on
-success and raises HTTPException, or any exception with a 4xx `status`/`status_code` that the app
-answers as such, to refuse. The token is checked again at every page load, every WebSocket
-handshake, and every REVALIDATE_S while a connection is open: a revoked token's view is cut (1008).
+A view session stands for the token that redeemed its ticket, in this process's memory only (at most
+MAX_SESSIONS, the oldest forgotten first; a server restart ends them all). `require_viewer(connection)`
+is the API's auth (for example `app.api.auth.require_role("viewer")`): called with a starlette
+HTTPConnection of an http scope (for the WebSocket, its handshake request) that carries the token as an
+`Authorization: Bearer` header; it returns (or awaits to) anything on success and raises HTTPException,
+or any exception with a 4xx `status`/`status_code` that the app answers as such, to refuse. The token is
+checked again at every ticket, page load, WebSocket handshake, and every REVALIDATE_S while a connection
+is open: a revoked token's view is cut (1008).
 """
 
 import asyncio
 import inspect
+import time
+from collections import OrderedDict
 from pathlib import Path
 
 import viser
 import websockets
-from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect, WebSocketException
+from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect, WebSocketException
 from fastapi.responses import FileResponse, PlainTextResponse, RedirectResponse
+from pydantic import BaseModel, Field
 from starlette.requests import HTTPConnection
 
-from app.api.auth import REVALIDATE_S, same_origin
+from app.api.auth import REVALIDATE_S, same_origin, token_from
+from app.view.gate import new_secret
 
 VIEW_PATH = "/view"
 """Where the page (VIEW_PATH + "/") and its WebSocket (VIEW_PATH) live."""
-COOKIE = "hmcl_view_token"
-"""Cookie the page route sets for the WebSocket handshake."""
+COOKIE = "hmcl_view_session"
+"""Cookie of a view session, which the page route sets for the WebSocket handshake."""
+TICKET_TTL_S = 30.0
+"""How long a ticket may wait for its page load, s."""
+MAX_TICKETS = 1024
+"""Tickets waiting at most (the oldest is dropped first)."""
+MAX_SESSIONS = 256
+"""View sessions kept at most (the oldest is forgotten first: its page must sign in again)."""
 CLIENT_INDEX = Path(viser.__file__).parent / "client" / "build" / "index.html"
 """viser's whole browser client in one file."""
 _PAGE_HEADERS = {"Cache-Control": "no-store", "X-Frame-Options": "SAMEORIGIN", "Referrer-Policy": "no-referrer",
                  "X-Content-Type-Options": "nosniff"}
 _DENIAL_EXTENSION = "websocket.http.response"
+
+
+class ViewTicket(BaseModel):
+    """A single-use ticket for one load of the live view's page."""
+
+    ticket: str = Field(description="load /view/?ticket=<ticket> with it, once")
+    expires_in_s: float = Field(description="seconds left to use it")
+
+
+class ViewSessions:
+    """Tickets and the view sessions they open (module docstring), in memory; used from the event loop only."""
+
+    def __init__(self, clock=time.monotonic) -> None:
+        self._clock = clock
+        self._tickets: OrderedDict[str, tuple[str, float]] = OrderedDict()
+        self._sessions: OrderedDict[str, str] = OrderedDict()
+
+    def ticket(self, token: str) -> str:
+        """A new ticket standing for token, good once within TICKET_TTL_S."""
+        now = self._clock()
+        while self._tickets and (len(self._tickets) >= MAX_TICKETS or next(iter(self._tickets.values()))[1] <= now):
+            self._tickets.popitem(last=False)
+        ticket = new_secret()
+        self._tickets[ticket] = (token, now + TICKET_TTL_S)
+        return ticket
+
+    def redeem(self, ticket: str) -> str | None:
+        """A new session id for an unused, unexpired ticket (which is used up), else None."""
+        token, expires = self._tickets.pop(ticket, (None, 0.0))
+        if token is None or expires <= self._clock():
+            return None
+        session = new_secret()
+        self._sessions[session] = token
+        while len(self._sessions) > MAX_SESSIONS:
+            self._sessions.popitem(last=False)
+        return session
+
+    def token(self, session: str | None) -> str | None:
+        """The token a session stands for, or None."""
+        return None if session is None else self._sessions.get(session)
 
 
 class _Refused(Exception):
@@ -123,27 +179,38 @@ def _upstream_url(live_view) -> str:
     return f"ws://{host}:{live_view.port}"
 
 
-def mount_view(app: FastAPI, live_view, require_viewer) -> None:
-    """Add the page and WebSocket routes of the live view to app (module docstring)."""
+def mount_view(app: FastAPI, live_view, require_viewer, ticket_path: str = VIEW_PATH + "/ticket") -> None:
+    """Add the ticket, page and WebSocket routes of the live view to app (module docstring)."""
+    sessions = ViewSessions()
+
+    @app.post(ticket_path, summary="A single-use ticket for one load of the live view's page (/view/?ticket=...)",
+              tags=["view"])
+    async def view_ticket(request: Request) -> ViewTicket:
+        token = token_from(request)
+        await _authorise(require_viewer, request, token)
+        return ViewTicket(ticket=sessions.ticket(token), expires_in_s=TICKET_TTL_S)
 
     @app.get(VIEW_PATH + "/", include_in_schema=False)
     async def view_page(request: Request):
-        query_token = request.query_params.get("token")
-        token = query_token or request.cookies.get(COOKIE)
-        await _authorise(require_viewer, request, token)
-        response = (RedirectResponse(VIEW_PATH + "/", status_code=303, headers=_PAGE_HEADERS) if query_token
-                    else FileResponse(CLIENT_INDEX, media_type="text/html", headers=_PAGE_HEADERS))
-        if token is not None:
-            response.set_cookie(COOKIE, token, httponly=True, samesite="strict", path=VIEW_PATH,
+        ticket = request.query_params.get("ticket")
+        if ticket is not None:
+            session = sessions.redeem(ticket)
+            if session is None:
+                raise HTTPException(401, "the ticket is unknown, used or expired: ask for a new one")
+            await _authorise(require_viewer, request, sessions.token(session))
+            response = RedirectResponse(VIEW_PATH + "/", status_code=303, headers=_PAGE_HEADERS)
+            response.set_cookie(COOKIE, session, httponly=True, samesite="strict", path=VIEW_PATH,
                                 secure=request.url.scheme == "https")
-        return response
+            return response
+        await _authorise(require_viewer, request, sessions.token(request.cookies.get(COOKIE)))
+        return FileResponse(CLIENT_INDEX, media_type="text/html", headers=_PAGE_HEADERS)
 
     @app.websocket(VIEW_PATH)
     async def view_socket(websocket: WebSocket):
         try:
             if not same_origin(websocket):
                 raise _Refused(403, "the Origin is not this server")
-            token = websocket.cookies.get(COOKIE) or websocket.query_params.get("token")
+            token = sessions.token(websocket.cookies.get(COOKIE))
             try:
                 await _authorise(require_viewer, websocket, token)
             except Exception as denied:
@@ -157,7 +224,8 @@ def mount_view(app: FastAPI, live_view, require_viewer) -> None:
         offered = [p for p in websocket.scope.get("subprotocols", ()) if p.startswith("viser-v")]
         try:
             upstream = await websockets.connect(_upstream_url(live_view), subprotocols=offered or None,
-                                                max_size=None, compression=None, open_timeout=5)
+                                                additional_headers=live_view.upstream_headers, max_size=None,
+                                                compression=None, open_timeout=5)
         except (OSError, RuntimeError, websockets.WebSocketException, asyncio.TimeoutError):
             await websocket.close(code=1011, reason="live view unavailable")
             return
