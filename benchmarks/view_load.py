@@ -25,6 +25,7 @@ import threading
 import time
 from pathlib import Path
 
+import httpx
 import msgspec
 import uvicorn
 import websockets
@@ -33,7 +34,7 @@ from fastapi import FastAPI, HTTPException
 from app.engine.execution.timing import OverrunPolicy
 from app.runtime.manager import RunManager
 from app.view.live import LiveView
-from app.view.proxy import COOKIE, VIEW_PATH, mount_view
+from app.view.proxy import VIEW_PATH, mount_view
 
 ROOT = Path(__file__).resolve().parent.parent
 TOKEN = "view-load-benchmark-token"
@@ -67,7 +68,7 @@ def ws_viewers(port: int, count: int, ready, stop, window, results) -> None:
     async def viewer():
         arrivals = []
         async with websockets.connect(f"ws://127.0.0.1:{port}{VIEW_PATH}", subprotocols=["viser-v1.1.1"],
-                                      additional_headers={"cookie": f"{COOKIE}={TOKEN}"}, max_size=None) as ws:
+                                      additional_headers={"authorization": f"Bearer {TOKEN}"}, max_size=None) as ws:
             await ws.send(CAMERA_HELLO)
             while not stop.is_set():
                 try:
@@ -102,7 +103,9 @@ def chromium_viewers(port: int, count: int, ready, stop, window, results) -> Non
                 ws.on("framereceived", lambda payload: arrivals.append((time.monotonic(), len(payload))))
 
             page.on("websocket", on_socket)
-            page.goto(f"http://127.0.0.1:{port}{VIEW_PATH}/?token={TOKEN}")
+            ticket = httpx.post(f"http://127.0.0.1:{port}{VIEW_PATH}/ticket",
+                                headers={"authorization": f"Bearer {TOKEN}"}).json()["ticket"]
+            page.goto(f"http://127.0.0.1:{port}{VIEW_PATH}/?ticket={ticket}")
             page.wait_for_function("() => Object.keys(window.__viserTestpoints?.uplots || {}).length >= 5",
                                    timeout=60_000)
             pages.append((page, arrivals))

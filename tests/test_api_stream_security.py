@@ -11,13 +11,14 @@ import time
 import httpx
 import pytest
 import uvicorn
+import uvicorn.logging
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from api_support import LiveServer, bearer
 from app.api.app import create_app
 from app.api.auth import REVALIDATE_S, WS_SUBPROTOCOL
-from app.cli.serve import redact_logs
+from app.cli.serve import RedactTokens, redact_logs
 from test_api_runs import open_server_context
 
 
@@ -114,3 +115,18 @@ def test_no_token_reaches_the_log(tmp_path):
     log = captured.getvalue()
     assert "WebSocket /api/v1/stream?token=***" in log
     assert token not in log and token[len("hmcl_"):] not in log
+
+
+def test_redacted_access_log_lines_keep_uvicorn_format():
+    """The E-stop review: the redaction left the access log's records without their five arguments, so uvicorn's
+    access formatter failed on every request and logging printed a traceback with the whole stack instead, on the
+    event loop (the E-stop answered in 60-400 ms under load, benchmarks/estop_load.py)."""
+    formatter = uvicorn.logging.AccessFormatter('%(client_addr)s - "%(request_line)s" %(status_code)s',
+                                                use_colors=False)
+    token = "hmcl_" + "x" * 43
+    record = logging.LogRecord("uvicorn.access", logging.INFO, __file__, 1, '%s - "%s %s HTTP/%s" %d',
+                               ("127.0.0.1:5000", "GET", f"/api/v1/events?token={token}&a=1", "1.1", 200), None)
+    assert RedactTokens().filter(record)
+    assert formatter.format(record) == '127.0.0.1:5000 - "GET /api/v1/events?token=***&a=1 HTTP/1.1" 200 OK'
+    spread = logging.LogRecord("hmcl", logging.INFO, __file__, 1, "Authorization: Bearer %s", ("abcdefgh12345",), None)
+    assert RedactTokens().filter(spread) and spread.getMessage() == "Authorization: Bearer ***"

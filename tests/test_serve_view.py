@@ -120,5 +120,6 @@ def test_signed_in_dashboard_never_puts_the_token_in_a_url_or_the_log(served):
     assert f"{served.url}/view/" in urls  # the page itself, after the ticket was swapped for the session cookie
     time.sleep(0.3)
     output = served.output()
-    assert "POST /api/v1/view/ticket" in output and "GET /view/?ticket=***" in output  # the log holds the requests
+    assert '"POST /api/v1/view/ticket HTTP/1.1" 200' in output and '"GET /view/?ticket=*** HTTP/1.1" 303' in output
+    assert "Logging error" not in output  # every access line was written as uvicorn formats it
     assert TOKEN not in output and TOKEN[len("hmcl_"):] not in output

@@ -9,6 +9,7 @@ token is created and printed once (or HMCL_ADMIN_TOKEN is stored as one).
 import argparse
 import logging
 import re
+from collections.abc import Mapping
 from pathlib import Path
 
 from app.cli.errors import CliError
@@ -30,14 +31,39 @@ SECRET_PATTERNS = (
 ticket), a WebSocket subprotocol or Authorization header value, or a token's text itself (the hmcl_ prefix)."""
 
 
+def redacted(text: str) -> str:
+    """text with every credential of SECRET_PATTERNS shown as ***."""
+    for pattern, replacement in SECRET_PATTERNS:
+        text = pattern.sub(replacement, text)
+    return text
+
+
+def _redacted_value(value):
+    """A log record's message or argument with its credentials shown as ***; numbers and None as they are (their
+    format, %d for instance, stays valid)."""
+    if value is None or isinstance(value, (int, float)):
+        return value
+    text = str(value)
+    clean = redacted(text)
+    return value if clean == text and not isinstance(value, str) else clean
+
+
 class RedactTokens(logging.Filter):
-    """Every log line shows a token as ***: a log must not hold credentials."""
+    """Every log line shows a credential as ***: a log must not hold credentials.
+
+    The message and each argument are redacted in place, so a record keeps its shape (uvicorn's access formatter
+    unpacks its five arguments); only a credential spread across the format and its arguments makes the record
+    one redacted string."""
 
     def filter(self, record: logging.LogRecord) -> bool:
+        record.msg = _redacted_value(record.msg)
+        if isinstance(record.args, tuple):
+            record.args = tuple(_redacted_value(arg) for arg in record.args)
+        elif isinstance(record.args, Mapping):
+            record.args = {key: _redacted_value(arg) for key, arg in record.args.items()}
         message = record.getMessage()
-        for pattern, replacement in SECRET_PATTERNS:
-            message = pattern.sub(replacement, message)
-        record.msg, record.args = message, ()
+        if redacted(message) != message:
+            record.msg, record.args = redacted(message), ()
         return True
 
 
