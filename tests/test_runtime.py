@@ -12,6 +12,7 @@ import pytest
 from app.engine.execution.run_state import RunState
 from app.engine.execution.safety import SafetyLimits
 from api_support import TOLERANT, wait_until_gone
+from app.runtime.fault_latch import FaultLatch
 from app.runtime.manager import FaultLatched, RunActive, RunManager
 from app.store.recording import Recorder, open_recording
 
@@ -185,6 +186,29 @@ def test_estop_between_runs_blocks_the_next_start_until_acknowledged(manager):
     manager.acknowledge("operator erin")
     run_id = manager.start(protocol(2), paced=False)
     assert manager.wait(run_id, 120) and manager.store.run(run_id).state is RunState.STOPPED
+
+
+def test_estop_between_runs_answers_while_the_disk_is_stalled_and_the_latch_file_follows(manager, monkeypatch):
+    """The E-stop review: an E-stop between runs fsynced the latch file in the caller's thread, the API's event loop
+    (100 ms and more while exports read the disk, benchmarks/estop_load.py)."""
+    disk = threading.Event()
+    fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (disk.wait(30), fsync(fd)))
+    press = threading.Thread(target=manager.estop, args=("viewer gil",))
+    press.start()
+    press.join(10)
+    stalled = press.is_alive()
+    disk.set()
+    press.join()
+    assert not stalled, "the E-stop waited for the disk"
+    assert "viewer gil" in manager.latched_fault["cause"]
+    latch = FaultLatch(manager.data_dir)
+    deadline = time.monotonic() + 10
+    while latch.load() is None:
+        assert time.monotonic() < deadline, "the latch never reached its file"
+        time.sleep(0.01)
+    manager.acknowledge("operator hal")
+    assert latch.load() is None and manager.latched_fault is None
 
 
 def test_estop_while_a_run_is_being_created_trips_its_first_step(manager, monkeypatch):

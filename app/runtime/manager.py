@@ -170,6 +170,9 @@ class RunManager:
         self._feed = EventFeed()
         self._metrics_cache: collections.OrderedDict = collections.OrderedDict()
         self._metrics_lock = threading.Lock()
+        self._latch_pending, self._closing = threading.Event(), False
+        self._latch_writer = threading.Thread(target=self._write_latches, name="hmcl-latch-writer", daemon=True)
+        self._latch_writer.start()
         for run_id in self.store.recovered:
             self._log_recovered_extent(run_id)
 
@@ -186,16 +189,35 @@ class RunManager:
 
     # -- the store and the latch, whatever the disk does ------------------------------------------------
 
-    def _latch(self, fault: dict) -> None:
-        """Latch a fault (the first one stays until acknowledged) in memory and in the latch file."""
+    def _latch(self, fault: dict, *, wait_for_disk: bool = True) -> None:
+        """Latch a fault (the first one stays until acknowledged) in memory, then in the latch file: here, or with
+        wait_for_disk False (the E-stop's caller, the API's event loop, must not wait for an fsync) by the latch
+        writer thread, woken with an Event (not started: a thread's start waits for the GIL to come round)."""
         if self.latched_fault is not None:
             return
         self.latched_fault = fault
+        if wait_for_disk:
+            self._store_latch(fault)
+        else:
+            self._latch_pending.set()
+
+    def _store_latch(self, fault: dict | None) -> None:
         try:
             self._latch_file.store(fault)
         except OSError as error:
             _log.error("the latch file %s cannot be written (%s); the fault is latched in memory only",
                        self._latch_file.path, error)
+
+    def _write_latches(self) -> None:
+        """The latch writer: on each wake-up, stores the latch as it is then, under the lock acknowledge clears it
+        with, so the file ends as memory is."""
+        while True:
+            self._latch_pending.wait()
+            if self._closing:
+                return
+            self._latch_pending.clear()
+            with self._lock:
+                self._store_latch(self.latched_fault)
 
     def _write(self, what: str, method: str, *args, **kwargs) -> bool:
         """store.<method>(*args, **kwargs), never raising: queued behind any the store refused, then tried
@@ -362,7 +384,8 @@ class RunManager:
     def estop(self, source: str) -> None:
         """E-stop: set the shared flag the engine reads every step; who asked is logged by the monitor.
 
-        Never blocks: no lock, no database write in the caller's thread.
+        Never blocks: no lock, no database write and no fsync in the caller's thread (a latch between runs is
+        written to its file by a thread of its own).
         """
         self._estop_who.value = source.encode("utf-8", "replace")[:ESTOP_WHO_BYTES - 1]
         self._estop.value = 1  # stays set until acknowledged: an engine starting later still reads it
@@ -370,7 +393,7 @@ class RunManager:
         if run is not None and not run.finished.is_set():
             run.notes.put(("operator", {"source": source, "message": f"E-stop pressed by {source}"}))
         elif self.latched_fault is None and not self._starting:  # between runs: no run starts until acknowledged
-            self._latch_estop()
+            self._latch_estop(wait_for_disk=False)
         self._feed.publish({"kind": "estop", "run_id": None if run is None else run.run_id, "source": source})
 
     @property
@@ -378,10 +401,10 @@ class RunManager:
         """Who pressed the E-stop last ("an operator" before anyone did)."""
         return estop_source(self._estop_who)
 
-    def _latch_estop(self) -> None:
+    def _latch_estop(self, *, wait_for_disk: bool = True) -> None:
         """Latch an E-stop that no engine took (pressed between runs, or as a run ended)."""
         self._latch({"run_id": None, "t_s": 0.0, "cause": f"E-stop pressed by {self._estop_source} "
-                     "while no run was active", "signal": None})
+                     "while no run was active", "signal": None}, wait_for_disk=wait_for_disk)
 
     def _send(self, kind: str, source: str, name: str | None = None, value=None) -> None:
         run = self.active
@@ -668,4 +691,11 @@ class RunManager:
         if run is not None and not run.finished.is_set():
             run.commands.put(Command("abort", "shutdown"))
             run.finished.wait(10.0)
+        if self._latch_writer.is_alive():  # a latch still pending is written first
+            if self._latch_pending.is_set():
+                with self._lock:
+                    self._store_latch(self.latched_fault)
+            self._closing = True
+            self._latch_pending.set()
+            self._latch_writer.join(5.0)
         self.store.close()
