@@ -40,17 +40,18 @@ YAML_BODY = {"requestBody": {"required": True, "content": {
     "application/json": {"schema": ProtocolText.model_json_schema(), "example": {"yaml": _EXAMPLE_YAML}},
 }}}
 """OpenAPI request body of the routes that take a protocol document."""
-PARSE_THREADS = 1
-"""Worker threads that parse protocols: the work is CPU-bound under the GIL, so more threads would only take
-more turns from the event loop."""
+LANES = {"parse": 1, "safety": 1}
+"""Worker threads of each lane of off_loop: `parse` parses protocols (CPU-bound under the GIL, so more threads
+would only take more turns from the event loop); `safety` acknowledges faults, so that an acknowledge never
+queues behind the shared thread pool (exports, recordings, the store) or a protocol parse."""
 
 
-async def off_loop(request: Request, function, *args, **kwargs):
-    """function(*args, **kwargs) in the app's protocol-parsing thread (PARSE_THREADS), off the event loop."""
+async def off_loop(request: Request, function, *args, lane: str = "parse", **kwargs):
+    """function(*args, **kwargs) in a worker thread of the app's lane (LANES), off the event loop."""
     state = request.app.state
-    if getattr(state, "parse_limiter", None) is None:  # made in the event loop that uses it
-        state.parse_limiter = anyio.CapacityLimiter(PARSE_THREADS)
-    return await anyio.to_thread.run_sync(functools.partial(function, *args, **kwargs), limiter=state.parse_limiter)
+    if getattr(state, "lanes", None) is None:  # made in the event loop that uses them
+        state.lanes = {name: anyio.CapacityLimiter(threads) for name, threads in LANES.items()}
+    return await anyio.to_thread.run_sync(functools.partial(function, *args, **kwargs), limiter=state.lanes[lane])
 
 
 async def protocol_text(request: Request) -> str:

@@ -243,7 +243,7 @@ async def estop(request: Request, principal: Viewer) -> EstopAccepted:
                                             "start again", responses=responses(401, 403, s503="No engine"))
 async def acknowledge(request: Request, principal: Operator) -> Acknowledged:
     manager = _manager(request)
-    cleared = await run_in_threadpool(manager.acknowledge, principal.author)
+    cleared = await off_loop(request, manager.acknowledge, principal.author, lane="safety")
     return Acknowledged(cleared=finite(cleared))
 
 
