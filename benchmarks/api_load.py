@@ -21,6 +21,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -52,6 +53,33 @@ def memory_line(pid: int) -> str:
     status = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines())
     peak_mb, now_mb = (int(status[key].split()[0]) / 1024 for key in ("VmHWM", "VmRSS"))
     return f"server peak RSS {peak_mb:.0f} MB (now {now_mb:.0f} MB)"
+
+
+@contextmanager
+def serving(data_dir: str, admin_token: str, log_level: str = "warning", **popen):
+    """`hmcl serve` (sim driver, 127.0.0.1, a free port) over data_dir with admin_token as HMCL_ADMIN_TOKEN: yields
+    (the process, an httpx client of /api/v1 signed in as that admin) once /health answers; terminated on exit."""
+    env = {**os.environ, "HMCL_ADMIN_TOKEN": admin_token}
+    server = subprocess.Popen([sys.executable, "-m", "app", "serve", "--port", str(port := free_port()), "--data-dir",
+                               data_dir, "--protocols-dir", str(ROOT / "protocols"), "--log-level", log_level],
+                              env=env, cwd=ROOT, **popen)
+    try:
+        http = httpx.Client(base_url=f"http://127.0.0.1:{port}/api/v1", timeout=600,
+                            headers={"Authorization": f"Bearer {admin_token}"})
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                if http.get("/health").status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline or server.poll() is not None:
+                raise RuntimeError("hmcl serve did not start")
+            time.sleep(0.2)
+        yield server, http
+    finally:
+        server.terminate()
+        server.wait(60)
 
 
 def hammer(http: httpx.Client, path: str, rate_hz: float, seconds: float, until=None) -> np.ndarray:
@@ -110,63 +138,42 @@ def main() -> int:
     parser.add_argument("--rate", type=float, default=100.0, help="status requests per second")
     parser.add_argument("--export-s", type=float, default=3600.0, help="run time of the recording to export, s")
     args = parser.parse_args()
-    port = free_port()
-    with tempfile.TemporaryDirectory(prefix="hmcl-api-load-") as data_dir:
-        env = {**os.environ, "HMCL_ADMIN_TOKEN": TOKEN}
-        server = subprocess.Popen([sys.executable, "-m", "app", "serve", "--port", str(port), "--data-dir", data_dir,
-                                   "--protocols-dir", str(ROOT / "protocols"), "--log-level", "warning"], env=env,
-                                  cwd=ROOT)
-        try:
-            http = httpx.Client(base_url=f"http://127.0.0.1:{port}/api/v1", timeout=600,
-                                headers={"Authorization": f"Bearer {TOKEN}"})
-            deadline = time.monotonic() + 60
-            while True:
-                try:
-                    if http.get("/health").status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                if time.monotonic() > deadline or server.poll() is not None:
-                    raise RuntimeError("hmcl serve did not start")
-                time.sleep(0.2)
-            for name, seconds in (("load-paced", args.seconds), ("load-export", args.export_s)):
-                http.post("/protocols", content=PROTOCOL.format(name=name, seconds=f"{seconds:g}"),
-                          headers={"Content-Type": "text/yaml"}).raise_for_status()
-            print(f"hmcl serve pid {server.pid}, {args.rate:g} requests/s, {args.seconds:g} s phases; at start "
+    with tempfile.TemporaryDirectory(prefix="hmcl-api-load-") as data_dir, serving(data_dir, TOKEN) as (server, http):
+        for name, seconds in (("load-paced", args.seconds), ("load-export", args.export_s)):
+            http.post("/protocols", content=PROTOCOL.format(name=name, seconds=f"{seconds:g}"),
+                      headers={"Content-Type": "text/yaml"}).raise_for_status()
+        print(f"hmcl serve pid {server.pid}, {args.rate:g} requests/s, {args.seconds:g} s phases; at start "
+              f"{memory_line(server.pid)}")
+
+        idle = hammer(http, "/system", args.rate, args.seconds)
+        print(latency_line("GET /system, idle", idle, args.seconds))
+
+        quiet_id = start(http, "load-paced", paced=True)
+        quiet = wait_finished(http, quiet_id, args.seconds * 3 + 60)
+
+        busy_id = start(http, "load-paced", paced=True)
+        t0 = time.perf_counter()
+        loaded = hammer(http, f"/runs/{busy_id}", args.rate, args.seconds * 2,
+                        until=lambda: not http.get(f"/runs/{busy_id}").json()["active"])
+        busy_seconds = time.perf_counter() - t0
+        busy = wait_finished(http, busy_id, args.seconds * 3 + 60)
+        print(latency_line("GET /runs/{id}, paced run", loaded, busy_seconds))
+        print(timing_line("engine, no API load", quiet["report"]))
+        print(timing_line("engine, API load", busy["report"]))
+
+        t0 = time.perf_counter()
+        export_id = start(http, "load-export", paced=False)
+        wait_finished(http, export_id, args.export_s * 5 + 120)
+        print(f"unpaced run of {args.export_s:g} s recorded in {time.perf_counter() - t0:.1f} s; before the exports "
+              f"{memory_line(server.pid)}")
+        for fmt in ("csv", "parquet", "mat", "h5"):
+            t0, size = time.perf_counter(), 0
+            with http.stream("GET", f"/runs/{export_id}/data", params={"format": fmt}) as response:
+                response.raise_for_status()
+                for chunk in response.iter_bytes():
+                    size += len(chunk)
+            print(f"export {fmt:<8} {size / 1e6:9.1f} MB in {time.perf_counter() - t0:6.1f} s; "
                   f"{memory_line(server.pid)}")
-
-            idle = hammer(http, "/system", args.rate, args.seconds)
-            print(latency_line("GET /system, idle", idle, args.seconds))
-
-            quiet_id = start(http, "load-paced", paced=True)
-            quiet = wait_finished(http, quiet_id, args.seconds * 3 + 60)
-
-            busy_id = start(http, "load-paced", paced=True)
-            t0 = time.perf_counter()
-            loaded = hammer(http, f"/runs/{busy_id}", args.rate, args.seconds * 2,
-                            until=lambda: not http.get(f"/runs/{busy_id}").json()["active"])
-            busy_seconds = time.perf_counter() - t0
-            busy = wait_finished(http, busy_id, args.seconds * 3 + 60)
-            print(latency_line("GET /runs/{id}, paced run", loaded, busy_seconds))
-            print(timing_line("engine, no API load", quiet["report"]))
-            print(timing_line("engine, API load", busy["report"]))
-
-            t0 = time.perf_counter()
-            export_id = start(http, "load-export", paced=False)
-            wait_finished(http, export_id, args.export_s * 5 + 120)
-            print(f"unpaced run of {args.export_s:g} s recorded in {time.perf_counter() - t0:.1f} s; before the exports "
-                  f"{memory_line(server.pid)}")
-            for fmt in ("csv", "parquet", "mat", "h5"):
-                t0, size = time.perf_counter(), 0
-                with http.stream("GET", f"/runs/{export_id}/data", params={"format": fmt}) as response:
-                    response.raise_for_status()
-                    for chunk in response.iter_bytes():
-                        size += len(chunk)
-                print(f"export {fmt:<8} {size / 1e6:9.1f} MB in {time.perf_counter() - t0:6.1f} s; "
-                      f"{memory_line(server.pid)}")
-        finally:
-            server.terminate()
-            server.wait(60)
     return 0
 
 

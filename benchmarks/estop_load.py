@@ -20,11 +20,9 @@ and the count of background errors (any status other than 200). All on 127.0.0.1
 import argparse
 import asyncio
 import multiprocessing as mp
-import os
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -32,7 +30,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from api_load import PROTOCOL, free_port, start, wait_finished
+from api_load import PROTOCOL, serving, start, wait_finished
 
 from app.engine.protocols.protocol import MAX_PROTOCOL_BYTES, MAX_SEGMENTS
 
@@ -119,37 +117,21 @@ def main() -> int:
     parser.add_argument("--record-s", type=float, default=60.0, help="run time of the recording exported, s")
     parser.add_argument("--log-level", default="info", help="the server's log level (info: as hmcl serve defaults)")
     args = parser.parse_args()
-    port = free_port()
     with tempfile.TemporaryDirectory(prefix="hmcl-estop-load-") as data_dir:
         tokens = {role: subprocess.run([sys.executable, "-m", "app", "token", "create", "--role", role, "--data-dir",
                                         data_dir], text=True, check=True, cwd=ROOT, capture_output=True).stdout.strip()
                   for role in ("viewer", "operator")}
-        env = {**os.environ, "HMCL_ADMIN_TOKEN": ADMIN}
-        server = subprocess.Popen([sys.executable, "-m", "app", "serve", "--port", str(port), "--data-dir", data_dir,
-                                   "--protocols-dir", str(ROOT / "protocols"), "--log-level", args.log_level],
-                                  env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            http = httpx.Client(base_url=f"http://127.0.0.1:{port}/api/v1", timeout=600,
-                                headers={"Authorization": f"Bearer {ADMIN}"})
-            deadline = time.monotonic() + 60
-            while True:
-                try:
-                    if http.get("/health").status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                if time.monotonic() > deadline or server.poll() is not None:
-                    raise RuntimeError("hmcl serve did not start")
-                time.sleep(0.2)
+        with serving(data_dir, ADMIN, args.log_level, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) as (_, http):
             http.post("/protocols", content=PROTOCOL.format(name="estop-load", seconds=f"{args.record_s:g}"),
                       headers=YAML).raise_for_status()
             run_id = start(http, "estop-load", paced=False)
             wait_finished(http, run_id, args.record_s * 5 + 120)
+            port = http.base_url.port
 
             context = mp.get_context("spawn")
             counts, until = context.Queue(), time.time() + 2.0 + args.seconds
-            workers = [context.Process(target=load, args=(port, tokens, run_id, args.clients, args.heavy_every, until, counts))
-                       for _ in range(args.procs)]
+            workers = [context.Process(target=load, args=(port, tokens, run_id, args.clients, args.heavy_every, until,
+                                                          counts)) for _ in range(args.procs)]
             for worker in workers:
                 worker.start()
             time.sleep(2.0)  # the load is up
@@ -161,15 +143,12 @@ def main() -> int:
                 done.update(counts.get(timeout=600))
             for worker in workers:
                 worker.join()
-            print(f"hmcl serve (log level {args.log_level}); load: {args.procs} processes x {args.clients} connections, "
-                  f"one heavy request in {args.heavy_every}; {seconds:.1f} s; recording of {args.record_s:g} s")
-            print(figures("POST /estop", estops))
-            print(figures("POST /faults/acknowledge", acks))
-            rates = ", ".join(f"{kind} {n / (seconds + 2.0):.1f}/s" for kind, n in sorted(done.items()))
-            print(f"background requests completed: {rates}")
-        finally:
-            server.terminate()
-            server.wait(60)
+        print(f"hmcl serve (log level {args.log_level}); load: {args.procs} processes x {args.clients} connections, "
+              f"one heavy request in {args.heavy_every}; {seconds:.1f} s; recording of {args.record_s:g} s")
+        print(figures("POST /estop", estops))
+        print(figures("POST /faults/acknowledge", acks))
+        rates = ", ".join(f"{kind} {n / (seconds + 2.0):.1f}/s" for kind, n in sorted(done.items()))
+        print(f"background requests completed: {rates}")
     return 0
 
 

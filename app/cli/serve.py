@@ -7,6 +7,7 @@ token is created and printed once (or HMCL_ADMIN_TOKEN is stored as one).
 """
 
 import argparse
+import gc
 import logging
 import re
 from collections.abc import Mapping
@@ -124,6 +125,8 @@ def run(args) -> int:
         config = uvicorn.Config(create_app(context, live_view=True), host=args.host, port=args.port, workers=1,
                                 log_level=args.log_level)  # configures logging: the filters go on after it
         redact_logs()
+        gc.collect()
+        gc.freeze()  # the modules' objects (numpy, numba, pyarrow, ...) out of the collector's full passes
         uvicorn.Server(config).run()
     finally:
         context.close()

@@ -10,9 +10,10 @@ Exports stream from the recording (app/store/export.py), never the whole run in 
 from datetime import datetime, timezone
 from typing import Annotated, Literal
 
+import anyio
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import StreamingResponse
-from starlette.concurrency import run_in_threadpool
+from starlette.concurrency import iterate_in_threadpool, run_in_threadpool
 
 from app.api.auth import Operator, Principal, Viewer
 from app.api.models import FieldProblem
@@ -282,6 +283,21 @@ async def run_events(request: Request, run_id: str, _: Viewer,
     return [EventOut.model_validate(finite(event.__dict__)) for event in events]
 
 
+EXPORT_STREAMS = 2
+"""Exports streamed at once; more wait for a slot (each costs the event loop about 1 ms per MiB sent, and an
+E-stop waits behind every step the loop has ready)."""
+
+
+async def _admitted(request: Request, chunks):
+    """The chunks of an export, produced in worker threads, once one of the app's EXPORT_STREAMS slots is free."""
+    state = request.app.state
+    if getattr(state, "export_slots", None) is None:  # made in the event loop that uses it
+        state.export_slots = anyio.Semaphore(EXPORT_STREAMS)
+    async with state.export_slots:
+        async for chunk in iterate_in_threadpool(chunks):
+            yield chunk
+
+
 def _recorded_name(recording, name: str) -> str:
     """The recorded (SI) name of a signal given by its recorded or its clinical column name."""
     for signal, unit in recording.signals:
@@ -324,5 +340,5 @@ async def run_data(request: Request, run_id: str, _: Viewer,
                                          events=events, metadata=metadata, name=run_id)
     except ExportError as error:
         raise _invalid(f"query.{error.field}", error.message) from None
-    return StreamingResponse(export.chunks, media_type=export.media_type,
+    return StreamingResponse(_admitted(request, export.chunks), media_type=export.media_type,
                              headers={"Content-Disposition": f'attachment; filename="{export.filename}"'})
