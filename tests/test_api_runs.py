@@ -11,7 +11,9 @@ import io
 import json
 import threading
 import time
+from types import SimpleNamespace
 
+import anyio
 import h5py
 import httpx
 import numpy as np
@@ -24,6 +26,7 @@ from websockets.sync.client import connect
 from api_support import PROTOCOLS_DIR, ROLES, LiveServer, bearer
 from app.api.auth import WS_SUBPROTOCOL
 from app.api.context import AppContext
+from app.api.routes.runs import EXPORT_STREAMS, _admitted
 from app.client import ApiError, HmclClient
 from app.engine.execution.loop import WARMUP_STEPS
 from app.engine.execution.timing import OverrunPolicy
@@ -312,3 +315,34 @@ def test_restart_keeps_runs_and_data(server, data_dir):
             assert viewer.system().engine == "idle"
     finally:
         reopened.close()
+
+
+def test_at_most_export_streams_exports_stream_at_once():
+    """The E-stop review: every export in flight added a step of about 1 ms per MiB to each turn of the event loop
+    that an E-stop waits behind; more exports wait for a slot instead."""
+    streaming, peak = [], []
+
+    def chunks():
+        streaming.append(1)
+        peak.append(len(streaming))
+        try:
+            for _ in range(3):
+                time.sleep(0.01)
+                yield b"rows"
+        finally:
+            streaming.pop()
+
+    request = SimpleNamespace(app=SimpleNamespace(state=SimpleNamespace()))
+    received = []
+
+    async def download():
+        received.append(b"".join([chunk async for chunk in _admitted(request, chunks())]))
+
+    async def downloads():
+        async with anyio.create_task_group() as group:
+            for _ in range(2 * EXPORT_STREAMS + 1):
+                group.start_soon(download)
+
+    anyio.run(downloads)
+    assert received == [b"rowsrowsrows"] * (2 * EXPORT_STREAMS + 1)
+    assert max(peak) == EXPORT_STREAMS and not streaming
