@@ -19,6 +19,7 @@ from api_support import LiveServer, bearer
 from app.api.app import create_app
 from app.api.auth import REVALIDATE_S, WS_SUBPROTOCOL
 from app.cli.serve import RedactTokens, redact_logs
+from app.view.gate import SECRET_HEADER
 from test_api_runs import open_server_context
 
 
@@ -130,3 +131,6 @@ def test_redacted_access_log_lines_keep_uvicorn_format():
     assert formatter.format(record) == '127.0.0.1:5000 - "GET /api/v1/events?token=***&a=1 HTTP/1.1" 200 OK'
     spread = logging.LogRecord("hmcl", logging.INFO, __file__, 1, "Authorization: Bearer %s", ("abcdefgh12345",), None)
     assert RedactTokens().filter(spread) and spread.getMessage() == "Authorization: Bearer ***"
+    header = logging.LogRecord("websockets.client", logging.DEBUG, __file__, 1, "> %s: %s",
+                               (SECRET_HEADER, "s3cr3t-of-this-start"), None)
+    assert RedactTokens().filter(header) and header.getMessage() == f"> {SECRET_HEADER}: ***"

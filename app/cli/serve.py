@@ -27,9 +27,11 @@ SECRET_PATTERNS = (
     (re.compile(r"([?&](?:token|ticket)=)[^&\s\"']*"), r"\1***"),
     (re.compile(r"(bearer[. ])[A-Za-z0-9_\-.~+/=]{8,}", re.IGNORECASE), r"\1***"),
     (re.compile(r"hmcl_[A-Za-z0-9_\-]{16,}"), "hmcl_***"),
+    (re.compile(r"([\w-]*secret[\w-]*:\s*)\S+", re.IGNORECASE), r"\1***"),
 )
 """Where a credential can appear in a log line: a query string (an old client's stream; the live view's single-use
-ticket), a WebSocket subprotocol or Authorization header value, or a token's text itself (the hmcl_ prefix)."""
+ticket), a WebSocket subprotocol or Authorization header value, a token's text itself (the hmcl_ prefix), or a
+header named for a secret (the live view's per-start secret to viser's port, in websockets' debug lines)."""
 
 
 def redacted(text: str) -> str:
