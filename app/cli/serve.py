@@ -7,8 +7,10 @@ token is created and printed once (or HMCL_ADMIN_TOKEN is stored as one).
 """
 
 import argparse
+import gc
 import logging
 import re
+from collections.abc import Mapping
 from pathlib import Path
 
 from app.cli.errors import CliError
@@ -22,22 +24,49 @@ SHIPPED_PROTOCOLS = Path(__file__).resolve().parents[2] / "protocols"
 """The protocol library of the source tree (the thesis's experiments)."""
 
 SECRET_PATTERNS = (
-    (re.compile(r"([?&]token=)[^&\s\"']*"), r"\1***"),
+    (re.compile(r"([?&](?:token|ticket)=)[^&\s\"']*"), r"\1***"),
     (re.compile(r"(bearer[. ])[A-Za-z0-9_\-.~+/=]{8,}", re.IGNORECASE), r"\1***"),
     (re.compile(r"hmcl_[A-Za-z0-9_\-]{16,}"), "hmcl_***"),
+    (re.compile(r"([\w-]*secret[\w-]*:\s*)\S+", re.IGNORECASE), r"\1***"),
 )
-"""Where a token can appear in a log line: a query string (the live view's iframe, an old client's stream), a
-WebSocket subprotocol or Authorization header value, or a token's text itself (the hmcl_ prefix)."""
+"""Where a credential can appear in a log line: a query string (an old client's stream; the live view's single-use
+ticket), a WebSocket subprotocol or Authorization header value, a token's text itself (the hmcl_ prefix), or a
+header named for a secret (the live view's per-start secret to viser's port, in websockets' debug lines)."""
+
+
+def redacted(text: str) -> str:
+    """text with every credential of SECRET_PATTERNS shown as ***."""
+    for pattern, replacement in SECRET_PATTERNS:
+        text = pattern.sub(replacement, text)
+    return text
+
+
+def _redacted_value(value):
+    """A log record's message or argument with its credentials shown as ***; numbers and None as they are (their
+    format, %d for instance, stays valid)."""
+    if value is None or isinstance(value, (int, float)):
+        return value
+    text = str(value)
+    clean = redacted(text)
+    return value if clean == text and not isinstance(value, str) else clean
 
 
 class RedactTokens(logging.Filter):
-    """Every log line shows a token as ***: a log must not hold credentials."""
+    """Every log line shows a credential as ***: a log must not hold credentials.
+
+    The message and each argument are redacted in place, so a record keeps its shape (uvicorn's access formatter
+    unpacks its five arguments); only a credential spread across the format and its arguments makes the record
+    one redacted string."""
 
     def filter(self, record: logging.LogRecord) -> bool:
+        record.msg = _redacted_value(record.msg)
+        if isinstance(record.args, tuple):
+            record.args = tuple(_redacted_value(arg) for arg in record.args)
+        elif isinstance(record.args, Mapping):
+            record.args = {key: _redacted_value(arg) for key, arg in record.args.items()}
         message = record.getMessage()
-        for pattern, replacement in SECRET_PATTERNS:
-            message = pattern.sub(replacement, message)
-        record.msg, record.args = message, ()
+        if redacted(message) != message:
+            record.msg, record.args = redacted(message), ()
         return True
 
 
@@ -98,6 +127,8 @@ def run(args) -> int:
         config = uvicorn.Config(create_app(context, live_view=True), host=args.host, port=args.port, workers=1,
                                 log_level=args.log_level)  # configures logging: the filters go on after it
         redact_logs()
+        gc.collect()
+        gc.freeze()  # the modules' objects (numpy, numba, pyarrow, ...) out of the collector's full passes
         uvicorn.Server(config).run()
     finally:
         context.close()
