@@ -1,10 +1,18 @@
-// hmcl dashboard, shared drawing helpers (window.hmcl.draw): DOM and SVG element builders and a time chart
-// drawn as inline SVG (no plotting library, nothing from the network). Used by protocols.js and runs.js.
+// hmcl dashboard, shared drawing helpers (window.hmcl.draw): a DOM element builder and plots on the vendored uPlot
+// (web/vendor/uplot, loaded before this file; nothing from the network). timeChart: signals against time, with event
+// markers and shaded time windows, a live legend, zoom by dragging (double-click resets) and a cursor shared by
+// the charts of one `group`; xyChart: loops of one quantity against another (the PV loop). Used by protocols.js
+// and runs.js. Each figure holds its uPlot as `figure.plot` once it is laid out (uPlot needs a width in pixels).
 "use strict";
 (() => {
-const SVG = "http://www.w3.org/2000/svg";
-const COLOURS = ["#5dade2", "#c0392b", "#1e8449", "#8e44ad", "#d68910", "#17202a"];
-const plain = (value) => String(Number(value.toPrecision(6)));  // as Python's :g, for axis ticks
+const COLOURS = ["#2e86c1", "#c0392b", "#1e8449", "#8e44ad", "#d68910", "#17202a"];
+const MARKS = {  // event kind -> colour and legend words of its marker line
+  fault: ["#c0392b", "fault"], alarm: ["#d68910", "warning"], parameter: ["#1a5490", "parameter change"],
+  operator: ["#8e44ad", "operator action"], state: ["#7f8c8d", "state change"],
+};
+const BAND_FILL = "rgba(39, 174, 96, 0.12)";
+const HEIGHT = 230;  // plot height in CSS pixels, axes included
+const plain = (value) => String(Number(value.toPrecision(6)));  // as Python's :g, for numbers in words
 
 function el(tag, attrs, ...children) {
   const node = document.createElement(tag);
@@ -13,69 +21,153 @@ function el(tag, attrs, ...children) {
   return node;
 }
 
-function svgEl(tag, attrs, text) {
-  const node = document.createElementNS(SVG, tag);
-  for (const [name, value] of Object.entries(attrs)) node.setAttribute(name, value);
-  if (text !== undefined) node.textContent = text;
+const reading = (unit, digits = 2) => (u, v) => (v === null || v === undefined ? "—" : `${v.toFixed(digits)} ${unit}`);
+const finiteOrNull = (values) => Array.from(values, (v) => (v === undefined || Number.isFinite(v) ? v : null));
+
+// A <figure class="chart"> whose uPlot `make(width, height, holder)` builds once the figure has a width, resized
+// with it; heightOf(width): the plot's height in CSS pixels.
+function figure({ title, unit, dataTitle }, make, after = [], heightOf = () => HEIGHT) {
+  const holder = el("div", { class: "chart-plot" });
+  const node = el("figure", { class: "chart", "data-title": dataTitle || title },
+                  el("figcaption", {}, unit ? `${title} (${unit})` : title), holder, ...after);
+  new ResizeObserver(() => {
+    const width = Math.floor(holder.clientWidth);
+    if (!width) return;  // not laid out (a hidden page)
+    if (!node.plot) node.plot = make(width, heightOf(width), holder);
+    else if (node.plot.width !== width) node.plot.setSize({ width, height: heightOf(width) });
+  }).observe(holder);
   return node;
 }
 
-// Round tick values (1, 2, 5 × 10^n apart) covering [low, high] with about `count` intervals.
-function ticks(low, high, count) {
-  const rough = (high - low) / count;
-  const magnitude = 10 ** Math.floor(Math.log10(rough));
-  const step = [1, 2, 5, 10].map((f) => f * magnitude).find((s) => s >= rough);
-  const out = [];
-  for (let v = Math.ceil(low / step) * step; v <= high + step * 1e-9; v += step) out.push(Number(v.toFixed(10)));
-  return out;
+// Shaded time windows (bands [{from, to, label}], s) behind the lines, labelled at the top of the plot area.
+function drawBands(u, bands) {
+  const { ctx, bbox } = u;
+  ctx.save();
+  ctx.font = `${11 * devicePixelRatio}px system-ui, sans-serif`;
+  ctx.textBaseline = "top";
+  for (const { from, to, label } of bands) {
+    const x0 = Math.max(bbox.left, u.valToPos(from, "x", true)), x1 = Math.min(bbox.left + bbox.width,
+                                                                               u.valToPos(to, "x", true));
+    if (x1 <= x0) continue;
+    ctx.fillStyle = BAND_FILL;
+    ctx.fillRect(x0, bbox.top, x1 - x0, bbox.height);
+    ctx.fillStyle = "#1e6b3a";
+    if (label) ctx.fillText(label, x0 + 3 * devicePixelRatio, bbox.top + 2 * devicePixelRatio, x1 - x0);
+  }
+  ctx.restore();
 }
 
-// A <figure class="chart"> of `series` ([{label, values}], values aligned with t in s; null/NaN is a gap)
-// against time. title: caption; unit: the y axis's unit; dataTitle: the figure's data-title attribute.
-function timeChart({ title, unit, t, series, xLabel = "run time (s)", dataTitle = title }) {
-  const W = 960, H = 220, L = 62, R = 12, T = 10, B = 34;
-  const figure = el("figure", { class: "chart", "data-title": dataTitle }, el("figcaption", {}, `${title} (${unit})`));
-  const finite = series.flatMap((s) => s.values.filter(Number.isFinite));
-  if (!finite.length || t.length < 2) {
-    figure.append(el("p", { class: "hint" }, "not recorded"));
-    return figure;
+// Event markers ([{t, kind}], s): a vertical line each, dashed but for faults, in the colour of its kind.
+function drawMarkers(u, markers) {
+  const { ctx, bbox } = u;
+  ctx.save();
+  ctx.lineWidth = 1.5 * devicePixelRatio;
+  for (const { t, kind } of markers) {
+    const x = Math.round(u.valToPos(t, "x", true));
+    if (x < bbox.left || x > bbox.left + bbox.width) continue;
+    ctx.strokeStyle = (MARKS[kind] || MARKS.state)[0];
+    ctx.setLineDash(kind === "fault" ? [] : [5 * devicePixelRatio, 4 * devicePixelRatio]);
+    ctx.beginPath();
+    ctx.moveTo(x, bbox.top);
+    ctx.lineTo(x, bbox.top + bbox.height);
+    ctx.stroke();
   }
-  let low = Math.min(...finite), high = Math.max(...finite);
-  const pad = high > low ? 0.05 * (high - low) : 1;
-  low -= pad; high += pad;
-  const t0 = t[0], t1 = t[t.length - 1];
-  const x = (v) => (L + (v - t0) / (t1 - t0) * (W - L - R)).toFixed(1);
-  const y = (v) => (H - B - (v - low) / (high - low) * (H - T - B)).toFixed(1);
-  const svg = svgEl("svg", { viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": `${title} versus time` });
-  for (const v of ticks(low, high, 5)) {
-    svg.append(svgEl("line", { x1: L, x2: W - R, y1: y(v), y2: y(v), class: "chart-grid" }),
-               svgEl("text", { x: L - 6, y: y(v), class: "chart-tick", "text-anchor": "end",
-                               "dominant-baseline": "middle" }, plain(v)));
+  ctx.restore();
+}
+
+// What the shading and the marker lines of a chart mean, in words, below it.
+function key(markers, bands) {
+  const kinds = [...new Set(markers.map((m) => m.kind))].filter((kind) => MARKS[kind]);
+  const items = kinds.map((kind) => el("span", {}, el("span", { class: "chart-mark", style:
+    `border-color:${MARKS[kind][0]};${kind === "fault" ? "" : "border-left-style:dashed"}` }), MARKS[kind][1]));
+  if (bands.length) items.unshift(el("span", {}, el("span", { class: "chart-band" }), "analysis window"));
+  return items.length ? [el("p", { class: "chart-key" }, ...items)] : [];
+}
+
+// Charts of one group share their cursor and their time zoom (a drag on one zooms all, a double-click resets).
+const groups = new Map();
+function linkZoom(group, u) {
+  if (!groups.has(group)) groups.set(group, new Set());
+  const members = groups.get(group);
+  members.add(u);
+  return () => {
+    if (u.hmclFollowing) return;
+    const { min, max } = u.scales.x;
+    for (const other of members) {
+      if (other === u || !other.root.isConnected) { if (!other.root.isConnected) members.delete(other); continue; }
+      other.hmclFollowing = true;
+      other.setScale("x", { min, max });
+      other.hmclFollowing = false;
+    }
+  };
+}
+
+// A time chart of `series` ([{label, values}], values aligned with t in s; null/NaN is a gap) with event markers
+// ([{t, kind}]) and shaded windows ([{from, to, label}]). unit: the y axis's unit; group: charts that zoom together.
+function timeChart({ title, unit, t, series, xLabel = "run time (s)", dataTitle = title, markers = [], bands = [],
+                     group = null, digits = 2 }) {
+  const shown = series.filter((s) => Array.prototype.some.call(s.values, Number.isFinite));
+  if (!shown.length || t.length < 2) {
+    return el("figure", { class: "chart", "data-title": dataTitle }, el("figcaption", {}, `${title} (${unit})`),
+              el("p", { class: "hint" }, "not recorded"));
   }
-  for (const v of ticks(t0, t1, 10)) {
-    svg.append(svgEl("line", { x1: x(v), x2: x(v), y1: T, y2: H - B, class: "chart-grid" }),
-               svgEl("text", { x: x(v), y: H - B + 14, class: "chart-tick", "text-anchor": "middle" }, plain(v)));
-  }
-  svg.append(svgEl("text", { x: (L + W - R) / 2, y: H - 3, class: "chart-axis", "text-anchor": "middle" }, xLabel),
-             svgEl("text", { x: 12, y: (T + H - B) / 2, class: "chart-axis", "text-anchor": "middle",
-                             transform: `rotate(-90 12 ${(T + H - B) / 2})` }, unit));
-  const legend = el("p", { class: "chart-legend" });
-  series.forEach(({ label, values }, i) => {
-    const colour = COLOURS[i % COLOURS.length];
-    const width = Math.max(1, 2.8 - 0.8 * i).toFixed(1);  // earlier lines wider, so that lines drawn over them show
-    let run = [];
-    const flush = () => {
-      if (run.length > 1) svg.append(svgEl("polyline", { points: run.join(" "), stroke: colour, class: "chart-line",
-                                                        "stroke-width": width }));
-      run = [];
+  const data = [Array.from(t), ...shown.map((s) => finiteOrNull(s.values))];
+  return figure({ title, unit, dataTitle }, (width, height, holder) => {
+    const opts = {
+      width, height, scales: { x: { time: false } }, legend: { live: true },
+      cursor: group ? { sync: { key: group } } : {},
+      axes: [{ label: xLabel, labelSize: 20, size: 34 }, { label: unit, labelSize: 20, size: 52 }],
+      series: [{ label: "t", value: reading("s", 3) },
+               ...shown.map((s, i) => ({ label: s.label, stroke: s.colour || COLOURS[i % COLOURS.length],
+                                         width: Math.max(1, 2.2 - 0.6 * i), value: reading(unit, digits) }))],
+      hooks: { drawAxes: [(u) => drawBands(u, bands)], draw: [(u) => drawMarkers(u, markers)] },
     };
-    values.forEach((v, k) => (Number.isFinite(v) ? run.push(`${x(t[k])},${y(v)}`) : flush()));
-    flush();
-    legend.append(el("span", {}, el("span", { class: "chart-swatch", style: `background:${colour}` }), label));
-  });
-  figure.append(svg, legend);
-  return figure;
+    const u = new uPlot(opts, data, holder);
+    if (group) u.hooks.setScale = [linkZoom(group, u)];
+    return u;
+  }, key(markers, bands));
 }
 
-window.hmcl.draw = { el, svgEl, ticks, timeChart, plain };
+// Path through the points of a mode-2 (x–y) series in their order: a loop, however x goes back and forth.
+function loopPath(u, seriesIndex) {
+  const [xs, ys] = u.data[seriesIndex];
+  const path = new Path2D();
+  let drawing = false;
+  for (let i = 0; i < xs.length; i++) {
+    if (xs[i] === null || ys[i] === null) { drawing = false; continue; }
+    const x = u.valToPos(xs[i], "x", true), y = u.valToPos(ys[i], "y", true);
+    if (drawing) path.lineTo(x, y); else path.moveTo(x, y);
+    drawing = true;
+  }
+  return { stroke: path };
+}
+
+// An x–y chart of `series` ([{label, x, y}], in the order of their samples). xLabel, yLabel carry their units.
+function xyChart({ title, xLabel, yLabel, series, dataTitle = title }) {
+  const shown = series.filter((s) => s.x.some(Number.isFinite) && s.y.some(Number.isFinite));
+  if (!shown.length) {
+    return el("figure", { class: "chart", "data-title": dataTitle }, el("figcaption", {}, title),
+              el("p", { class: "hint" }, "not recorded"));
+  }
+  const data = [null, ...shown.map((s) => [finiteOrNull(s.x), finiteOrNull(s.y)])];
+  return figure({ title, dataTitle }, (width, height, holder) => new uPlot({
+    mode: 2, width, height,
+    scales: { x: { time: false, auto: true }, y: { auto: true } }, legend: { live: false },
+    cursor: { drag: { x: false, y: false }, points: { show: false } },
+    axes: [{ label: xLabel, labelSize: 20, size: 34 }, { label: yLabel, labelSize: 20, size: 52 }],
+    series: [{}, ...shown.map((s, i) => ({ label: s.label, stroke: s.colour || COLOURS[i % COLOURS.length],
+                                           width: Math.max(1, 2.2 - 0.6 * i), paths: loopPath,
+                                           points: { show: false },
+                                           facets: [{ scale: "x", auto: true }, { scale: "y", auto: true }] }))],
+  }, data, holder), [], (width) => Math.max(HEIGHT, Math.min(420, Math.round(0.75 * width))));
+}
+
+// Series of their own times ([{label, t, values}]) on one time axis (uPlot.join): the t of all their samples, and
+// each series' values there (undefined where it has no sample: its line goes on; null/NaN stays a gap).
+function aligned(list) {
+  const [t, ...columns] = uPlot.join(list.map((s) => [Array.from(s.t), finiteOrNull(s.values)]));
+  return { t, series: list.map((s, i) => ({ label: s.label, values: columns[i] })) };
+}
+
+window.hmcl.draw = { el, plain, timeChart, xyChart, aligned };
 })();

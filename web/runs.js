@@ -1,27 +1,46 @@
 // hmcl dashboard, Runs page (registers hmcl.pages.runs): the run history filtered by state, protocol and
-// creation date (GET /runs); for the run opened from it, its summary, the metrics of its analysis windows in
-// the shape of the thesis's Table 3.4 (GET /runs/{id}/metrics), its event log (GET /runs/{id}/events),
-// inline-SVG plots of its recorded signals (a CSV export decimated with `every=`) and downloads of the whole
-// recording in every export format (fetched with the token in the Authorization header, saved from a Blob).
+// creation date (GET /runs), and an overlay of a signal of the runs ticked in it on run time; for the run opened
+// from it, its summary, the metrics of its analysis windows in the shape of the thesis's Table 3.4
+// (GET /runs/{id}/metrics), its event log (GET /runs/{id}/events), plots of its recorded signals (a CSV export
+// decimated with `every=`) with its events as markers and its analysis windows shaded, the PV loop of a beat or
+// of the plotted window, the per-beat trend (GET /runs/{id}/beats), and downloads: links the browser saves
+// itself (the whole recording in each format, or the plotted window as CSV), authorised by the short-lived
+// download cookie (POST /downloads/session just before each), streamed by the server.
 "use strict";
 (() => {
 const { api, $, fmt } = window.hmcl;
-const { el, timeChart } = window.hmcl.draw;
+const { el, timeChart, xyChart, aligned } = window.hmcl.draw;
 const FORMATS = [["csv", "CSV"], ["parquet", "Parquet"], ["mat", "MATLAB .mat"], ["h5", "HDF5"]];
 const DESIGNS = { atraumatic: "atraumatic (pinch valve)", sota: "state of the art (gear pump)" };
 const LISTED = 200;
 const PLOT_POINTS = 2000;  // points per plotted signal at most (min/max pairs of blocks of engine steps)
+const LOOP_POINTS = 4000;  // points of a PV loop at most (every n-th sample: a min/max envelope is no loop)
 const PLOTS = [            // recorded signals by their clinical column names (app/store/clinical.py)
-  { title: "LV pressure", unit: "mmHg", series: [["w_lv_mmHg", "w (demanded by the patient)"],
-                                                 ["sensor_p_lv_mmHg", "y (measured)"]] },
-  { title: "Aortic pressure", unit: "mmHg", series: [["w_ao_mmHg", "w (demanded by the patient)"],
-                                                     ["sensor_p_ao_mmHg", "y (measured)"]] },
+  { title: "LV pressure — patient / rig", unit: "mmHg", series: [["w_lv_mmHg", "patient (demanded, w)"],
+                                                                 ["sensor_p_lv_mmHg", "rig (measured, y)"]] },
+  { title: "Aortic pressure — patient / rig", unit: "mmHg", series: [["w_ao_mmHg", "patient (demanded, w)"],
+                                                                     ["sensor_p_ao_mmHg", "rig (measured, y)"]] },
   { title: "Reservoir levels", unit: "mm", series: [["sensor_h_lv_mm", "LV reservoir"],
                                                     ["sensor_h_ao_mm", "AO reservoir"]] },
   { title: "Flows", unit: "L/min", series: [["sensor_q_pump_L_min", "pump flow Q_p"],
                                             ["sensor_q_back_L_min", "backflow"]] },
 ];
-let opened = null;  // {detail, events, duration_s} of the run shown below the history
+const MARKED = new Set(["fault", "alarm", "parameter", "operator", "state"]);  // event kinds drawn on the plots
+const LOOP = { volume: "v_lv_mL", patient: "w_lv_mmHg", rig: "sensor_p_lv_mmHg" };
+const TREND = [  // per-beat metrics (app/engine/execution/metrics.py finish), each [label, value of a beat]
+  { title: "Tracking error e* RMSE per beat", unit: "mmHg", series: [
+    ["LV", (b) => b.metrics.p_lv.e_star_rmse_mmHg], ["AO", (b) => b.metrics.p_ao.e_star_rmse_mmHg]] },
+  { title: "Pump flow per beat", unit: "L/min", series: [["mean", (b) => b.metrics.q_pump.mean_L_min],
+                                                         ["minimum", (b) => b.metrics.q_pump.min_L_min]] },
+  { title: "AO level per beat", unit: "mm", digits: 1, series: [["mean", (b) => b.metrics.h_ao.mean_mm]] },
+  { title: "Heart rate per beat", unit: "bpm", digits: 1, series: [["60 / beat length",
+                                                                    (b) => 60 / b.metrics.duration_s]] },
+];
+const OVERLAY = PLOTS.flatMap((p) => p.series.map(([name, label]) => ({ name, unit: p.unit,
+  label: `${p.title.split(" — ")[0]}: ${label.split(" (")[0]}` })));
+let opened = null;  // {detail, events, duration_s, bands, beats} of the run shown below the history
+const picked = new Map();  // run id -> its summary (GET /runs), of the runs ticked for the overlay
+let listed = new Map();    // run id -> its summary, of the runs listed now
 
 const when = (utc) => (utc ? new Date(utc).toLocaleString(undefined, { timeZoneName: "short" }) : "—");
 const num = (value, digits) => (Number.isFinite(value) ? value.toFixed(digits) : "—");
@@ -62,12 +81,15 @@ async function listRuns() {
     : "No run matches these filters.";
   $("rn-count").textContent = !runs.length ? noMatch
     : runs.length === LISTED ? `The newest ${LISTED} matching runs.` : `${runs.length} matching run(s), newest first.`;
+  listed = new Map(runs.map((run) => [run.id, run]));
   $("rn-list").tBodies[0].replaceChildren(...runs.map((run) => el("tr", { "data-id": run.id,
     class: opened && opened.detail.id === run.id ? "current" : "" },
     el("td", {}, el("button", { class: "rn-open", "data-id": run.id, type: "button" }, run.id)),
     el("td", {}, when(run.created_utc)), el("td", {}, `${run.protocol_name} rev ${run.protocol_revision}`),
     el("td", {}, DESIGNS[run.rig_design] || run.rig_design), el("td", {}, run.settings.controller || "—"),
-    el("td", { class: run.state === "faulted" ? "faulted" : "" }, run.state), el("td", {}, run.fault_cause || ""))));
+    el("td", { class: run.state === "faulted" ? "faulted" : "" }, run.state), el("td", {}, run.fault_cause || ""),
+    el("td", {}, el("input", { type: "checkbox", class: "rn-pick", "data-id": run.id,
+                               "aria-label": `overlay run ${run.id}`, ...(picked.has(run.id) ? { checked: "" } : {}) })))));
 }
 
 async function loadProtocolNames() {
@@ -90,7 +112,7 @@ async function openRun(id) {
     return;
   }
   const times = events.map((e) => e.t_s).filter(Number.isFinite);
-  opened = { detail, events, duration_s: times.length ? Math.max(...times) : detail.elapsed_s };
+  opened = { detail, events, duration_s: times.length ? Math.max(...times) : detail.elapsed_s, bands: [], beats: [] };
   for (const row of $("rn-list").tBodies[0].rows) row.classList.toggle("current", row.dataset.id === id);
   $("rn-title").textContent = `Run ${id}`;
   showSummary(detail);
@@ -98,21 +120,27 @@ async function openRun(id) {
   showEvents(events);
   $("rn-t0").value = "";
   $("rn-t1").value = "";
+  $("rn-beat").value = "";
   $("rn-run").hidden = false;
-  await Promise.all([showMetrics(id), plotSignals()]);
+  await Promise.all([showMetrics(id), plotSignals(), showBeats(id)]);
 }
 
 const stillOpen = (id) => opened && opened.detail.id === id;  // answers for a run no longer open are dropped
 
 async function showMetrics(id) {
   $("rn-metrics").replaceChildren(el("p", { class: "hint" }, "Computing the metrics from the recording…"));
-  let content;
+  let content, windows = [];
   try {
-    content = metricsTable(await api("GET", `/runs/${id}/metrics`));
+    windows = await api("GET", `/runs/${id}/metrics`);
+    content = metricsTable(windows);
   } catch (error) {
     content = el("p", {}, `No metrics: ${error.message}`);
   }
-  if (stillOpen(id)) $("rn-metrics").replaceChildren(content);
+  if (!stillOpen(id)) return;
+  $("rn-metrics").replaceChildren(content);
+  // the analysis windows, shaded on the plots (drawn again now that they are known)
+  opened.bands.push(...windows.map((w) => ({ from: w.start_s, to: w.end_s, label: w.name })));
+  for (const figure of $("rn-plots").querySelectorAll(".chart")) if (figure.plot) figure.plot.redraw(false);
 }
 
 function showSummary(d) {
@@ -165,32 +193,38 @@ function showEvents(events) {
   }));
 }
 
-// ---- downloads: the whole recording in each export format
+// ---- downloads: links the browser saves itself, with the download cookie set just before each
+
+const dataUrl = (id, query) => `/api/v1/runs/${encodeURIComponent(id)}/data?${query}`;
 
 function showDownloads() {
+  const id = opened.detail.id;
   $("rn-download-status").textContent = "";
-  $("rn-downloads").replaceChildren(...FORMATS.map(([format, label]) => el("button", {
-    type: "button", class: "rn-download", "data-format": format }, `Download ${label}`)));
+  $("rn-downloads").replaceChildren(...FORMATS.map(([format, label]) => el("a", {
+    class: "rn-download", "data-format": format, href: dataUrl(id, new URLSearchParams({ format })),
+    download: `${id}.${format}` }, `Download ${label}`)));
 }
 
-async function download(format) {
-  const id = opened.detail.id, label = FORMATS.find(([f]) => f === format)[1];
-  $("rn-download-status").textContent = `Preparing the ${label} export of run ${id}…`;
-  let response, blob;
+// A click on a download link: first the cookie (POST /downloads/session, with the token), then the link's own
+// download, which the browser streams to disk (no Blob, no copy in the page).
+async function authorisedDownload(event) {
+  const link = event.target.closest("a.rn-download");
+  if (!link || !link.href) return;
+  if (link.dataset.authorised) {
+    delete link.dataset.authorised;
+    return;  // the browser's download goes ahead
+  }
+  event.preventDefault();
+  const status = link.id === "rn-window-csv" ? $("rn-plot-status") : $("rn-download-status");
   try {
-    response = await api("GET", `/runs/${id}/data?format=${format}`, undefined, true);
-    blob = await response.blob();
+    await api("POST", "/downloads/session", undefined, true);
   } catch (error) {
-    $("rn-download-status").textContent = `The ${label} export failed: ${error.message}`;
+    status.textContent = `The download was not started: ${error.message}`;
     return;
   }
-  const named = /filename="([^"]+)"/.exec(response.headers.get("Content-Disposition") || "");
-  const link = el("a", { href: URL.createObjectURL(blob), download: named ? named[1] : `${id}.${format}` });
-  document.body.append(link);
+  status.textContent = `Downloading ${link.getAttribute("download")}: the browser saves it as it arrives.`;
+  link.dataset.authorised = "1";
   link.click();
-  link.remove();
-  setTimeout(() => URL.revokeObjectURL(link.href), 60_000);
-  $("rn-download-status").textContent = `Saved ${link.download} (${fmt(blob.size / 1e6, 2, "MB")}).`;
 }
 
 // ---- plots of the recorded signals
@@ -203,46 +237,175 @@ function parseCsv(text) {
   return columns;
 }
 
+// The from/to fields as a run-time window [t0, t1] in s within 0–duration, or an Error in words.
+function windowOf(fromId, toId, duration_s) {
+  const t0 = $(fromId).value === "" ? 0 : Number($(fromId).value);
+  const t1 = $(toId).value === "" ? duration_s : Number($(toId).value);
+  if (!(t0 >= 0) || !(t1 > t0)) {
+    return new Error(`'to' must be later than 'from' (run time 0–${fmt(duration_s, 1, "s")})`);
+  }
+  return [t0, t1];
+}
+
+// Columns of a run's recording in [t0, t1]: a min/max envelope of `points` points (minmax) or every n-th sample.
+async function columnsOf(id, signals, [t0, t1], dt_s, points, minmax) {
+  const every = Math.max(1, Math.ceil((t1 - t0) / (dt_s || 5e-4) / (minmax ? points / 2 : points)) || 1);
+  const reduce = minmax && every > 1 ? "minmax" : "every";
+  const query = new URLSearchParams({ format: "csv", every: String(every), reduce, t0: String(t0), t1: String(t1),
+                                      signals: signals.join(",") });
+  const response = await api("GET", `/runs/${id}/data?${query}`, undefined, true);
+  return { columns: parseCsv(await response.text()), every, reduce };
+}
+
+function windowLink(id, [t0, t1]) {
+  const link = $("rn-window-csv");
+  link.href = dataUrl(id, new URLSearchParams({ format: "csv", t0: String(t0), t1: String(t1) }));
+  link.setAttribute("download", `${id}_${t0}-${t1}s.csv`);
+}
+
 async function plotSignals() {
   const { detail, duration_s } = opened;
-  const t0 = $("rn-t0").value === "" ? 0 : Number($("rn-t0").value);
-  const t1 = $("rn-t1").value === "" ? duration_s : Number($("rn-t1").value);
-  if (!(t0 >= 0) || !(t1 > t0)) {
-    $("rn-plot-status").textContent = "Plot window: 'to' must be later than 'from' "
-                                      + `(run time 0–${fmt(duration_s, 1, "s")}).`;
+  const window = windowOf("rn-t0", "rn-t1", duration_s);
+  if (window instanceof Error) {
+    $("rn-plot-status").textContent = `Plot window: ${window.message}.`;
     return;
   }
-  // Blocks of `every` engine steps, each plotted as its minimum and maximum: no heartbeat's peak is lost to thinning.
-  const every = Math.max(1, Math.ceil((t1 - t0) / (detail.settings.dt_s || 5e-4) / (PLOT_POINTS / 2)) || 1);
-  const reduce = every > 1 ? "minmax" : "every";
-  const query = new URLSearchParams({ format: "csv", every: String(every), reduce, t0: String(t0),
-                                      signals: PLOTS.flatMap((p) => p.series.map(([name]) => name)).join(",") });
-  if ($("rn-t1").value !== "") query.set("t1", String(t1));
+  windowLink(detail.id, window);
   $("rn-plot-status").textContent = "Loading the recording…";
-  let columns;
+  let got;
   try {
-    const response = await api("GET", `/runs/${detail.id}/data?${query}`, undefined, true);
-    columns = parseCsv(await response.text());
+    got = await columnsOf(detail.id, PLOTS.flatMap((p) => p.series.map(([name]) => name)), window,
+                          detail.settings.dt_s, PLOT_POINTS, true);
   } catch (error) {
-    columns = error;
+    got = error;
   }
   if (!stillOpen(detail.id)) return;
-  if (columns instanceof Error) {
-    $("rn-plot-status").textContent = `No plot: ${columns.message}`;
+  if (got instanceof Error) {
+    $("rn-plot-status").textContent = `No plot: ${got.message}`;
     $("rn-plots").replaceChildren();
     return;
   }
-  const t = columns.t_s || [];
+  const { columns, every, reduce } = got, t = columns.t_s || [];
   $("rn-plot-status").textContent = t.length < 2 ? "The recording holds no samples in this window."
     : reduce === "minmax" ? `${t.length} points per signal: the minimum and maximum of every ${every} engine steps.`
     : `${t.length} samples per signal, every engine step.`;
-  $("rn-plots").replaceChildren(...(t.length < 2 ? [] : PLOTS.map((p) => chart(p, t, columns))));
+  const markers = opened.events.filter((e) => MARKED.has(e.kind) && Number.isFinite(e.t_s))
+    .map((e) => ({ t: e.t_s, kind: e.kind }));
+  $("rn-plots").replaceChildren(...(t.length < 2 ? [] : PLOTS.map((p) => timeChart({
+    title: p.title, unit: p.unit, t, markers, bands: opened.bands, group: "run",
+    series: p.series.map(([name, label]) => ({ label, values: columns[name] || [] })) }))));
 }
 
-function chart(plot, t, columns) {
-  const series = plot.series.map(([name, label]) => ({ label, values: columns[name] || [] }))
-    .filter((s) => s.values.some(Number.isFinite));
-  return timeChart({ title: plot.title, unit: plot.unit, t, series });
+// ---- the PV loop of one beat or of the plotted window
+
+async function showLoop(scope) {
+  const { detail, beats, duration_s } = opened;
+  let window, what;
+  if (scope === "beat") {
+    const k = beats.findIndex((b) => b.beat === Number($("rn-beat").value));
+    if (k < 0) {
+      $("rn-pv-status").textContent = beats.length ? `Beat: choose one of ${beats[0].beat}–${beats.at(-1).beat}.`
+        : "No complete beat is recorded.";
+      return;
+    }
+    const b = beats[k];
+    window = [b.start_s, k + 1 < beats.length ? beats[k + 1].start_s : b.start_s + b.metrics.duration_s];
+    what = `beat ${b.beat}`;
+  } else {
+    window = windowOf("rn-t0", "rn-t1", duration_s);
+    if (window instanceof Error) {
+      $("rn-pv-status").textContent = `Plot window: ${window.message}.`;
+      return;
+    }
+    what = "the plotted window";
+  }
+  $("rn-pv-status").textContent = "Loading the recording…";
+  let got;
+  try {
+    got = await columnsOf(detail.id, Object.values(LOOP), window, detail.settings.dt_s, LOOP_POINTS, false);
+  } catch (error) {
+    got = error;
+  }
+  if (!stillOpen(detail.id)) return;
+  if (got instanceof Error) {
+    $("rn-pv-status").textContent = `No PV loop: ${got.message}`;
+    $("rn-pv").replaceChildren();
+    return;
+  }
+  const c = got.columns, volume = c[LOOP.volume] || [];
+  $("rn-pv-status").textContent = `${what}: ${fmt(window[0], 3, "s")} to ${fmt(window[1], 3, "s")}, `
+    + `${volume.length} samples${got.every > 1 ? ` (every ${got.every}th engine step)` : ""}.`;
+  $("rn-pv").replaceChildren(xyChart({
+    title: `PV loop, ${what}`, dataTitle: "PV loop", xLabel: "LV volume (mL)", yLabel: "LV pressure (mmHg)",
+    series: [{ label: "patient (demanded, w)", x: volume, y: c[LOOP.patient] || [] },
+             { label: "rig (measured, y)", x: volume, y: c[LOOP.rig] || [] }] }));
+}
+
+// ---- the per-beat trend
+
+async function showBeats(id) {
+  $("rn-trend-status").textContent = "Computing the beats from the recording…";
+  let beats;
+  try {
+    beats = (await api("GET", `/runs/${id}/beats?last=1000000`)).filter((b) => b.metrics);
+  } catch (error) {
+    beats = error;
+  }
+  if (!stillOpen(id)) return;
+  if (beats instanceof Error) {
+    $("rn-trend-status").textContent = `No beat trend: ${beats.message}`;
+    return;
+  }
+  opened.beats = beats;
+  $("rn-beat").min = beats.length ? String(beats[0].beat) : "1";
+  $("rn-beat").max = beats.length ? String(beats.at(-1).beat) : "1";
+  $("rn-trend-status").textContent = beats.length < 2 ? "Fewer than two complete beats are recorded."
+    : `${beats.length} complete beats; beats in which the LV sucked are marked.`;
+  const t = beats.map((b) => b.start_s);
+  const markers = beats.filter((b) => b.suction).map((b) => ({ t: b.start_s, kind: "alarm" }));
+  $("rn-trend").replaceChildren(...(beats.length < 2 ? [] : TREND.map((p) => timeChart({
+    title: p.title, unit: p.unit, t, markers, group: "run", digits: p.digits, xLabel: "beat start, run time (s)",
+    series: p.series.map(([label, value]) => ({ label, values: beats.map(value) })) }))));
+  if (beats.length && $("rn-beat").value === "") {
+    $("rn-beat").value = String(beats.at(-1).beat);
+    await showLoop("beat");
+  }
+}
+
+// ---- overlay of a signal of two or more runs on run time
+
+async function overlay() {
+  const signal = OVERLAY.find((s) => s.name === $("rn-ov-signal").value);
+  const runs = [...picked.values()];
+  if (runs.length < 2) {
+    $("rn-ov-status").textContent = "Tick two or more runs in the history to overlay them.";
+    return;
+  }
+  $("rn-ov-status").textContent = `Loading ${runs.length} recordings…`;
+  let longest;
+  try {  // each run's length: the time of its last state change (its end)
+    const logs = await Promise.all(runs.map((r) => api("GET", `/runs/${r.id}/events?kind=state`)));
+    longest = Math.max(...logs.flat().map((e) => e.t_s).filter(Number.isFinite));
+  } catch (error) {
+    $("rn-ov-status").textContent = `No overlay: ${error.message}`;
+    return;
+  }
+  const window = windowOf("rn-ov-t0", "rn-ov-t1", longest);
+  if (window instanceof Error) {
+    $("rn-ov-status").textContent = `Overlay window: ${window.message}.`;
+    return;
+  }
+  const got = await Promise.all(runs.map((r) => columnsOf(r.id, [signal.name], window, r.settings.dt_s,
+                                                          PLOT_POINTS, true).catch((error) => error)));
+  const failed = runs.filter((r, i) => got[i] instanceof Error).map((r, i) => `${r.id}: ${got[i].message}`);
+  const shown = runs.map((r, i) => ({ run: r, got: got[i] })).filter(({ got }) => !(got instanceof Error)
+                                                                     && (got.columns.t_s || []).length > 1);
+  $("rn-ov-status").textContent = `${shown.length} of ${runs.length} runs overlaid on run time`
+    + (failed.length ? `; not shown: ${failed.join("; ")}` : ".");
+  const { t, series } = aligned(shown.map(({ run, got }) => ({
+    label: `${run.id} (${run.protocol_name})`, t: got.columns.t_s, values: got.columns[signal.name] || [] })));
+  $("rn-ov-plot").replaceChildren(timeChart({ title: signal.label, unit: signal.unit, t, series,
+                                              dataTitle: "overlay" }));
 }
 
 // ---- the page
@@ -256,14 +419,32 @@ $("rn-list").addEventListener("click", (event) => {
   const button = event.target.closest("button.rn-open");
   if (button) openRun(button.dataset.id);
 });
-$("rn-downloads").addEventListener("click", (event) => {
-  const button = event.target.closest("button.rn-download");
-  if (button) download(button.dataset.format);
+$("rn-list").addEventListener("change", (event) => {
+  const box = event.target.closest("input.rn-pick");
+  if (!box) return;
+  if (box.checked) picked.set(box.dataset.id, listed.get(box.dataset.id)); else picked.delete(box.dataset.id);
 });
+$("runs").addEventListener("click", authorisedDownload);
 $("rn-window").addEventListener("submit", (event) => {
   event.preventDefault();
   plotSignals();
 });
+$("rn-whole").addEventListener("click", () => {
+  $("rn-t0").value = "";
+  $("rn-t1").value = "";
+  plotSignals();
+});
+$("rn-pv-form").addEventListener("submit", (event) => {
+  event.preventDefault();
+  showLoop("beat");
+});
+$("rn-pv-window").addEventListener("click", () => showLoop("window"));
+$("rn-overlay-form").addEventListener("submit", (event) => {
+  event.preventDefault();
+  overlay();
+});
+$("rn-ov-signal").replaceChildren(...OVERLAY.map((s) => el("option", { value: s.name }, `${s.label} (${s.unit})`)));
+$("rn-ov-signal").value = "sensor_p_lv_mmHg";
 
 window.hmcl.pages.runs = {
   async show() {

@@ -27,7 +27,7 @@ from app.api.web import mount_web
 from app.view.proxy import mount_view
 
 API_PREFIX = "/api/v1"
-ROUTE_MODULES = ("system", "tokens", "protocols", "preflight", "runs", "streams", "conditions")
+ROUTE_MODULES = ("system", "tokens", "protocols", "preflight", "runs", "downloads", "streams", "conditions")
 """Modules of app.api.routes, each with an APIRouter `router` mounted under API_PREFIX."""
 
 DESCRIPTION = """REST API of hmcl, the hybrid mock circulatory loop dashboard.

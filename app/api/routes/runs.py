@@ -4,7 +4,8 @@ One run at a time (409 while another is active, 409 while a fault is latched unt
 acknowledges it). The engine applies stop, abort and live changes at a step boundary; `POST /estop`
 sets the shared flag the engine reads at the start of every step, from a plain async handler that
 waits for nothing (no thread pool, no database write, no lock): every authenticated role may press it.
-Exports stream from the recording (app/store/export.py), never the whole run in memory.
+Exports stream from the recording (app/store/export.py), never the whole run in memory; the browser's own
+download of one authenticates with the download cookie (app/api/routes/downloads.py).
 """
 
 from datetime import datetime, timezone
@@ -17,6 +18,7 @@ from starlette.concurrency import run_in_threadpool
 from app.api.auth import Operator, Principal, Viewer
 from app.api.models import FieldProblem
 from app.api.problems import ApiProblem, responses
+from app.api.routes.downloads import DownloadViewer
 from app.api.routes.protocols import not_found, off_loop
 from app.api.run_models import (
     Acknowledged, EstopAccepted, EventOut, RunAccepted, RunChanges, RunCreate, RunDetail, RunPatch, RunStateName,
@@ -290,6 +292,13 @@ def _recorded_name(recording, name: str) -> str:
     return name
 
 
+def _export_name(run_id: str, t0: float | None, t1: float | None) -> str:
+    """The export's file name stem: the run id, and the window's times in s when one is asked for."""
+    if t0 is None and t1 is None:
+        return run_id
+    return f"{run_id}_{t0 or 0:g}-{'end' if t1 is None else format(t1, 'g')}s"
+
+
 @router.get("/runs/{run_id}/data", summary="Export the recording (CSV, Parquet, MAT v5 or HDF5) in clinical units, "
                                            "with events and the parameter log",
             response_class=StreamingResponse,
@@ -297,7 +306,7 @@ def _recorded_name(recording, name: str) -> str:
                        200: {"description": "The export file", "content": {
                            media: {"schema": {"type": "string", "format": "binary"}}
                            for media, _ in FORMATS.values()}}})
-async def run_data(request: Request, run_id: str, _: Viewer,
+async def run_data(request: Request, run_id: str, _: DownloadViewer,
                    format: Literal[tuple(FORMATS)] = Query(default="csv", description="export file format"),
                    signals: str | None = Query(default=None, max_length=4000, examples=["sensor_p_lv_mmHg,sensor_p_ao_Pa"],
                                                description="comma-separated recorded or clinical names; all if empty"),
@@ -321,7 +330,7 @@ async def run_data(request: Request, run_id: str, _: Viewer,
     try:
         export = await run_in_threadpool(prepare_export, recording, format, signals=names, t0=t0, t1=t1, every=every,
                                          reduce=reduce,
-                                         events=events, metadata=metadata, name=run_id)
+                                         events=events, metadata=metadata, name=_export_name(run_id, t0, t1))
     except ExportError as error:
         raise _invalid(f"query.{error.field}", error.message) from None
     return StreamingResponse(export.chunks, media_type=export.media_type,
