@@ -131,12 +131,12 @@ def test_operator_cannot_save_but_runs_preflight_and_sees_the_prediction(browser
     captions = page.locator("#pl-plots .chart figcaption").all_inner_texts()
     assert {"Pressures (mmHg)", "Levels (mm)", "Flows (L/min)"} <= set(captions)
     pressures = page.locator("#pl-plots .chart", has_text="Pressures (mmHg)")
-    legend = pressures.locator(".chart-legend").inner_text()
+    legend = pressures.locator(".u-legend").inner_text()
     assert all(name in legend for name in ("w_lv", "sensor_p_lv", "w_ao", "sensor_p_ao"))
-    points = pressures.locator("polyline").first.get_attribute("points").split()
-    assert len(points) > 500  # the decimated 20 s of beats, not a stub
-    heights = [float(p.split(",")[1]) for p in points]
-    assert max(heights) - min(heights) > 50  # the LV pressure swings through most of the plot's height
+    page.wait_for_function("() => document.querySelector('#pl-plots .chart').plot")  # uPlot, once laid out
+    first = pressures.evaluate("figure => figure.plot.data[1].filter(Number.isFinite)")
+    assert len(first) > 500  # the decimated 20 s of beats, not a stub
+    assert max(first) - min(first) > 50  # the LV pressure swings by more than 50 mmHg
     page.screenshot(path=str(ARTIFACTS / "web_protocols_preflight.png"), full_page=True)
     page.close()
 

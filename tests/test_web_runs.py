@@ -12,8 +12,10 @@ controls. Screenshots go to test-artifacts/web_runs_*.png.
 import datetime
 import json
 import re
+import time
 
 import h5py
+import httpx
 import pyarrow.parquet as pq
 import pytest
 import scipy.io
@@ -42,6 +44,7 @@ RUN_TIMEOUT_MS = 60_000
 CLINICAL_COLUMNS = ("t_s", "sensor_p_lv_mmHg", "sensor_p_ao_mmHg", "sensor_h_ao_mm", "sensor_q_pump_L_min",
                     "w_lv_mmHg", "command_pump_speed_rpm", "hr_bpm")
 SI_SUFFIXES = ("_Pa", "_m", "_m3_s", "_m3", "_Hz")
+PLOT_TITLES = ("LV pressure — patient / rig", "Aortic pressure — patient / rig", "Reservoir levels", "Flows")
 
 
 @pytest.fixture(scope="module")
@@ -180,23 +183,29 @@ def test_runs_page_filters_opens_the_run_and_downloads_every_format(browser, ser
     assert re.match(r"\d+\.\d{3} s\tparameter\ttoken:\d+:web operator", events[0])
     assert page.locator("#rn-events tbody tr.rn-operator").count() == 0  # no rejection either
 
-    # plots of the recorded signals with data
+    # plots of the recorded signals with data (uPlot: the series' data of each chart)
     assert "the minimum and maximum of every" in wait_text(page, "#rn-plot-status", "per signal")
     assert page.locator("#rn-plots .chart").count() == 4
-    for title in ("LV pressure", "Aortic pressure", "Reservoir levels", "Flows"):
-        figure = page.locator(f"#rn-plots .chart[data-title='{title}']")
-        assert figure.locator("polyline").count() == 2, title
-        assert len(figure.locator("polyline").first.get_attribute("points").split()) > 500
+    for title in PLOT_TITLES:
+        page.wait_for_function("t => document.querySelector(`#rn-plots .chart[data-title='${t}']`).plot", arg=title,
+                               timeout=TIMEOUT_MS)
+        lengths = page.evaluate("t => document.querySelector(`#rn-plots .chart[data-title='${t}']`).plot.data"
+                                ".map((column) => column.filter(Number.isFinite).length)", title)
+        assert len(lengths) == 3 and min(lengths) > 500, (title, lengths)
     page.screenshot(path=str(ARTIFACTS / "web_runs_run.png"), full_page=True)
 
+    # downloads: links the browser follows itself (no token in them), with the download cookie set first
     saved = {}
     for fmt in ("csv", "parquet", "mat", "h5"):
+        link = page.locator(f"#rn-downloads a[data-format={fmt}]")
+        assert link.get_attribute("href").endswith(f"/data?format={fmt}") and "token" not in link.get_attribute("href")
         with page.expect_download(timeout=TIMEOUT_MS) as download:
-            page.click(f"#rn-downloads button[data-format={fmt}]")
-        assert download.value.suggested_filename.endswith(f".{fmt}")
+            link.click()
+        assert download.value.suggested_filename.endswith(f".{fmt}") and download.value.failure() is None
         saved[fmt] = tmp_path / download.value.suggested_filename
         download.value.save_as(saved[fmt])
-        wait_text(page, "#rn-download-status", f"Saved {download.value.suggested_filename}")
+        wait_text(page, "#rn-download-status", f"Downloading {download.value.suggested_filename}")
+    assert page.evaluate("() => document.cookie") == ""  # HttpOnly: the page's scripts never see the cookie
 
     lines = saved["csv"].read_text().splitlines()
     units = json.loads(next(line for line in lines if line.startswith("# units "))[len("# units "):])
@@ -212,12 +221,135 @@ def test_runs_page_filters_opens_the_run_and_downloads_every_format(browser, ser
     page.close()
 
 
+COLOUR_SHARE = """([title, t, rgba, tolerance]) => {  // share of the plot area's height at run time t in colour rgba
+    // (tolerance: [r, g, b, alpha] or one for all; the canvas is transparent where nothing is drawn)
+    const u = document.querySelector(`#rn-plots .chart[data-title='${title}']`).plot;
+    const x = Math.round(u.valToPos(t, "x", true)), { top, height } = u.bbox;
+    const pixels = u.ctx.getImageData(x - 1, top, 3, height).data;
+    let hits = 0;
+    for (let row = 0; row < height; row++) {
+      const near = [0, 1, 2].some((dx) => [0, 1, 2, 3].every((c) => Math.abs(pixels[(row * 3 + dx) * 4 + c] - rgba[c])
+                                                                       <= ([].concat(tolerance)[c] ?? tolerance)));
+      if (near) hits++;
+    }
+    return hits / height;
+}"""
+PARAMETER_BLUE = (0x1A, 0x54, 0x90, 255)
+BAND = (39, 174, 96, 31)  # rgba(39, 174, 96, 0.12) on the transparent canvas (read back rounded: ±6)
+CLEAR = (0, 0, 0, 0)
+
+
+def plotted(page, selector):
+    page.wait_for_function("s => document.querySelector(s) && document.querySelector(s).plot", arg=selector,
+                           timeout=TIMEOUT_MS)
+    return page.evaluate("s => document.querySelector(s).plot.data", selector)
+
+
+@pytest.fixture(scope="module")
+def second_run(server):
+    """An unpaced run of the same protocol, to overlay on the first."""
+    live, tokens = server
+    headers = {"Authorization": f"Bearer {tokens['operator']}"}
+    run_id = httpx.post(f"{live.url}/api/v1/runs", json={"protocol": "web-runs", "paced": False, "seed": 9},
+                        headers=headers).json()["run_id"]
+    deadline = time.monotonic() + RUN_TIMEOUT_MS / 1000
+    while httpx.get(f"{live.url}/api/v1/runs/{run_id}", headers=headers).json()["state"] != "stopped":
+        assert time.monotonic() < deadline
+        time.sleep(0.3)
+    return run_id
+
+
+@pytest.mark.parametrize("width", [1280, 390])
+def test_runs_page_marks_events_shades_windows_and_shows_loop_trend_overlay_and_window_export(
+        browser, server, second_run, width, tmp_path):
+    page = page_of(browser, server, "operator")
+    page.set_viewport_size({"width": width, "height": 900})
+    page.click("#pages button[data-page=runs]")
+    page.wait_for_selector(f"#rn-list button.rn-open[data-id='{second_run}']", timeout=TIMEOUT_MS)
+    first_run = page.locator("#rn-list button.rn-open").nth(1).get_attribute("data-id")  # newest first
+
+    # overlay: both runs' measured LV pressure on one time axis from each run's start
+    for run_id in (first_run, second_run):
+        page.check(f"#rn-list input.rn-pick[data-id='{run_id}']")
+    page.select_option("#rn-ov-signal", "sensor_p_lv_mmHg")
+    page.click("#rn-overlay-form button[type=submit]")
+    assert wait_text(page, "#rn-ov-status", "overlaid") == "2 of 2 runs overlaid on run time."
+    t, *runs = plotted(page, "#rn-ov-plot .chart")
+    assert len(runs) == 2 and all(sum(v is not None for v in values) > 500 for values in runs)
+    assert t[0] < 0.1 and 14.5 < t[-1] <= 15.0  # run time of the 15 s protocol, not wall-clock time
+    legend = page.locator("#rn-ov-plot .u-legend").inner_text()
+    assert first_run in legend and second_run in legend
+    page.locator("#rn-overlay").screenshot(path=str(ARTIFACTS / f"web_runs_overlay_{width}.png"))
+
+    # the paced run: markers at its two heart-rate changes, its analysis windows shaded
+    page.click(f"#rn-list button.rn-open[data-id='{first_run}']")
+    page.wait_for_selector("table.rn-metrics tbody tr", timeout=TIMEOUT_MS)
+    title = PLOT_TITLES[0]
+    plotted(page, f"#rn-plots .chart[data-title='{title}']")
+    changes = [float(cell.split()[0]) for cell in page.locator("#rn-events tr.rn-parameter td:first-child")
+               .all_inner_texts()]
+    assert len(changes) == 2
+    for t_change in changes:
+        assert page.evaluate(COLOUR_SHARE, [title, t_change, PARAMETER_BLUE, [40, 40, 40, 160]]) > 0.3, t_change  # a dashed line
+    quiet = max((1 + 0.25 * k for k in range(52)), key=lambda t: min(abs(t - c) for c in changes))
+    assert page.evaluate(COLOUR_SHARE, [title, quiet, PARAMETER_BLUE, [40, 40, 40, 160]]) < 0.05  # none elsewhere
+    # shading inside the protocol's analysis windows (2-8 s, 10-15 s of run time), none between them
+    page.wait_for_function("() => document.querySelectorAll('.chart-band').length >= 4", timeout=TIMEOUT_MS)
+    # (at 390 px the beats' lines cover much of a pixel column: the band shows between them)
+    assert page.evaluate(COLOUR_SHARE, [title, 5.25, BAND, [6, 6, 6, 2]]) > 0.2
+    assert page.evaluate(COLOUR_SHARE, [title, 9.25, BAND, [6, 6, 6, 2]]) < 0.02
+    assert page.evaluate(COLOUR_SHARE, [title, 9.25, CLEAR, 0]) > 0.2
+    key = page.locator(f"#rn-plots .chart[data-title='{title}'] .chart-key").inner_text()
+    assert "analysis window" in key and "parameter change" in key
+    page.locator("#rn-plots .chart").first.screenshot(path=str(ARTIFACTS / f"web_runs_markers_{width}.png"))
+
+    # beat trend: the heart rate of each beat (60 / its length) follows the change 91 -> 130 -> 140 bpm, ramped
+    hr = plotted(page, "#rn-trend .chart[data-title='Heart rate per beat']")
+    beat_t, rate = hr[0], hr[1]
+    assert 90 < rate[0] < 100  # the first beat began at 91 bpm; the ramp (20 bpm/s) began inside it
+    ramp = [r for t_b, r in zip(beat_t, rate) if t_b < changes[1] + 1]
+    assert all(b >= a - 0.5 for a, b in zip(ramp, ramp[1:]))  # rising through the ramp
+    late = [r for t_b, r in zip(beat_t, rate) if t_b > changes[1] + 1]
+    assert len(late) > 10 and all(abs(r - 140) < 0.5 for r in late)  # 0.4285 s beats, to a step of 0.5 ms
+    assert page.locator("#rn-trend .chart").count() == 4
+
+    # PV loop of the last beat: a closed loop of plausible LV volumes and pressures, patient and rig
+    loop = plotted(page, "#rn-pv .chart")
+    (volume, patient), (_, rig) = loop[1], loop[2]
+    assert len(volume) > 400  # a 0.43 s beat at 2 kHz
+    assert 10 < max(volume) - min(volume) < 100  # the beat's stroke volume, mL
+    assert 30 < max(patient) < 60 and min(patient) < 15  # full support at the end (ESPVR peak 40 mmHg), mmHg
+    assert abs(volume[0] - volume[-1]) < 0.1 * (max(volume) - min(volume))  # the loop closes
+    assert max(abs(p - q) for p, q in zip(patient, rig)) < 30  # the rig follows the patient
+    assert "beat" in text(page, "#rn-pv-status")
+    page.locator("#rn-pv").screenshot(path=str(ARTIFACTS / f"web_runs_pv_{width}.png"))
+    page.locator("#rn-trend").screenshot(path=str(ARTIFACTS / f"web_runs_trend_{width}.png"))
+
+    # export of a chosen window: 2-4 s as CSV through a link
+    page.fill("#rn-t0", "2")
+    page.fill("#rn-t1", "4")
+    page.click("#rn-window button[type=submit]")
+    wait_text(page, "#rn-plot-status", "per signal")
+    with page.expect_download(timeout=TIMEOUT_MS) as download:
+        page.click("#rn-window-csv")
+    saved = tmp_path / download.value.suggested_filename
+    download.value.save_as(saved)
+    assert download.value.suggested_filename == f"{first_run}_2-4s.csv"
+    rows = [line for line in saved.read_text().splitlines() if not line.startswith("#")][1:]
+    times = [float(row.split(",")[0]) for row in rows]
+    assert len(rows) == 4000 and abs(times[0] - 2.0) < 1e-3 and times[-1] < 4.0
+
+    assert page.evaluate("() => document.documentElement.scrollWidth - window.innerWidth") <= 0
+    page.screenshot(path=str(ARTIFACTS / f"web_runs_page_{width}.png"), full_page=True)
+    page.close()
+
+
 def test_viewer_sees_no_live_change_controls(browser, server):
     page = page_of(browser, server, "viewer")
     for control in ("#changes", "#change-hr", "#change-speed-form", "#change-condition", "#change-confirm"):
         assert not page.locator(control).is_visible(), control
     page.click("#pages button[data-page=runs]")
     page.click("#rn-list button.rn-open", timeout=TIMEOUT_MS)  # a viewer reads the history and may download
-    page.wait_for_selector("#rn-downloads button[data-format=csv]", timeout=TIMEOUT_MS)
+    page.wait_for_selector("#rn-downloads a[data-format=csv]", timeout=TIMEOUT_MS)
     page.screenshot(path=str(ARTIFACTS / "web_runs_viewer.png"))
     page.close()

@@ -75,13 +75,22 @@ function drawMarkers(u, markers) {
   ctx.restore();
 }
 
-// What the shading and the marker lines of a chart mean, in words, below it.
+// What the shading and the marker lines of a chart mean, in words: the <p> below it, filled again by `update()`
+// when the windows became known after the chart was made (they may come later than its data).
 function key(markers, bands) {
-  const kinds = [...new Set(markers.map((m) => m.kind))].filter((kind) => MARKS[kind]);
-  const items = kinds.map((kind) => el("span", {}, el("span", { class: "chart-mark", style:
-    `border-color:${MARKS[kind][0]};${kind === "fault" ? "" : "border-left-style:dashed"}` }), MARKS[kind][1]));
-  if (bands.length) items.unshift(el("span", {}, el("span", { class: "chart-band" }), "analysis window"));
-  return items.length ? [el("p", { class: "chart-key" }, ...items)] : [];
+  const node = el("p", { class: "chart-key" });
+  let shown = -1;
+  const update = () => {
+    if (shown === bands.length) return;
+    shown = bands.length;
+    const kinds = [...new Set(markers.map((m) => m.kind))].filter((kind) => MARKS[kind]);
+    node.replaceChildren(...kinds.map((kind) => el("span", {}, el("span", { class: "chart-mark", style:
+      `border-color:${MARKS[kind][0]};${kind === "fault" ? "" : "border-left-style:dashed"}` }), MARKS[kind][1])));
+    if (bands.length) node.prepend(el("span", {}, el("span", { class: "chart-band" }), "analysis window"));
+    node.hidden = !node.childElementCount;
+  };
+  update();
+  return { node, update };
 }
 
 // Charts of one group share their cursor and their time zoom (a drag on one zooms all, a double-click resets).
@@ -112,6 +121,7 @@ function timeChart({ title, unit, t, series, xLabel = "run time (s)", dataTitle 
               el("p", { class: "hint" }, "not recorded"));
   }
   const data = [Array.from(t), ...shown.map((s) => finiteOrNull(s.values))];
+  const legend = key(markers, bands);
   return figure({ title, unit, dataTitle }, (width, height, holder) => {
     const opts = {
       width, height, scales: { x: { time: false } }, legend: { live: true },
@@ -120,12 +130,12 @@ function timeChart({ title, unit, t, series, xLabel = "run time (s)", dataTitle 
       series: [{ label: "t", value: reading("s", 3) },
                ...shown.map((s, i) => ({ label: s.label, stroke: s.colour || COLOURS[i % COLOURS.length],
                                          width: Math.max(1, 2.2 - 0.6 * i), value: reading(unit, digits) }))],
-      hooks: { drawAxes: [(u) => drawBands(u, bands)], draw: [(u) => drawMarkers(u, markers)] },
+      hooks: { drawAxes: [(u) => drawBands(u, bands)], draw: [(u) => drawMarkers(u, markers), legend.update] },
     };
     const u = new uPlot(opts, data, holder);
     if (group) u.hooks.setScale = [linkZoom(group, u)];
     return u;
-  }, key(markers, bands));
+  }, [legend.node]);
 }
 
 // Path through the points of a mode-2 (x–y) series in their order: a loop, however x goes back and forth.

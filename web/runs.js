@@ -41,6 +41,7 @@ const OVERLAY = PLOTS.flatMap((p) => p.series.map(([name, label]) => ({ name, un
 let opened = null;  // {detail, events, duration_s, bands, beats} of the run shown below the history
 const picked = new Map();  // run id -> its summary (GET /runs), of the runs ticked for the overlay
 let listed = new Map();    // run id -> its summary, of the runs listed now
+let listings = 0;          // GET /runs asked so far (only the answer to the last one is shown)
 
 const when = (utc) => (utc ? new Date(utc).toLocaleString(undefined, { timeZoneName: "short" }) : "—");
 const num = (value, digits) => (Number.isFinite(value) ? value.toFixed(digits) : "—");
@@ -69,12 +70,14 @@ async function listRuns() {
     return;
   }
   let runs;
+  const asked = ++listings;
   try {
     runs = await api("GET", `/runs?${filterQuery()}`);
   } catch (error) {
-    $("rn-count").textContent = `Could not list the runs: ${error.message}`;
+    if (asked === listings) $("rn-count").textContent = `Could not list the runs: ${error.message}`;
     return;
   }
+  if (asked !== listings) return;  // the filters changed while this answer was on its way
   const named = $("rn-protocol").value.trim(), known = [...$("rn-protocols").options].map((o) => o.value);
   const noMatch = named && !known.includes(named)
     ? `No run matches these filters: the protocol filter takes a whole name, such as ${known[0] || "partial-91"}.`
