@@ -30,13 +30,23 @@ function figure({ title, unit, dataTitle }, make, after = [], heightOf = () => H
   const holder = el("div", { class: "chart-plot" });
   const node = el("figure", { class: "chart", "data-title": dataTitle || title },
                   el("figcaption", {}, unit ? `${title} (${unit})` : title), holder, ...after);
-  new ResizeObserver(() => {
+  node.observer = new ResizeObserver(() => {
     const width = Math.floor(holder.clientWidth);
     if (!width) return;  // not laid out (a hidden page)
     if (!node.plot) node.plot = make(width, heightOf(width), holder);
     else if (node.plot.width !== width) node.plot.setSize({ width, height: heightOf(width) });
-  }).observe(holder);
+  });
+  node.observer.observe(holder);
   return node;
+}
+
+// container.replaceChildren(...nodes), the charts it held destroyed first (a uPlot listens on the window until then).
+function replaceCharts(container, ...nodes) {
+  for (const chart of container.querySelectorAll(".chart")) {
+    if (chart.observer) chart.observer.disconnect();
+    if (chart.plot) chart.plot.destroy();
+  }
+  container.replaceChildren(...nodes);
 }
 
 // Shaded time windows (bands [{from, to, label}], s) behind the lines, labelled at the top of the plot area.
@@ -179,5 +189,5 @@ function aligned(list) {
   return { t, series: list.map((s, i) => ({ label: s.label, values: columns[i] })) };
 }
 
-window.hmcl.draw = { el, plain, timeChart, xyChart, aligned };
+window.hmcl.draw = { el, plain, timeChart, xyChart, aligned, replaceCharts };
 })();

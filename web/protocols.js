@@ -2,11 +2,11 @@
 // generated from the protocol JSON Schema (GET /schemas/protocol), validated as it changes in the browser
 // (the schema's ranges, required fields) and on the server (POST /protocols/validate); saving a new revision
 // (admins); pre-flight (operators and admins) with its verdict, limit warnings, saturations, metrics and
-// inline-SVG plots of the predicted run. Units come from field-name suffixes (hr_bpm → bpm).
+// plots of the predicted run (hmcl.draw, on uPlot). Units come from field-name suffixes (hr_bpm → bpm).
 "use strict";
 (() => {
 const { api, $ } = window.hmcl;
-const { el, plain, timeChart } = window.hmcl.draw;
+const { el, plain, timeChart, replaceCharts } = window.hmcl.draw;
 const VALIDATE_DELAY_MS = 300;
 const EPISODES_LISTED = 10;
 const UNIT_SUFFIXES = [["_rad_s", "rad/s"], ["_L_min", "L/min"], ["_mmHg", "mmHg"], ["_bpm", "bpm"], ["_rpm", "rpm"],
@@ -557,7 +557,7 @@ function metricsTable(segment) {
             el("tbody", {}, ...rows));
 }
 
-// ---- plots: one inline SVG per unit of the predicted waveforms, against t_s
+// ---- plots: one chart per unit of the predicted waveforms, against t_s
 
 function showPlots(waveforms) {
   const { columns, units } = waveforms;
@@ -573,7 +573,7 @@ function showPlots(waveforms) {
   const figures = t && t.length > 1 ? [...groups].map(([unit, series]) => plot(unit, t, series))
     : [el("p", {}, "The report carries no time series.")];
   if (unused.length) figures.push(el("p", { class: "hint" }, `Not plotted (zero throughout): ${unused.join(", ")}.`));
-  $("pl-plots").replaceChildren(...figures);
+  replaceCharts($("pl-plots"), ...figures);
 }
 
 function plot(unit, t, series) {

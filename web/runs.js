@@ -9,7 +9,7 @@
 "use strict";
 (() => {
 const { api, $, fmt } = window.hmcl;
-const { el, timeChart, xyChart, aligned } = window.hmcl.draw;
+const { el, timeChart, xyChart, aligned, replaceCharts } = window.hmcl.draw;
 const FORMATS = [["csv", "CSV"], ["parquet", "Parquet"], ["mat", "MATLAB .mat"], ["h5", "HDF5"]];
 const DESIGNS = { atraumatic: "atraumatic (pinch valve)", sota: "state of the art (gear pump)" };
 const LISTED = 200;
@@ -124,6 +124,8 @@ async function openRun(id) {
   $("rn-t0").value = "";
   $("rn-t1").value = "";
   $("rn-beat").value = "";
+  $("rn-pv-status").textContent = "";
+  for (const id of ["rn-plots", "rn-pv", "rn-trend"]) replaceCharts($(id));  // nothing of the run shown before
   $("rn-run").hidden = false;
   await Promise.all([showMetrics(id), plotSignals(), showBeats(id)]);
 }
@@ -285,7 +287,7 @@ async function plotSignals() {
   if (!stillOpen(detail.id)) return;
   if (got instanceof Error) {
     $("rn-plot-status").textContent = `No plot: ${got.message}`;
-    $("rn-plots").replaceChildren();
+    replaceCharts($("rn-plots"));
     return;
   }
   const { columns, every, reduce } = got, t = columns.t_s || [];
@@ -294,7 +296,7 @@ async function plotSignals() {
     : `${t.length} samples per signal, every engine step.`;
   const markers = opened.events.filter((e) => MARKED.has(e.kind) && Number.isFinite(e.t_s))
     .map((e) => ({ t: e.t_s, kind: e.kind }));
-  $("rn-plots").replaceChildren(...(t.length < 2 ? [] : PLOTS.map((p) => timeChart({
+  replaceCharts($("rn-plots"), ...(t.length < 2 ? [] : PLOTS.map((p) => timeChart({
     title: p.title, unit: p.unit, t, markers, bands: opened.bands, group: "run",
     series: p.series.map(([name, label]) => ({ label, values: columns[name] || [] })) }))));
 }
@@ -332,13 +334,13 @@ async function showLoop(scope) {
   if (!stillOpen(detail.id)) return;
   if (got instanceof Error) {
     $("rn-pv-status").textContent = `No PV loop: ${got.message}`;
-    $("rn-pv").replaceChildren();
+    replaceCharts($("rn-pv"));
     return;
   }
   const c = got.columns, volume = c[LOOP.volume] || [];
   $("rn-pv-status").textContent = `${what}: ${fmt(window[0], 3, "s")} to ${fmt(window[1], 3, "s")}, `
     + `${volume.length} samples${got.every > 1 ? ` (every ${got.every}th engine step)` : ""}.`;
-  $("rn-pv").replaceChildren(xyChart({
+  replaceCharts($("rn-pv"), xyChart({
     title: `PV loop, ${what}`, dataTitle: "PV loop", xLabel: "LV volume (mL)", yLabel: "LV pressure (mmHg)",
     series: [{ label: "patient (demanded, w)", x: volume, y: c[LOOP.patient] || [] },
              { label: "rig (measured, y)", x: volume, y: c[LOOP.rig] || [] }] }));
@@ -366,7 +368,7 @@ async function showBeats(id) {
     : `${beats.length} complete beats; beats in which the LV sucked are marked.`;
   const t = beats.map((b) => b.start_s);
   const markers = beats.filter((b) => b.suction).map((b) => ({ t: b.start_s, kind: "alarm" }));
-  $("rn-trend").replaceChildren(...(beats.length < 2 ? [] : TREND.map((p) => timeChart({
+  replaceCharts($("rn-trend"), ...(beats.length < 2 ? [] : TREND.map((p) => timeChart({
     title: p.title, unit: p.unit, t, markers, group: "run", digits: p.digits, xLabel: "beat start, run time (s)",
     series: p.series.map(([label, value]) => ({ label, values: beats.map(value) })) }))));
   if (beats.length && $("rn-beat").value === "") {
@@ -407,7 +409,7 @@ async function overlay() {
     + (failed.length ? `; not shown: ${failed.join("; ")}` : ".");
   const { t, series } = aligned(shown.map(({ run, got }) => ({
     label: `${run.id} (${run.protocol_name})`, t: got.columns.t_s, values: got.columns[signal.name] || [] })));
-  $("rn-ov-plot").replaceChildren(timeChart({ title: signal.label, unit: signal.unit, t, series,
+  replaceCharts($("rn-ov-plot"), timeChart({ title: signal.label, unit: signal.unit, t, series,
                                               dataTitle: "overlay" }));
 }
 
