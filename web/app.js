@@ -527,7 +527,7 @@ for (const name of ["hr_bpm", "pump_speed_rpm", "condition"]) {
 for (const button of document.querySelectorAll("#pages button")) {
   button.addEventListener("click", () => showPage(button.dataset.page));
 }
-window.hmcl = { api, say, fmt, $, pages, showPage, role: () => role, token: () => sessionStorage.getItem(TOKEN_KEY),
+window.hmcl = { API, api, say, fmt, $, pages, showPage, role: () => role, token: () => sessionStorage.getItem(TOKEN_KEY),
                 showParameter, LIVE_PARAMETERS };
 
 if (sessionStorage.getItem(TOKEN_KEY)) signIn(sessionStorage.getItem(TOKEN_KEY));

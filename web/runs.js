@@ -8,7 +8,7 @@
 // download cookie (POST /downloads/session just before each), streamed by the server.
 "use strict";
 (() => {
-const { api, $, fmt } = window.hmcl;
+const { API, api, $, fmt } = window.hmcl;
 const { el, timeChart, xyChart, aligned, replaceCharts } = window.hmcl.draw;
 const FORMATS = [["csv", "CSV"], ["parquet", "Parquet"], ["mat", "MATLAB .mat"], ["h5", "HDF5"]];
 const DESIGNS = { atraumatic: "atraumatic (pinch valve)", sota: "state of the art (gear pump)" };
@@ -200,7 +200,7 @@ function showEvents(events) {
 
 // ---- downloads: links the browser saves itself, with the download cookie set just before each
 
-const dataUrl = (id, query) => `/api/v1/runs/${encodeURIComponent(id)}/data?${query}`;
+const dataUrl = (id, query) => `${API}/runs/${encodeURIComponent(id)}/data?${query}`;
 
 function showDownloads() {
   const id = opened.detail.id;
