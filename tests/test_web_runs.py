@@ -325,6 +325,16 @@ def test_runs_page_marks_events_shades_windows_and_shows_loop_trend_overlay_and_
     page.locator("#rn-pv").screenshot(path=str(ARTIFACTS / f"web_runs_pv_{width}.png"))
     page.locator("#rn-trend").screenshot(path=str(ARTIFACTS / f"web_runs_trend_{width}.png"))
 
+    # an event's time in the log plots the 4 s around it
+    page.locator("#rn-events tr.rn-parameter button.rn-at").first.click()
+    page.wait_for_function("([title, end]) => { const f = document.querySelector(`#rn-plots .chart[data-title="
+                           "'${title}']`); return f && f.plot && f.plot.data[0].at(-1) <= end; }",
+                           arg=[title, changes[0] + 2], timeout=TIMEOUT_MS)
+    shown = plotted(page, f"#rn-plots .chart[data-title='{title}']")[0]
+    assert abs(shown[0] - max(0.0, changes[0] - 2)) < 2e-3 and abs(shown[-1] - (changes[0] + 2)) < 2e-3
+    assert page.input_value("#rn-t1") == f"{changes[0] + 2:g}"
+    assert page.evaluate(COLOUR_SHARE, [title, changes[0], PARAMETER_BLUE, [40, 40, 40, 160]]) > 0.3
+
     # export of a chosen window: 2-4 s as CSV through a link
     page.fill("#rn-t0", "2")
     page.fill("#rn-t1", "4")

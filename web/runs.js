@@ -14,6 +14,7 @@ const FORMATS = [["csv", "CSV"], ["parquet", "Parquet"], ["mat", "MATLAB .mat"],
 const DESIGNS = { atraumatic: "atraumatic (pinch valve)", sota: "state of the art (gear pump)" };
 const LISTED = 200;
 const PLOT_POINTS = 2000;  // points per plotted signal at most (min/max pairs of blocks of engine steps)
+const AROUND_S = 2;        // half the window plotted around an event clicked in the log, s
 const LOOP_POINTS = 4000;  // points of a PV loop at most (every n-th sample: a min/max envelope is no loop)
 const PLOTS = [            // recorded signals by their clinical column names (app/store/clinical.py)
   { title: "LV pressure — patient / rig", unit: "mmHg", series: [["w_lv_mmHg", "patient (demanded, w)"],
@@ -193,7 +194,10 @@ function eventText(e) {
 function showEvents(events) {
   $("rn-events").tBodies[0].replaceChildren(...events.map((e) => {
     const [text, change] = eventText(e);
-    return el("tr", { class: `rn-${e.kind}` }, el("td", { title: when(e.wall_utc) }, fmt(e.t_s, 3, "s")),
+    const at = Number.isFinite(e.t_s) ? el("button", { type: "button", class: "rn-at", "data-t": String(e.t_s),
+                                                       title: `plot the ${2 * AROUND_S} s around it` }, fmt(e.t_s, 3, "s"))
+      : "—";
+    return el("tr", { class: `rn-${e.kind}` }, el("td", { title: when(e.wall_utc) }, at),
               el("td", {}, e.kind), el("td", {}, e.source), el("td", {}, text), el("td", {}, change));
   }));
 }
@@ -339,7 +343,8 @@ async function showLoop(scope) {
   }
   const c = got.columns, volume = c[LOOP.volume] || [];
   $("rn-pv-status").textContent = `${what}: ${fmt(window[0], 3, "s")} to ${fmt(window[1], 3, "s")}, `
-    + `${volume.length} samples${got.every > 1 ? ` (every ${got.every}th engine step)` : ""}.`;
+    + `${volume.length} samples${got.every > 1 ? ` (every ${got.every}th engine step)` : ""}. The volume is the `
+    + "virtual patient's; the rig's measured LV pressure is drawn against it.";
   replaceCharts($("rn-pv"), xyChart({
     title: `PV loop, ${what}`, dataTitle: "PV loop", xLabel: "LV volume (mL)", yLabel: "LV pressure (mmHg)",
     series: [{ label: "patient (demanded, w)", x: volume, y: c[LOOP.patient] || [] },
@@ -432,6 +437,15 @@ $("rn-list").addEventListener("change", (event) => {
 $("runs").addEventListener("click", authorisedDownload);
 $("rn-window").addEventListener("submit", (event) => {
   event.preventDefault();
+  plotSignals();
+});
+$("rn-events").addEventListener("click", (event) => {  // an event's time: its surroundings on the plots
+  const button = event.target.closest("button.rn-at");
+  if (!button) return;
+  const t = Number(button.dataset.t);
+  $("rn-t0").value = String(Math.max(0, t - AROUND_S).toFixed(3) * 1);
+  $("rn-t1").value = String(Math.min(opened.duration_s, t + AROUND_S).toFixed(3) * 1);
+  $("rn-window").scrollIntoView({ block: "start" });
   plotSignals();
 });
 $("rn-whole").addEventListener("click", () => {
