@@ -49,7 +49,7 @@ def test_a_patient_grid_runs_every_combination_and_a_pool_gives_the_rows_of_one_
     study, _ = load_study(study_file(tmp_path, PATIENT_GRID))
     assert [(m["condition"], m["pump_speed_rpm"]) for m in members(study)] == [
         (c, s) for c in ("hf-partial", "hf-full") for s in (4000.0, 5000.0, 6000.0)]
-    pooled = run_study(study, None, tmp_path / "pool", workers=2)
+    pooled = run_study(study, None, tmp_path / "pool", workers=2, pool_worth_s=0.0)  # a pool however short
     serial = run_study(study, None, tmp_path / "one", workers=1)
     assert pooled["completed"] == serial["completed"] == 6 and pooled["failed"] == 0
     rows = pq.read_table(tmp_path / "pool" / "members.parquet")
@@ -125,3 +125,14 @@ def test_the_cli_runs_a_study_and_refuses_a_bad_file_with_one_line(tmp_path, cap
     assert main(["study", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "bad.yaml:2: kind" in err[0]
+
+
+def test_a_short_study_runs_in_this_process_without_a_pool(tmp_path, monkeypatch):
+    import multiprocessing
+
+    def no_pool(*args, **kwargs):
+        raise AssertionError("a pool was started for a study shorter than POOL_WORTH_S")
+
+    monkeypatch.setattr(multiprocessing.get_context("spawn"), "Pool", no_pool)
+    study, _ = load_study(study_file(tmp_path, PATIENT_GRID))
+    assert run_study(study, None, tmp_path / "out", workers=2)["completed"] == 6

@@ -6,12 +6,13 @@ engine's own compiled step on the simulated rig, as `hmcl run --fast`) and gives
 analysis window's metrics (`<window>.<group>.<measure>`, the run schema). A member that cannot run (a protocol its
 parameters make invalid, too few beats) gets its `error` and no outputs; the study goes on.
 
-Members run in a pool of worker processes (spawn; `workers`, default every core) in their fixed order, results
-come back in that order, and each batch of BATCH_ROWS rows is written as it completes, so memory stays flat and a
-cancelled study (Ctrl-C) keeps every finished row. A member's result does not depend on the worker that ran it:
-workers=1 runs them in this process, with the same rows.
+Members run in their fixed order in a pool of worker processes (spawn; `workers`, default every core) when the
+study is long enough to pay for starting one (POOL_WORTH_S), else in this process; results come back in that order,
+and each batch of BATCH_ROWS rows is written as it completes, so memory stays flat and a cancelled study (Ctrl-C)
+keeps every finished row. A member's result does not depend on the process that ran it: the rows are the same.
 """
 
+import itertools
 import json
 import math
 import multiprocessing
@@ -33,6 +34,12 @@ from app.units import ml_to_m3
 
 BATCH_ROWS = 64
 """Rows written to the Parquet file at a time."""
+
+POOL_WORTH_S = 10.0
+"""A pool of worker processes is started only when the members left would take at least this long one after another
+(estimated from the first member, which runs here): each spawned worker imports numpy, scipy and numba and loads the
+kernels first, about 4 s (measured with benchmarks/study_speed.py: 40 patient members of 20 s took 0.9 s serially
+and 5.2 s on a fresh pool of 2)."""
 
 PATIENT_INPUTS = ("contractility", "systemic_resistance")
 """Numeric parameters set on the patient as factors (the others: heart rate, pump speed, blood volume)."""
@@ -124,11 +131,11 @@ def _summary(study: Study, total: int, rows_numeric: dict, done: int, failed: in
 
 
 def run_study(study: Study, protocol: Protocol | None, out_dir: str | Path, workers: int | None = None,
-              progress=None) -> dict:
+              progress=None, pool_worth_s: float = POOL_WORTH_S) -> dict:
     """Run every member; write `members.parquet` and `summary.json` into out_dir; return the summary.
 
     progress(done, total) is called after each member. Ctrl-C cancels: the rows finished so far are kept and the
-    summary says `cancelled`."""
+    summary says `cancelled`. pool_worth_s: the serial time from which a pool is started (module docstring)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     todo = [(i, study, protocol, m) for i, m in enumerate(members(study))]
@@ -137,11 +144,16 @@ def run_study(study: Study, protocol: Protocol | None, out_dir: str | Path, work
     done = failed = 0
     cancelled = False
     started = time.perf_counter()
-    pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
+    pool = None
     try:
-        rows = (pool.imap(run_member, todo, chunksize=max(1, len(todo) // (8 * workers))) if pool is not None
-                else map(run_member, todo))
-        for row in rows:
+        first = time.perf_counter()
+        rows = iter([run_member(todo[0])]) if todo else iter(())
+        if workers > 1 and (time.perf_counter() - first) * (len(todo) - 1) >= pool_worth_s:
+            pool = multiprocessing.get_context("spawn").Pool(workers)
+            rest = pool.imap(run_member, todo[1:], chunksize=max(1, len(todo) // (8 * workers)))
+        else:
+            rest = map(run_member, todo[1:])
+        for row in itertools.chain(rows, rest):
             done += 1
             failed += row["error"] is not None
             for key, value in row.items():
