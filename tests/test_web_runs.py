@@ -363,3 +363,42 @@ def test_viewer_sees_no_live_change_controls(browser, server):
     page.wait_for_selector("#rn-downloads a[data-format=csv]", timeout=TIMEOUT_MS)
     page.screenshot(path=str(ARTIFACTS / "web_runs_viewer.png"))
     page.close()
+
+
+def test_operator_changes_the_patients_contractility_resistance_and_blood_volume(browser, server):
+    page = page_of(browser, server, "operator")
+    assert wait_text(page, "#change-contractility-range", "allowed") == "allowed 0.2–2.5 × condition"
+    assert text(page, "#change-resistance-range") == "allowed 0.3–3 × condition"
+    assert text(page, "#change-volume-range") == "allowed -1000–1000 mL"
+    page.select_option("#protocol", "web-runs")
+    page.click("#start")
+    page.wait_for_function("() => document.getElementById('run-state').textContent === 'running'",
+                           timeout=RUN_TIMEOUT_MS)
+    wait_text(page, "#change-contractility-now", "now 1.00 × condition")  # the protocol's own (no factor set)
+    wait_text(page, "#change-volume-now", "now 0 mL")
+
+    page.fill("#change-contractility", "1.3")  # a step of 0.3 > 0.2: asks first
+    page.click("#change-contractility-form button[type=submit]")
+    page.wait_for_selector("#change-confirm[open]", timeout=TIMEOUT_MS)
+    question = text(page, "#change-confirm-text")
+    assert "from 1.00 × condition to 1.30 × condition" in question and "0.10 × condition/s" in question
+    page.click("#change-apply")
+    wait_text(page, "#message", "Contractility 1.00 × condition → 1.30 × condition applied")
+    wait_text(page, "#change-contractility-now", "now 1.30 × condition")
+
+    page.fill("#change-resistance", "1.1")  # a small step: no question
+    page.click("#change-resistance-form button[type=submit]")
+    wait_text(page, "#message", "Systemic resistance 1.00 × condition → 1.10 × condition applied")
+    assert not page.locator("#change-confirm").is_visible()
+
+    page.fill("#change-volume", "300")  # 300 mL > 200: asks
+    page.click("#change-volume-form button[type=submit]")
+    page.wait_for_selector("#change-confirm[open]", timeout=TIMEOUT_MS)
+    page.click("#change-apply")
+    wait_text(page, "#message", "Blood volume change 0 mL → 300 mL applied")
+    wait_text(page, "#change-volume-now", "now 300 mL")
+    page.screenshot(path=str(ARTIFACTS / "web_runs_patient_inputs.png"))
+    page.click("#stop")
+    page.wait_for_function("() => document.getElementById('run-state').textContent === 'stopped'",
+                           timeout=RUN_TIMEOUT_MS)
+    page.close()

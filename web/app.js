@@ -296,19 +296,29 @@ function showPressures() {
   $("m-hr").textContent = fmt(hr, 0, "bpm");
 }
 
-// Live changes (operators and admins): heart rate, pump speed and condition of the active run, sent with
-// PATCH /runs/{id}. The engine ramps every change (heart rate and speed at a limited rate, a condition
-// blended over seconds) and logs it as a parameter event, or a rejection, at a step boundary. A step larger
-// than `largeStep` (any condition change) asks first in the in-page dialog #change-confirm, which is not
-// modal so that the E-stop stays pressable.
+// Live changes (operators and admins): heart rate, pump speed, the patient's contractility, systemic resistance
+// and blood volume, and the condition of the active run, sent with PATCH /runs/{id}. The engine ramps every
+// change (at the rates of the RunPatch schema, a condition blended over seconds) and logs it as a parameter
+// event, or a rejection, at a step boundary. A step larger than `largeStep` (any condition change) asks first
+// in the in-page dialog #change-confirm, which is not modal so that the E-stop stays pressable. `fromProtocol`:
+// the value a segment holds when it does not set one (the patient inputs are read from the protocol and the
+// newest change, heart rate and speed from the telemetry).
 const LIVE_PARAMETERS = {
   hr_bpm: { label: "Heart rate", unit: "bpm", digits: 0, input: "change-hr", largeStep: 20 },
   pump_speed_rpm: { label: "Pump speed", unit: "rpm", digits: 0, input: "change-speed", largeStep: 1000 },
+  contractility: { label: "Contractility", unit: "× condition", digits: 2, input: "change-contractility",
+                   largeStep: 0.2, fromProtocol: 1 },
+  systemic_resistance: { label: "Systemic resistance", unit: "× condition", digits: 2, input: "change-resistance",
+                         largeStep: 0.3, fromProtocol: 1 },
+  blood_volume_change_mL: { label: "Blood volume change", unit: "mL", digits: 0, input: "change-volume",
+                            largeStep: 200, fromProtocol: 0 },
   condition: { label: "Condition", unit: "", input: "change-condition", largeStep: 0 },
   pressure_pole_rad_s: { label: "Pressure pole", unit: "rad/s", digits: 0 },  // changed through the API only
 };
+const NUMERIC_CHANGES = ["hr_bpm", "pump_speed_rpm", "contractility", "systemic_resistance", "blood_volume_change_mL"];
+const PROTOCOL_INPUTS = ["condition", "contractility", "systemic_resistance", "blood_volume_change_mL"];
 const OUTCOME_WAIT_MS = 4000;
-let liveRanges = {}, liveDetail = null, conditionNow = { runId: null, segment: null, value: null };
+let liveRanges = {}, liveDetail = null, protocolNow = { runId: null, segment: null, values: {} };
 
 function showParameter(name, value) {
   const p = LIVE_PARAMETERS[name];
@@ -321,7 +331,7 @@ async function loadLiveRanges() {
   try {
     const openapi = await api("GET", "/openapi.json");
     const fields = openapi.components.schemas.RunPatch.properties;
-    for (const name of ["hr_bpm", "pump_speed_rpm", "condition"]) {
+    for (const name of [...NUMERIC_CHANGES, "condition"]) {
       const field = fields[name] || {};
       if (Number.isFinite(field.minimum) && Number.isFinite(field.maximum)) {
         liveRanges[name] = { low: field.minimum, high: field.maximum, ratePerS: field["x-ramp-rate-per-s"] };
@@ -329,7 +339,7 @@ async function loadLiveRanges() {
         liveRanges[name] = { rampS: field["x-ramp-s"] };
       }
     }
-    for (const name of ["hr_bpm", "pump_speed_rpm"]) {
+    for (const name of NUMERIC_CHANGES) {
       const range = liveRanges[name], unit = LIVE_PARAMETERS[name].unit;
       $(`${LIVE_PARAMETERS[name].input}-range`).textContent = range
         ? `allowed ${range.low}–${range.high} ${unit}` : "range checked by the server";
@@ -352,44 +362,46 @@ function showChangeControls(detail) {
   }
   $("change-state").textContent = changeRunActive() ? `Changes apply to run ${detail.id} and are logged.`
                                                     : "No run is active: changes need a running run.";
-  if (changeRunActive() && (conditionNow.runId !== detail.id || conditionNow.segment !== detail.segment_index)) {
-    refreshCondition();
+  if (changeRunActive() && (protocolNow.runId !== detail.id || protocolNow.segment !== detail.segment_index)) {
+    refreshProtocolInputs();
   }
   showChangeNow();
 }
 
 function showChangeNow() {
-  const active = changeRunActive(), n = samples.t.length;
-  $("change-hr-now").textContent = active && n ? `now ${showParameter("hr_bpm", samples.hr[n - 1])}` : "";
-  $("change-speed-now").textContent = active && n ? `now ${showParameter("pump_speed_rpm", samples.speed[n - 1])}`
-                                                  : "";
-  $("change-condition-now").textContent = active && conditionNow.value ? `now ${conditionNow.value}` : "";
+  const active = changeRunActive();
+  for (const name of [...NUMERIC_CHANGES, "condition"]) {
+    const value = currentValue(name);
+    $(`${LIVE_PARAMETERS[name].input}-now`).textContent = active && value !== null && value !== undefined
+      ? `now ${showParameter(name, value)}` : "";
+  }
 }
 
-// The condition in force: the newest live change of it, else the current protocol segment's own.
-async function refreshCondition(events) {
+// The condition and patient inputs in force: the newest live change of each, else the current protocol segment's.
+async function refreshProtocolInputs(events) {
   const detail = liveDetail;
-  conditionNow = { runId: detail.id, segment: detail.segment_index, value: null };
+  protocolNow = { runId: detail.id, segment: detail.segment_index, values: {} };
   try {
     const log = events || await api("GET", `/runs/${detail.id}/events?kind=parameter`);
-    const changed = log.filter((e) => e.kind === "parameter" && e.message === "condition").pop();
-    let value = changed ? changed.new : null;
-    if (value === null) {
-      const stored = await api("GET", `/protocols/${encodeURIComponent(detail.protocol_name)}`
-                                      + `?revision=${encodeURIComponent(detail.protocol_revision)}`);
-      const segment = stored.protocol && stored.protocol.segments[detail.segment_index || 0];
-      value = segment ? segment.condition.base : null;
+    const stored = await api("GET", `/protocols/${encodeURIComponent(detail.protocol_name)}`
+                                    + `?revision=${encodeURIComponent(detail.protocol_revision)}`);
+    const segment = (stored.protocol && stored.protocol.segments[detail.segment_index || 0]) || {};
+    const values = {};
+    for (const name of PROTOCOL_INPUTS) {
+      const changed = log.filter((e) => e.kind === "parameter" && e.message === name).pop();
+      const own = name === "condition" ? (segment.condition || {}).base : segment[name];
+      values[name] = changed ? changed.new : (own ?? LIVE_PARAMETERS[name].fromProtocol ?? null);
     }
-    if (conditionNow.runId === detail.id) conditionNow.value = value;
+    if (protocolNow.runId === detail.id) protocolNow.values = values;
   } catch (error) {
-    say(`Could not read the run's condition: ${error.message}`);
+    say(`Could not read the run's patient inputs: ${error.message}`);
   }
   showChangeNow();
 }
 
 function currentValue(name) {
+  if (PROTOCOL_INPUTS.includes(name)) return protocolNow.values[name] ?? null;
   const n = samples.t.length;
-  if (name === "condition") return conditionNow.value;
   return n ? (name === "hr_bpm" ? samples.hr : samples.speed)[n - 1] : null;
 }
 
@@ -406,7 +418,8 @@ function confirmationText(name, old, value) {
   const ramp = name === "condition"
     ? `The engine blends the patient's parameters over ${range.rampS ? fmt(range.rampS, 0, "s") : "a few seconds"}, `
       + "not at once."
-    : `The engine ramps it at ${range.ratePerS ? fmt(range.ratePerS, 0, `${p.unit}/s`) : "a limited rate"}, not as a step.`;
+    : `The engine ramps it at ${range.ratePerS ? fmt(range.ratePerS, p.digits, `${p.unit}/s`) : "a limited rate"}, `
+      + "not as a step.";
   return `Change ${p.label.toLowerCase()} of run ${runId} from ${from} to ${showParameter(name, value)}${step}? `
          + ramp;
 }
@@ -440,7 +453,7 @@ async function showOutcome(name, run, afterId) {
     } else {
       say(`${p.label} ${showParameter(name, outcome.old)} → ${showParameter(name, outcome.new)} applied at `
           + `${fmt(outcome.t_s, 2, "s")} of the run; the engine ramps it.`, true);
-      if (name === "condition") refreshCondition(events);
+      if (PROTOCOL_INPUTS.includes(name)) refreshProtocolInputs(events);
     }
     return;
   }
@@ -461,7 +474,7 @@ async function requestChange(name) {
   let events;
   try {
     events = await api("GET", `/runs/${run}/events`);
-    if (name === "condition") await refreshCondition(events);
+    if (PROTOCOL_INPUTS.includes(name)) await refreshProtocolInputs(events);
   } catch (error) {
     say(`${p.label} not changed: ${error.message}`);
     return;
@@ -528,7 +541,7 @@ $("start-form").addEventListener("submit", async (event) => {
   if (answer) runId = answer.run_id;
 });
 
-for (const name of ["hr_bpm", "pump_speed_rpm", "condition"]) {
+for (const name of [...NUMERIC_CHANGES, "condition"]) {
   $(`${LIVE_PARAMETERS[name].input}-form`).addEventListener("submit", (event) => {
     event.preventDefault();
     requestChange(name);
