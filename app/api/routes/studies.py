@@ -58,7 +58,7 @@ async def start_study(request: Request, response: Response, _: Operator) -> Stud
     return StudyOut(**study)
 
 
-@router.get("/studies", summary="Every study, newest first")
+@router.get("/studies", summary="Every study, newest first", responses=responses(401))
 async def list_studies(request: Request, _: Viewer) -> list[StudyOut]:
     return [StudyOut(**s) for s in await off_loop(request, _jobs(request).list)]
 
@@ -72,7 +72,7 @@ async def get_study(request: Request, study_id: str, _: Viewer) -> StudyOut:
 
 
 @router.get("/studies/{study_id}/members", summary="A study's rows (a member each) as JSON, CSV or Parquet",
-            responses=responses(401, s404="No such study, or no row written yet"))
+            responses=responses(401, 422, s404="No such study, or no row written yet"))
 async def study_members(request: Request, study_id: str, _: Viewer,
                         format: Literal["json", "csv", "parquet"] = Query("json")):
     try:
