@@ -57,10 +57,10 @@ def _patient_only(x, p, q_p, hr, dt_s, y, n):
 
 
 @njit(cache=True)
-def _controller_only(kind, design, gains, rig_params, dt_s, sensors, refs, state, history, acts, n):
+def _controller_only(kind, design, gains, rig_params, dt_s, sensors, refs, state, history, learning, acts, n):
     for k in range(n):
         refs[C.R_NEW_BEAT] = 1.0 if k % 1319 == 0 else 0.0
-        C.controller_step(kind, design, gains, rig_params, dt_s, sensors, refs, state, history, acts)
+        C.controller_step(kind, design, gains, rig_params, dt_s, sensors, refs, state, history, learning, acts)
 
 
 @njit(cache=True)
@@ -132,8 +132,7 @@ def main() -> None:
     ctrl_times = {}
     for design in ("sota", "atraumatic"):
         code = C.DESIGNS[design]
-        state, history = C.new_controller_state()
-        _controller_only(C.MIMO, code, gains, rig_nominal, dt, sensors, refs, state, history, acts, 10)
+        _controller_only(C.MIMO, code, gains, rig_nominal, dt, sensors, refs, *C.new_controller_state(), acts, 10)
         ctrl_times[design] = best_of(3, lambda: _controller_only(C.MIMO, code, gains, rig_nominal, dt, sensors,
                                                                  refs, *C.new_controller_state(), acts, n))
     _rig_only(plant.copy(), rig_nominal, rig.DESIGN_ATRAUMATIC, 1190.0, rpm_to_hz(4450.0), dt, 10)

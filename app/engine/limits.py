@@ -67,6 +67,14 @@ LEVEL_LAW_GAIN = Range(0.0, 2.0)
 """Gains k_p, k_i of the cycle-to-cycle level law (2.62)-(2.64), fraction of the mean level error per beat:
 1 clears it in one beat (deadbeat), above 2 the per-beat loop is unstable."""
 
+PRESSURE_LEARNING_GAIN = Range(0.0, 1.0)
+"""Gain γ and leakage λ of the pressure learning (control/pressure_learning.py), per beat: γ = 1 would clear the
+whole repeating error in one beat, with the noise of that beat learnt in full."""
+
+PRESSURE_LEARNING_LEAD_MS = Range(0.0, 50.0)
+"""Lead L and spread half-width W of the pressure learning, ms (the delay, valve lag and 1/a_k0 of a rig are
+ten to twenty ms; beyond 50 ms a lead reaches across the LV's ejection)."""
+
 SISO_DESIGN_HEAD_MMHG = Range(1.0, 200.0)
 """Head at which the SISO pinch-valve loop linearises Q_hv = u3 H, mmHg (section 3.2.2: 42.7 partial, 54.0 full)."""
 

@@ -7,7 +7,8 @@ kernel runs inside the engine's one step (`app.engine.execution.step`), with the
     siso     PI per pressure from its error straight to its valve slide + PI level loop (siso.py; section 3.2.1)
     mimo     feedback linearisation (mimo.py): (2.52) with dynamic extension (state-of-the-art design),
              (2.58) + the cycle-mean level law (level_ilc.py, (2.62)-(2.64)) (atraumatic design)
-    mimo-ff  mimo with reference feedforward v_k = ẇ_k + a_k0 (w_k − y_k), ẇ limited to the valves' reach
+    mimo-ff  mimo with reference feedforward v_k = ẇ_k + f_k + a_k0 (w_k − y_k), ẇ + f limited to the valves'
+             reach, f the correction learnt beat to beat over the cardiac phase (pressure_learning.py)
 
 Gains are settings (`ControlGains`, built by `control_gains` from the reference poles and the level-law
 gains), never literals in the kernels.
@@ -21,7 +22,7 @@ import numpy as np
 from numba import njit
 
 from app.engine import frames as F
-from app.engine.control import level_ilc, mimo, siso
+from app.engine.control import level_ilc, mimo, pressure_learning as PL, siso
 from app.engine.control.inputs import (
     gear_pump_command, pinch_flow_max_m3_s, pinch_valve_command, pinch_valve_flow_m3_s, valve_command,
     valve_mass_flow_limit_kg_s,
@@ -52,14 +53,18 @@ N_REFERENCES = 11
 # Controller state (float64 array).
 (C_XI1, C_XI2, C_INT_LV, C_INT_AO, C_INT_LEVEL, C_ILC_INT, C_X_HV, C_HIST_POS, C_HIST_FILL, C_STARTED,
  C_SAT_LV, C_SAT_AO, C_SAT_BACK, C_N_SAT_LV, C_N_SAT_AO, C_N_SAT_BACK, C_N_STEPS, C_BACK_TARGET, C_MDOT_LV,
- C_MDOT_AO, C_BETA, C_STEPS_HELD, C_SPEED_AT_UPDATE, C_STEPS_SINCE_CHANGE) = range(24)
+ C_MDOT_AO, C_BETA, C_STEPS_HELD, C_SPEED_AT_UPDATE, C_STEPS_SINCE_CHANGE, C_PHASE, C_LEARNT_CYCLE, C_LEARNT_SPEED,
+ C_HOLD_LV, C_HOLD_AO) = range(29)
 """ξ1 (m/s), ξ2 (m/s²); SISO integrals (LV slide, AO slide, m³/s); level-law integral (m³/s); held x_hv
 (steps); history ring position and fill; 1 after the first step; saturation flags of the last step
 (LV valve, AO valve, backflow actuator); saturated-step counts; steps run; backflow target (m³/s);
 the air mass flows commanded after saturation (kg/s); the level law's valve factor β (−), steps since
-the pinch valve last moved, the pump speed at its last update (1/s), steps since that speed changed.
+the pinch valve last moved, the pump speed at its last update (1/s), steps since that speed changed; the
+pressure learning's cardiac phase (steps since the beat started, −1 before the first), the cycle (steps) and
+pump speed (1/s) its memory was learnt for (−1: off), and the steps each channel's learning still waits after
+a saturation (LV, AO).
 The SISO level integral starts at the first measured pump flow (bumpless start: backflow = pump flow)."""
-N_CONTROLLER_STATE = 24
+N_CONTROLLER_STATE = 29
 
 
 class ControlGains(NamedTuple):
@@ -91,6 +96,14 @@ class ControlGains(NamedTuple):
     """Level law (2.64) proportional gain, fraction of the mean level error cleared per beat, −."""
     ilc_ki: float
     """Level law (2.63) integral gain per beat, −."""
+    learning_gain: float = 0.0
+    """Pressure learning γ, fraction of the repeating error cleared per beat, − (mimo-ff; 0 = off)."""
+    learning_leak: float = 0.0
+    """Pressure learning leakage λ per beat, −."""
+    learning_lead_steps: int = 0
+    """Pressure learning lead L, engine steps."""
+    learning_half_width_steps: int = 0
+    """Half-width W of the learning's triangular spread, engine steps."""
 
 
 @functools.lru_cache(maxsize=64)
@@ -102,31 +115,39 @@ def _reference_bandwidths_rad_s(poles: ReferencePoles, dt_s: float) -> tuple[flo
 
 
 def control_gains(poles: ReferencePoles, rig, ilc_kp: float, ilc_ki: float, siso_design_head_Pa: float,
-                  dt_s: float = ENGINE_STEP_S, siso_tuned: bool = True) -> ControlGains:
+                  dt_s: float = ENGINE_STEP_S, siso_tuned: bool = True, learning=None) -> ControlGains:
     """Gains for the poles (Table 3.2) and level-law gains; the SISO loops tuned to the same bandwidths.
 
     siso_tuned False (a run of another controller, which never reads them): the SISO PI gains are NaN, and
-    neither their sine-test tuning nor its kernel is computed or compiled."""
+    neither their sine-test tuning nor its kernel is computed or compiled. learning: the pressure learning's
+    settings (protocol.PressureLearningSettings; None or disabled: off)."""
     a32, a31, a30 = level_coefficients(poles)
     a10 = pressure_coefficient(poles)
     pressure_bw, level_bw = _reference_bandwidths_rad_s(poles, dt_s)
     kp, ki = siso.pressure_pi_gains(rig, pressure_bw, dt_s) if siso_tuned else (math.nan, math.nan)
     kp_h, ki_h = siso.level_pi_gains(rig, level_bw)
     q_open = pinch_flow_max_m3_s(rig, siso_design_head_Pa)
-    return ControlGains(a10, a10, a30, a31, a32, kp, ki, kp_h, ki_h, siso_design_head_Pa, q_open, ilc_kp, ilc_ki)
+    on = learning is not None and learning.enabled
+    return ControlGains(a10, a10, a30, a31, a32, kp, ki, kp_h, ki_h, siso_design_head_Pa, q_open, ilc_kp, ilc_ki,
+                        learning.gain_per_beat if on else 0.0, learning.leak_per_beat if on else 0.0,
+                        int(round(learning.lead_ms * 1e-3 / dt_s)) if on else 0,
+                        int(round(learning.half_width_ms * 1e-3 / dt_s)) if on else 0)
 
 
 def new_controller_state(dt_s: float = ENGINE_STEP_S):
-    """(state, history) arrays for a fresh controller; history holds the longest cycle of HEART_RATE_BPM.
+    """(state, history, learning) arrays for a fresh controller; history and the pressure learning's memory hold
+    the longest cycle of HEART_RATE_BPM.
 
     No speed change has happened yet: steps since one start at infinity; the valve factor β starts at 1
-    (the static map), unless the caller knows the cycle (program_state.ProgramState.start_patient).
+    (the static map), unless the caller knows the cycle (program_state.ProgramState.start_patient). No beat has
+    started and the learning memory is empty (learnt for no cycle).
     """
     state = np.zeros(N_CONTROLLER_STATE)
     state[C_STEPS_SINCE_CHANGE] = np.inf
     state[C_BETA] = 1.0
+    state[C_PHASE] = state[C_LEARNT_CYCLE] = -1.0
     n_history = int(math.ceil(60.0 / HEART_RATE_BPM.low / dt_s)) + 1
-    return state, np.zeros((level_ilc.N_HISTORY_ROWS, n_history))
+    return state, np.zeros((level_ilc.N_HISTORY_ROWS, n_history)), PL.new_memory(n_history)
 
 
 @njit(cache=True)
@@ -177,11 +198,42 @@ def _atraumatic_level(kind, gains, rig, dt_s, h_ao, q_p, q_back, head, speed_Hz,
 
 
 @njit(cache=True)
-def controller_step(kind, design, gains, rig, dt_s, sensors, refs, state, history, actuators):
+def _feedforward_with_learning(gains, rig, dt_s, refs, sensors, inflow_ao, v_lv, v_ao, state, learning):
+    """mimo-ff's feedforward of both channels, ẇ + f (f learnt over the cardiac phase), limited to the valves'
+    reach; returns (ff LV, ff AO, cut LV, cut AO) in Pa/s, cut 1.0 where the limit took some of ẇ + f."""
+    p_lv, p_ao, h_lv, h_ao = sensors[F.S_P_LV], sensors[F.S_P_AO], sensors[F.S_H_LV], sensors[F.S_H_AO]
+    n_cycle = int(round(refs[R_CYCLE_S] / dt_s))
+    phase, state[C_LEARNT_CYCLE], state[C_LEARNT_SPEED] = PL.phase_index(
+        learning, int(state[C_PHASE]), refs[R_NEW_BEAT] != 0.0, n_cycle, int(state[C_LEARNT_CYCLE]),
+        sensors[F.S_SPEED], state[C_LEARNT_SPEED], gains.learning_gain > 0.0)
+    state[C_PHASE] = phase
+    wanted_lv = refs[R_DW_LV] + PL.learnt_rate_Pa_s(learning, PL.LEARN_LV, phase)
+    wanted_ao = refs[R_DW_AO] + PL.learnt_rate_Pa_s(learning, PL.LEARN_AO, phase)
+    ff_lv = mimo.limited_feedforward(wanted_lv, v_lv, mimo.rate_for_mass_flow(
+        rig, valve_mass_flow_limit_kg_s(rig, p_lv, wanted_lv), p_lv, h_lv, -inflow_ao))
+    ff_ao = mimo.limited_feedforward(wanted_ao, v_ao, mimo.rate_for_mass_flow(
+        rig, valve_mass_flow_limit_kg_s(rig, p_ao, wanted_ao), p_ao, h_ao, inflow_ao))
+    return ff_lv, ff_ao, 1.0 if ff_lv != wanted_lv else 0.0, 1.0 if ff_ao != wanted_ao else 0.0
+
+
+@njit(cache=True)
+def _learn_channel(gains, state, learning, row, hold_slot, limited, a0, error_Pa):
+    """The pressure learning's step on one channel, unless its valve is (or was lately) at a limit."""
+    if limited != 0.0:
+        state[hold_slot] = PL.hold_steps(gains.learning_lead_steps, gains.learning_half_width_steps)
+    elif state[hold_slot] > 0.0:
+        state[hold_slot] -= 1.0
+    else:
+        PL.learn(learning, row, int(state[C_PHASE]), int(state[C_LEARNT_CYCLE]), gains.learning_lead_steps,
+                 gains.learning_half_width_steps, gains.learning_gain, gains.learning_leak, a0, error_Pa)
+
+
+@njit(cache=True)
+def controller_step(kind, design, gains, rig, dt_s, sensors, refs, state, history, learning, actuators):
     """One step of the selected controller: sensor frame + reference frame -> actuator frame (in place).
 
     kind: SISO, MIMO or MIMO_FF; design: DESIGN_SOTA or DESIGN_ATRAUMATIC; gains: ControlGains; rig: the
-    controller's nominal RigParams; sensors: frame with S_* indices; refs: R_* frame; state, history:
+    controller's nominal RigParams; sensors: frame with S_* indices; refs: R_* frame; state, history, learning:
     from `new_controller_state`; actuators: frame with A_* indices (pneumatic slides and the backflow
     command are written; safety valves and pump speed are left to the caller).
     """
@@ -225,16 +277,19 @@ def controller_step(kind, design, gains, rig, dt_s, sensors, refs, state, histor
     else:
         v_lv = gains.a10_1_s * e_lv
         v_ao = gains.a20_1_s * e_ao
+        cut_lv = cut_ao = 0.0
         if kind == MIMO_FF:
-            dw_lv, dw_ao = refs[R_DW_LV], refs[R_DW_AO]
-            v_lv += mimo.limited_feedforward(dw_lv, v_lv, mimo.rate_for_mass_flow(
-                rig, valve_mass_flow_limit_kg_s(rig, p_lv, dw_lv), p_lv, h_lv, -inflow_ao))
-            v_ao += mimo.limited_feedforward(dw_ao, v_ao, mimo.rate_for_mass_flow(
-                rig, valve_mass_flow_limit_kg_s(rig, p_ao, dw_ao), p_ao, h_ao, inflow_ao))
+            ff_lv, ff_ao, cut_lv, cut_ao = _feedforward_with_learning(gains, rig, dt_s, refs, sensors, inflow_ao,
+                                                                      v_lv, v_ao, state, learning)
+            v_lv += ff_lv
+            v_ao += ff_ao
         mdot_lv = mimo.mass_flow_for_rate(rig, v_lv, p_lv, h_lv, -inflow_ao)
         mdot_ao = mimo.mass_flow_for_rate(rig, v_ao, p_ao, h_ao, inflow_ao)
         actuators[F.A_X_PV_LV], state[C_MDOT_LV], sat_lv = valve_command(rig, mdot_lv, p_lv)
         actuators[F.A_X_PV_AO], state[C_MDOT_AO], sat_ao = valve_command(rig, mdot_ao, p_ao)
+        if kind == MIMO_FF and gains.learning_gain > 0.0:
+            _learn_channel(gains, state, learning, PL.LEARN_LV, C_HOLD_LV, max(sat_lv, cut_lv), gains.a10_1_s, e_lv)
+            _learn_channel(gains, state, learning, PL.LEARN_AO, C_HOLD_AO, max(sat_ao, cut_ao), gains.a20_1_s, e_ao)
 
     state[C_SAT_LV], state[C_SAT_AO], state[C_SAT_BACK] = sat_lv, sat_ao, sat_back
     state[C_N_SAT_LV] += sat_lv

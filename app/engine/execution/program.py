@@ -218,7 +218,8 @@ class ProtocolProgram:
         return t_s + 1.5 * self.dt_s >= self.duration_s
 
     def change(self, name: str, value: Any) -> tuple[Any, Any]:
-        """Live change of hr_bpm, pump_speed_rpm, condition (partial | full) or pressure_pole_rad_s.
+        """Live change of hr_bpm, pump_speed_rpm, condition (partial | full), pressure_pole_rad_s or pressure_learning
+        (true | false: mimo-ff's learning on or off; off clears its memory).
 
         Validated against limits.py (ValueError naming the value and range); heart rate and speed ramp at
         LIVE_RATES, a condition over CONDITION_RAMP_S; a pole changes the controller gains at once.
@@ -246,6 +247,16 @@ class ProtocolProgram:
             self._condition_ramp = (old, new, t_s)
             old = self._condition or self.point.patient_set.name
             self._condition = value
+        elif name == "pressure_learning":
+            if not isinstance(value, bool):
+                raise ValueError(f"pressure_learning {value!r} is not true or false")
+            learning = self.protocol.controller.pressure_learning
+            old = learning.enabled
+            settings = self.protocol.controller.model_copy(
+                update={"pressure_learning": learning.model_copy(update={"enabled": value})})
+            self.protocol = self.protocol.model_copy(update={"controller": settings})
+            self.state.gains = PS.gains_for(settings.model_copy(update={"reference_poles": self.poles}),
+                                            self.rig_nominal, self.controller, self.dt_s)
         elif name == "pressure_pole_rad_s":
             poles = ReferencePoles(pressure_pole_rad_s=float(value), level_poles_rad_s=self.poles.level_poles_rad_s)
             settings = self.protocol.controller.model_copy(update={"reference_poles": poles})
@@ -254,6 +265,6 @@ class ProtocolProgram:
             self.state.gains = PS.gains_for(settings, self.rig_nominal, self.controller, self.dt_s)
         else:
             raise ValueError(f"{name!r} cannot be changed live; allowed: hr_bpm, pump_speed_rpm, condition, "
-                             "pressure_pole_rad_s")
+                             "pressure_pole_rad_s, pressure_learning")
         self._refresh(t_s)
         return old, value

@@ -40,6 +40,8 @@ class ProgramArrays(NamedTuple):
     """Controller state (controller.C_*)."""
     history: np.ndarray
     """Controller history ring (level_ilc)."""
+    learning: np.ndarray
+    """Pressure learning memory over the cardiac phase (pressure_learning), Pa/s."""
     filter_ad: np.ndarray
     """Discrete G_c1 = G_c2 state transition (reference.DiscreteFilter.ad)."""
     filter_bd: np.ndarray
@@ -54,7 +56,7 @@ class ProgramArrays(NamedTuple):
 
 @njit(cache=True, inline="always")
 def loop_step(kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, explicit_refs, dt_s, sensors,
-              patient_state, patient_out, refs, control, history, actuators):
+              patient_state, patient_out, refs, control, history, learning, actuators):
     """The engine's step: sensor frame in, actuator frame out (written in place); same code paced or not.
 
     patient_on: the virtual patient advances with the measured pump flow and gives w, ẇ and the beat;
@@ -80,7 +82,7 @@ def loop_step(kind, design, gains, rig_nominal, patient_on, patient_params, hr_b
         refs[C.R_DW_AO] = 0.0
         refs[C.R_CYCLE_S] = NO_PATIENT_CYCLE_S
         refs[C.R_NEW_BEAT] = 0.0
-    C.controller_step(kind, design, gains, rig_nominal, dt_s, sensors, refs, control, history, actuators)
+    C.controller_step(kind, design, gains, rig_nominal, dt_s, sensors, refs, control, history, learning, actuators)
 
 
 @njit(cache=True, inline="always")
@@ -89,7 +91,8 @@ def step_with_references(kind, design, gains, rig_nominal, patient_on, patient_p
     """loop_step on a ProgramArrays, then the reference filters y_ref = G_c w of the characteristic error (at rest
     at the measured pressures on the first step); returns (y_ref LV, y_ref AO) in Pa absolute."""
     loop_step(kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, explicit_refs, dt_s, sensors,
-              arrays.patient, arrays.patient_out, arrays.refs, arrays.control, arrays.history, actuators)
+              arrays.patient, arrays.patient_out, arrays.refs, arrays.control, arrays.history, arrays.learning,
+              actuators)
     if arrays.counters[0] == 0:  # G_c at rest at the rig's measured pressures, whatever the rig was set to
         arrays.filter_lv[:] = sensors[F.S_P_LV]
         arrays.filter_ao[:] = sensors[F.S_P_AO]
@@ -140,11 +143,12 @@ class ProgramState:
         self.design, self.controller, self.dt_s = design, controller, dt_s
         self.kind, self.design_code = C.CONTROLLERS[controller], rig.DESIGNS[design]
         self.gains, self.rig_nominal = gains, rig_nominal
-        control, history = C.new_controller_state(dt_s)
+        control, history, learning = C.new_controller_state(dt_s)
         filt = pressure_filter(poles, dt_s)
         self.arrays = ProgramArrays(
             patient=np.zeros(patient.N_STATES), patient_out=np.zeros(patient.N_OUTPUTS),
-            refs=np.zeros(C.N_REFERENCES), control=control, history=history, filter_ad=filt.ad, filter_bd=filt.bd,
+            refs=np.zeros(C.N_REFERENCES), control=control, history=history, learning=learning,
+            filter_ad=filt.ad, filter_bd=filt.bd,
             filter_lv=new_state(filt), filter_ao=new_state(filt), counters=np.zeros(1, dtype=np.int64))
         self.plant = rig.initial_state(rig_nominal, rig_nominal.level_target_m, 0.0)
         """The rig state the set-up assumes (rig.I_*): where a simulated rig starts."""
@@ -233,6 +237,7 @@ PREDICT_BEATS = 3
 
 def gains_for(settings, rig_nominal, controller: str, dt_s: float = ENGINE_STEP_S) -> C.ControlGains:
     """ControlGains of a controller (CONTROLLERS name) from a protocol's ControllerSettings (Table 3.2 poles, level
-    law, SISO head); the SISO pressure PI is tuned only for siso."""
+    law, SISO head, pressure learning); the SISO pressure PI is tuned only for siso, the learning runs only in mimo-ff."""
     return C.control_gains(settings.reference_poles, rig_nominal, settings.level_law.kp, settings.level_law.ki,
-                           mmhg_to_pa(settings.siso.design_head_mmHg), dt_s, siso_tuned=controller == "siso")
+                           mmhg_to_pa(settings.siso.design_head_mmHg), dt_s, siso_tuned=controller == "siso",
+                           learning=settings.pressure_learning if controller == "mimo-ff" else None)

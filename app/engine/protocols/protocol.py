@@ -33,6 +33,8 @@ from app.engine.control.reference import ReferencePoles
 from app.engine.limits import (
     HEART_RATE_BPM,
     LEVEL_LAW_GAIN,
+    PRESSURE_LEARNING_GAIN,
+    PRESSURE_LEARNING_LEAD_MS,
     LEVEL_WARN_MM,
     PUMP_SPEED_RPM,
     REFERENCE_PRESSURE_MMHG,
@@ -75,6 +77,8 @@ Offset = Annotated[float, _in_range(Range(0.0, SEGMENT_DURATION_S.high), "s")]
 Pressure = Annotated[float, _in_range(REFERENCE_PRESSURE_MMHG, "mmHg")]
 Level = Annotated[float, _in_range(LEVEL_WARN_MM, "mm")]
 Fraction = Annotated[float, _in_range(LEVEL_LAW_GAIN, "per beat")]
+LearningFraction = Annotated[float, _in_range(PRESSURE_LEARNING_GAIN, "per beat")]
+LearningTime = Annotated[float, _in_range(PRESSURE_LEARNING_LEAD_MS, "ms")]
 
 
 def _field_error(field: str, message: str) -> PydanticCustomError:
@@ -93,6 +97,22 @@ class LevelLawSettings(_Strict):
     """Proportional gain: fraction of the mean level error cleared in the next beat, − (0-2)."""
     ki: Fraction = 0.1
     """Integral gain per beat, − (0-2)."""
+
+
+class PressureLearningSettings(_Strict):
+    """Repetitive learning of the pressure channels over the cardiac phase, `mimo-ff` only
+    (control/pressure_learning.py; issue 14)."""
+
+    enabled: bool = True
+    """Whether mimo-ff learns; off, it is the plain reference feedforward (also a live change, pressure_learning)."""
+    gain_per_beat: LearningFraction = 0.3
+    """γ: fraction of the repeating error cleared per beat, −."""
+    leak_per_beat: LearningFraction = 0.02
+    """λ: fraction of the learnt correction forgotten per beat, −."""
+    lead_ms: LearningTime = 20.0
+    """L: how much earlier in the beat an error is corrected, ms (measurement delay + valve lag + 1/a_k0)."""
+    half_width_ms: LearningTime = 8.0
+    """W: half-width of the triangular spread of each correction over the phase, ms (the learning's low-pass)."""
 
 
 class SisoSettings(_Strict):
@@ -114,6 +134,8 @@ class ControllerSettings(_Strict):
     """Atraumatic level law gains."""
     siso: SisoSettings = SisoSettings()
     """SISO baseline settings."""
+    pressure_learning: PressureLearningSettings = PressureLearningSettings()
+    """mimo-ff's learning of the repeating pressure error."""
 
 
 class RealismSettings(_Strict):
