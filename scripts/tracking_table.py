@@ -18,16 +18,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from app.engine.execution.fast import run_fast, run_summary  # noqa: E402
-from app.engine.plant.rig_params import RigParams  # noqa: E402
 from app.engine.protocols.protocol import load_protocol  # noqa: E402
-from app.engine.protocols.tracking_targets import (E_STAR_SLACK, LEVEL_BANDS_MM, MAX_PINCH_STD_STEPS,  # noqa: E402
-                                                   MAX_SATURATED_FRACTION, SEEDS, TRACKING_TARGETS,
-                                                   VALVES)
-from app.units import m_to_mm  # noqa: E402
+from app.engine.protocols.tracking_targets import SEEDS, TRACKING_TARGETS, valve_saturation, window_failures  # noqa: E402,E501
 
 REALISM = "thesis-rig"
-LEVEL_TARGET_MM = m_to_mm(RigParams().level_target_m)
-"""AO level target h_dmd, mm (Table 2.4)."""
 DESIGNS = ("sota", "atraumatic")
 
 
@@ -39,38 +33,6 @@ def run_windows(case: str, design: str, controller: str, seed: int, realism: str
     if summary["state"] != "stopped":
         raise RuntimeError(f"{case} {design} {controller} seed {seed}: {summary['state']} ({summary['fault_cause']})")
     return summary["segments"]
-
-
-def valve_saturation(metrics: dict) -> float:
-    """The largest saturated fraction of a window's valves (tracking_targets.VALVES), −."""
-    return max(f for name, f in metrics["saturated_fraction"].items() if name in VALVES)
-
-
-def window_failures(case: str, design: str, metrics: dict, mimo_metrics: dict | None) -> list[str]:
-    """Which of issue 14's bounds one window of mimo-ff misses (empty: all met)."""
-    target = TRACKING_TARGETS[case]
-    lv, ao = metrics["p_lv"], metrics["p_ao"]
-    failures = []
-    if lv["e_rmse_mmHg"] > target.lv_e_rmse_mmHg:
-        failures.append(f"LV e RMSE {lv['e_rmse_mmHg']:.3f} > {target.lv_e_rmse_mmHg}")
-    if ao["e_rmse_mmHg"] > target.ao_e_rmse_mmHg:
-        failures.append(f"AO e RMSE {ao['e_rmse_mmHg']:.3f} > {target.ao_e_rmse_mmHg}")
-    if target.lv_e_max_mmHg is not None and lv["e_max_mmHg"] > target.lv_e_max_mmHg:
-        failures.append(f"LV e max {lv['e_max_mmHg']:.3f} > {target.lv_e_max_mmHg}")
-    worst_sat = valve_saturation(metrics)
-    if worst_sat > MAX_SATURATED_FRACTION:
-        failures.append(f"valve saturated {worst_sat:.4f} > {MAX_SATURATED_FRACTION}")
-    level_mm = metrics["h_ao"]["mean_mm"]
-    if abs(level_mm - LEVEL_TARGET_MM) > LEVEL_BANDS_MM[design]:
-        failures.append(f"level mean {level_mm:.2f} mm outside {LEVEL_TARGET_MM} ± {LEVEL_BANDS_MM[design]}")
-    if design == "atraumatic" and metrics["x_hv"]["std_steps"] > MAX_PINCH_STD_STEPS:
-        failures.append(f"pinch std {metrics['x_hv']['std_steps']:.2f} > {MAX_PINCH_STD_STEPS}")
-    if mimo_metrics is not None:
-        for signal in ("p_lv", "p_ao"):
-            ours, theirs = metrics[signal]["e_rmse_mmHg"], mimo_metrics[signal]["e_star_rmse_mmHg"]
-            if ours > E_STAR_SLACK * theirs:
-                failures.append(f"{signal} e* {ours:.3f} > mimo's {theirs:.3f}")
-    return failures
 
 
 def _job(key):

@@ -54,7 +54,7 @@ N_REFERENCES = 11
 (C_XI1, C_XI2, C_INT_LV, C_INT_AO, C_INT_LEVEL, C_ILC_INT, C_X_HV, C_HIST_POS, C_HIST_FILL, C_STARTED,
  C_SAT_LV, C_SAT_AO, C_SAT_BACK, C_N_SAT_LV, C_N_SAT_AO, C_N_SAT_BACK, C_N_STEPS, C_BACK_TARGET, C_MDOT_LV,
  C_MDOT_AO, C_BETA, C_STEPS_HELD, C_SPEED_AT_UPDATE, C_STEPS_SINCE_CHANGE, C_PHASE, C_LEARNT_CYCLE, C_LEARNT_SPEED,
- C_HOLD_LV, C_HOLD_AO) = range(29)
+ C_HOLD_LV, C_HOLD_AO, C_LEVEL_TRIM) = range(30)
 """ξ1 (m/s), ξ2 (m/s²); SISO integrals (LV slide, AO slide, m³/s); level-law integral (m³/s); held x_hv
 (steps); history ring position and fill; 1 after the first step; saturation flags of the last step
 (LV valve, AO valve, backflow actuator); saturated-step counts; steps run; backflow target (m³/s);
@@ -62,9 +62,9 @@ the air mass flows commanded after saturation (kg/s); the level law's valve fact
 the pinch valve last moved, the pump speed at its last update (1/s), steps since that speed changed; the
 pressure learning's cardiac phase (steps since the beat started, −1 before the first), the cycle (steps) and
 pump speed (1/s) its memory was learnt for (−1: off), and the steps each channel's learning still waits after
-a saturation (LV, AO).
+a saturation (LV, AO); mimo-ff's level trim on the state-of-the-art design (m, `mimo.level_trim_step`).
 The SISO level integral starts at the first measured pump flow (bumpless start: backflow = pump flow)."""
-N_CONTROLLER_STATE = 29
+N_CONTROLLER_STATE = 30
 
 
 class ControlGains(NamedTuple):
@@ -104,6 +104,8 @@ class ControlGains(NamedTuple):
     """Pressure learning lead L, engine steps."""
     learning_half_width_steps: int = 0
     """Half-width W of the learning's triangular spread, engine steps."""
+    level_trim_1_s: float = 0.0
+    """Rate of mimo-ff's mean-level trim on the state-of-the-art design, 1/s (mimo.level_trim_step; 0 = none)."""
 
 
 @functools.lru_cache(maxsize=64)
@@ -115,12 +117,14 @@ def _reference_bandwidths_rad_s(poles: ReferencePoles, dt_s: float) -> tuple[flo
 
 
 def control_gains(poles: ReferencePoles, rig, ilc_kp: float, ilc_ki: float, siso_design_head_Pa: float,
-                  dt_s: float = ENGINE_STEP_S, siso_tuned: bool = True, learning=None) -> ControlGains:
+                  dt_s: float = ENGINE_STEP_S, siso_tuned: bool = True, learning=None,
+                  level_trim_1_s: float = 0.0) -> ControlGains:
     """Gains for the poles (Table 3.2) and level-law gains; the SISO loops tuned to the same bandwidths.
 
     siso_tuned False (a run of another controller, which never reads them): the SISO PI gains are NaN, and
     neither their sine-test tuning nor its kernel is computed or compiled. learning: the pressure learning's
-    settings (protocol.PressureLearningSettings; None or disabled: off)."""
+    settings (protocol.PressureLearningSettings; None or disabled: off); level_trim_1_s: the state-of-the-art
+    level trim's rate (mimo-ff)."""
     a32, a31, a30 = level_coefficients(poles)
     a10 = pressure_coefficient(poles)
     pressure_bw, level_bw = _reference_bandwidths_rad_s(poles, dt_s)
@@ -131,7 +135,7 @@ def control_gains(poles: ReferencePoles, rig, ilc_kp: float, ilc_ki: float, siso
     return ControlGains(a10, a10, a30, a31, a32, kp, ki, kp_h, ki_h, siso_design_head_Pa, q_open, ilc_kp, ilc_ki,
                         learning.gain_per_beat if on else 0.0, learning.leak_per_beat if on else 0.0,
                         int(round(learning.lead_ms * 1e-3 / dt_s)) if on else 0,
-                        int(round(learning.half_width_ms * 1e-3 / dt_s)) if on else 0)
+                        int(round(learning.half_width_ms * 1e-3 / dt_s)) if on else 0, level_trim_1_s)
 
 
 def new_controller_state(dt_s: float = ENGINE_STEP_S):
@@ -258,8 +262,10 @@ def controller_step(kind, design, gains, rig, dt_s, sensors, refs, state, histor
                                                    q_demand, q_back)
         else:
             state[C_XI1], state[C_XI2] = mimo.dynamic_extension_step(
-                gains.a30_1_s3, gains.a31_1_s2, gains.a32_1_s, state[C_XI1], state[C_XI2], refs[R_W_H], h_ao,
-                dt_s)
+                gains.a30_1_s3, gains.a31_1_s2, gains.a32_1_s, state[C_XI1], state[C_XI2],
+                refs[R_W_H] + state[C_LEVEL_TRIM], h_ao, dt_s)
+            state[C_LEVEL_TRIM] = mimo.level_trim_step(gains.level_trim_1_s, state[C_LEVEL_TRIM], refs[R_W_H], h_ao,
+                                                       dt_s)
     else:
         q_back = sensors[F.S_Q_BACK]
         sat_back = _atraumatic_level(kind, gains, rig, dt_s, h_ao, q_p, q_back, head, sensors[F.S_SPEED], refs,

@@ -16,11 +16,23 @@ are those of G_c3) and gets no anti-windup: the gear pump saturates only briefly
 flow falls below what the standing gear pump leaks, and resetting ξ1 to the rate achieved there would
 shift the mean level by the sum of the resets.
 
+On the thesis-rig the pump flow dips below the standing gear pump's leak about a fifth of the steps at partial
+support; the gear pump then stands at 0 V and passes more than asked, so the mean AO level settles 0.2-0.5 mm
+(up to 1.3 %) below its target. `mimo-ff` trims the target the extension follows by a slow integral of the
+level error (`level_trim_step`, rate LEVEL_TRIM_RATE_1_S, bounded by LEVEL_TRIM_BOUND_M): the mean level
+returns to the target over a few seconds, far below the extension's 5 rad/s, so G_c3 is unchanged.
+
 Synthetic inputs (2.51), (2.57): v_k = a_k0 (w_k − y_k), and with reference feedforward (`mimo-ff`)
 v_k = ẇ_k + a_k0 (w_k − y_k), ẇ limited so that v stays inside what the valves can deliver.
 """
 
 from numba import njit
+
+LEVEL_TRIM_RATE_1_S = 0.3
+"""Rate of mimo-ff's mean-level trim, 1/s: a 3.3 s time constant, 1/17 of the slowest G_c3 pole (−5 rad/s)."""
+
+LEVEL_TRIM_BOUND_M = 2e-3
+"""Bound of the level trim, m (2 mm: four times the largest mean offset the gear pump's leak makes)."""
 
 
 @njit(cache=True)
@@ -78,3 +90,10 @@ def dynamic_extension_step(a30, a31, a32, xi1, xi2, h_target_m, h_m, dt_s):
     """
     v3 = a30 * (h_target_m - h_m) - a31 * xi1 - a32 * xi2
     return xi1 + dt_s * xi2, xi2 + dt_s * v3
+
+
+@njit(cache=True)
+def level_trim_step(rate_1_s, trim_m, h_target_m, h_m, dt_s):
+    """One step of the mean-level trim: trim += rate (h_target − h) dt, bounded by ±LEVEL_TRIM_BOUND_M; m."""
+    trim = trim_m + rate_1_s * (h_target_m - h_m) * dt_s
+    return min(max(trim, -LEVEL_TRIM_BOUND_M), LEVEL_TRIM_BOUND_M)

@@ -12,12 +12,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from app.engine.execution.loop import Engine
+from app.engine.execution.loop import Command, Engine
 from app.engine.execution.metrics import segment_schema
 from app.engine.execution.program import ProtocolProgram
 from app.engine.execution.run_metrics import RunMetrics
 from app.engine.execution.safety import SafetyLimits, SafetySupervisor, Trip
-from app.engine.execution.step import telemetry_signals
+from app.engine.execution.step import E_T, telemetry_signals
 from app.engine.limits import ENGINE_STEP_S
 from app.engine.plant.simulated import SimulatedRig
 
@@ -62,11 +62,21 @@ class _RowSink:
 
     def __init__(self, metrics: RunMetrics, keep_rows: bool, expected_rows: int, n_columns: int) -> None:
         self.metrics = metrics
+        self._dt_s = metrics.dt_s
+        self._changes: list = []
+        self._engine: Engine | None = None
         self._rows = np.empty((expected_rows, n_columns)) if keep_rows else None
         self.n_rows = 0
 
+    def schedule(self, engine: Engine, changes) -> None:
+        """Submit each (t_s, name, value) live change to the engine once the rows reach t_s − one step."""
+        self._engine, self._changes = engine, list(changes)
+
     def write_block(self, rows: np.ndarray) -> None:
         self.metrics.feed(rows)
+        while self._changes and rows[-1, E_T] + 1.5 * self._dt_s >= self._changes[0][0]:
+            _, name, value = self._changes.pop(0)
+            self._engine.submit(Command("change", "run_fast", name, value))
         if self._rows is None:
             return
         end = self.n_rows + len(rows)
@@ -84,11 +94,16 @@ class _RowSink:
 
 def run_fast(protocol, design: str | None = None, controller: str | None = None, seed: int | None = None,
              keep_rows: bool = True, paced: bool = False, limits: SafetyLimits = SafetyLimits(),
-             dt_s: float = ENGINE_STEP_S) -> RunResult:
+             dt_s: float = ENGINE_STEP_S, plant_params=None, changes=()) -> RunResult:
     """Run a validated protocol (protocol.Protocol) on the simulated rig; design, controller and seed override its
-    own. paced: hold simulated time to wall-clock time (one step per period, as the engine process does)."""
+    own. paced: hold simulated time to wall-clock time (one step per period, as the engine process does).
+    plant_params: a function of the rig's RigParams (as the realism drew them) returning those the plant runs
+    with (a chosen mismatch); changes: (t_s, name, value) live changes (ProtocolProgram.change) in time order, each
+    submitted as the engine's first chunk at or after t_s begins (a chunk is at most loop.CHUNK_ROWS steps)."""
     program = ProtocolProgram(protocol, design, controller, seed, dt_s)
     rig = SimulatedRig(program.design, program.seed, program.realism, dt_s=dt_s)
+    if plant_params is not None:
+        rig.plant_params = plant_params(rig.plant_params)
     rig.plant[:] = program.initial_plant_state()
     metrics = RunMetrics(program.design, dt_s, [s.name for s in protocol.segments],
                          program.rig_nominal.level_target_m)
@@ -97,6 +112,7 @@ def run_fast(protocol, design: str | None = None, controller: str | None = None,
     events: list = []
     engine = Engine(rig, program, SafetySupervisor(limits), sink, dt_s,
                     emit=lambda kind, **fields: events.append((kind, fields)), chunked=True)
+    sink.schedule(engine, changes)
     report = engine.run(paced=paced)
     metrics.close()
     return RunResult(protocol.name, program.design, program.controller, report.state.value, report.trip,

@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from app.engine import frames as F
-from app.engine.control import controller as C, level_ilc
+from app.engine.control import controller as C, level_ilc, mimo
 from app.engine.control.reference import filter_step, new_state, pressure_filter
 from app.engine.limits import ENGINE_STEP_S
 from app.engine.physiology import patient
@@ -237,7 +237,9 @@ PREDICT_BEATS = 3
 
 def gains_for(settings, rig_nominal, controller: str, dt_s: float = ENGINE_STEP_S) -> C.ControlGains:
     """ControlGains of a controller (CONTROLLERS name) from a protocol's ControllerSettings (Table 3.2 poles, level
-    law, SISO head, pressure learning); the SISO pressure PI is tuned only for siso, the learning runs only in mimo-ff."""
+    law, SISO head, pressure learning); the SISO pressure PI is tuned only for siso, the learning and the level trim
+    run only in mimo-ff."""
     return C.control_gains(settings.reference_poles, rig_nominal, settings.level_law.kp, settings.level_law.ki,
                            mmhg_to_pa(settings.siso.design_head_mmHg), dt_s, siso_tuned=controller == "siso",
-                           learning=settings.pressure_learning if controller == "mimo-ff" else None)
+                           learning=settings.pressure_learning if controller == "mimo-ff" else None,
+                           level_trim_1_s=mimo.LEVEL_TRIM_RATE_1_S if controller == "mimo-ff" else 0.0)
