@@ -7,6 +7,7 @@ worst valve and the gear pump's saturated fraction, the level's mean and the pin
 
     python3 scripts/tracking_table.py                    # all cases, two processes (about 1 min)
     python3 scripts/tracking_table.py --cases partial-91 --seeds 0 1
+    python3 scripts/tracking_table.py --learning off     # mimo-ff without its learning (what the learning buys)
 """
 
 import argparse
@@ -18,18 +19,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from app.engine.execution.fast import run_fast, run_summary  # noqa: E402
-from app.engine.protocols.protocol import load_protocol  # noqa: E402
 from app.engine.protocols.tracking_targets import SEEDS, TRACKING_TARGETS, valve_saturation, window_failures  # noqa: E402,E501
 
-REALISM = "thesis-rig"
-DESIGNS = ("sota", "atraumatic")
+from validate import DESIGNS, REALISM, load_case  # noqa: E402
 
 
-def run_windows(case: str, design: str, controller: str, seed: int, realism: str = REALISM) -> list[dict]:
-    """The analysis windows ({name, metrics} in the `hmcl run --json` schema) of one run."""
-    protocol = load_protocol(ROOT / "protocols" / f"{case}.yaml")
-    protocol = protocol.model_copy(update={"realism": protocol.realism.model_copy(update={"profile": realism})})
-    summary = run_summary(run_fast(protocol, design, controller, seed, keep_rows=False))
+def run_windows(case: str, design: str, controller: str, seed: int, learning: bool = True) -> list[dict]:
+    """The analysis windows ({name, metrics} in the `hmcl run --json` schema) of one run on the thesis-rig;
+    learning: mimo-ff's pressure learning on (the protocol's default) or off."""
+    summary = run_summary(run_fast(load_case(case, REALISM, learning), design, controller, seed, keep_rows=False))
     if summary["state"] != "stopped":
         raise RuntimeError(f"{case} {design} {controller} seed {seed}: {summary['state']} ({summary['fault_cause']})")
     return summary["segments"]
@@ -45,10 +43,11 @@ def main() -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
     parser.add_argument("--designs", nargs="+", default=list(DESIGNS), choices=list(DESIGNS))
     parser.add_argument("--controller", default="mimo-ff")
+    parser.add_argument("--learning", choices=("on", "off"), default="on", help="mimo-ff's pressure learning")
     parser.add_argument("--processes", type=int, default=2)
     args = parser.parse_args()
-    keys = [(c, d, k, s) for c in args.cases for d in args.designs for k in (args.controller, "mimo")
-            for s in args.seeds]
+    keys = [(c, d, k, s, args.learning == "on") for c in args.cases for d in args.designs
+            for k in (args.controller, "mimo") for s in args.seeds]
     with ProcessPoolExecutor(args.processes) as pool:
         results = dict(pool.map(_job, keys))
     print("| case | window | design | seed | LV e RMSE | AO e RMSE | LV e max | LV e*=e (mimo e*) | AO e*=e (mimo e*) "
@@ -58,8 +57,8 @@ def main() -> int:
     for case in args.cases:
         for design in args.designs:
             for seed in args.seeds:
-                ours = results[(case, design, args.controller, seed)]
-                base = results[(case, design, "mimo", seed)]
+                ours = results[(case, design, args.controller, seed, args.learning == "on")]
+                base = results[(case, design, "mimo", seed, args.learning == "on")]
                 for window, mimo_window in zip(ours, base):
                     m = window["metrics"]
                     failures = window_failures(case, design, m, mimo_window["metrics"])

@@ -87,20 +87,18 @@ REALISM_PROFILES = {"default": DEFAULT_REALISM, "ideal": IDEAL, "thesis-rig": TH
 """Realism profiles of the simulated rig by name (protocol field realism.profile, `hmcl run --realism`)."""
 
 
+MISMATCHED_FIELDS = ("v0_m3", "area_m2", "t_air_K", "valve_c_supply_m3_s_Pa", "valve_c_exhaust_m3_s_Pa",
+                     "pinch_contraction")
+"""The RigParams fields on which the plant differs from the controller's model, in the order their factors are drawn."""
+
+
 def plant_rig(nominal, realism: Realism, rng: np.random.Generator):
     """The 'real' rig: nominal RigParams with the mismatched fields and the plant's valve lag."""
     def factor():
         return 1.0 + realism.mismatch * rng.uniform(-1.0, 1.0)
 
-    return nominal._replace(
-        v0_m3=nominal.v0_m3 * factor(),
-        area_m2=nominal.area_m2 * factor(),
-        t_air_K=nominal.t_air_K * factor(),
-        valve_c_supply_m3_s_Pa=nominal.valve_c_supply_m3_s_Pa * factor(),
-        valve_c_exhaust_m3_s_Pa=nominal.valve_c_exhaust_m3_s_Pa * factor(),
-        pinch_contraction=nominal.pinch_contraction * factor(),
-        valve_spool_tau_s=realism.valve_time_constant_s,
-    )
+    return nominal._replace(**{name: getattr(nominal, name) * factor() for name in MISMATCHED_FIELDS},
+                            valve_spool_tau_s=realism.valve_time_constant_s)
 
 
 def pressure_offsets_Pa(realism: Realism, rng: np.random.Generator) -> np.ndarray:
