@@ -173,8 +173,10 @@ def tracking_section(results) -> list[str]:
     lines = ["## Tracking the patient itself (issue 14)", "",
              "Absolute error e = w − y on the thesis-rig, seed 0, a row per controller (`mimo-ff` without and with "
              "its pressure learning, control/pressure_learning.py). Targets: app/engine/protocols/"
-             "tracking_targets.py; every case on seeds 0-4 and the hr-steps windows: "
-             "`python3 scripts/tracking_table.py`.", "",
+             "tracking_targets.py ('met': LV, AO and max all within); every case on seeds 0-4 and the hr-steps "
+             "windows: `python3 scripts/tracking_table.py`. The e* columns are against G_c w, the reference "
+             "behaviour of `mimo` (section 2.4.2); `mimo-ff`'s feedforward makes y = w its own reference behaviour, "
+             "so its e* in that sense is its e.", "",
              "| case | design | controller | LV e RMSE | AO e RMSE | LV e max | LV e* RMSE | AO e* RMSE | target LV / AO / "
              "max | |", "|---|---|---|---|---|---|---|---|---|---|"]
     for condition, hr in TRACKING_CASES:

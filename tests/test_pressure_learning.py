@@ -82,10 +82,11 @@ def test_settings_become_gains_in_engine_steps_and_off_is_all_zero():
     assert off.learning_gain == off.learning_leak == 0.0
 
 
-@pytest.mark.parametrize("field, value", [("gain_per_beat", 1.5), ("leak_per_beat", -0.1), ("lead_ms", 80),
-                                          ("half_width_ms", -1)])
-def test_bad_learning_settings_name_their_field_and_range(field, value):
+@pytest.mark.parametrize("field, value, message", [
+    ("gain_per_beat", 1.5, "allowed range"), ("leak_per_beat", -0.1, "allowed range"), ("lead_ms", 80, "allowed range"),
+    ("half_width_ms", -1, "allowed range"), ("half_width_ms", 16, "must not exceed lead_ms 15 ms")])
+def test_bad_learning_settings_name_their_field_and_range(field, value, message):
     text = ("name: x\nrig: sota\ncontroller:\n  kind: mimo-ff\n  pressure_learning:\n"
             f"    {field}: {value}\nsegments:\n  - {{name: a, duration_s: 10, condition: partial}}\n")
-    with pytest.raises(ProtocolError, match=rf"<protocol>:6: controller.pressure_learning.{field}: .*allowed range"):
+    with pytest.raises(ProtocolError, match=rf"<protocol>:\d+: controller.pressure_learning.{field}: .*{message}"):
         parse_protocol(text)

@@ -84,6 +84,19 @@ def test_stable_at_ten_percent_mismatch(design, sign):
     assert learnt.windows[0]["metrics"]["p_lv"]["e_rmse_mmHg"] < 0.5 * plain.windows[0]["metrics"]["p_lv"]["e_rmse_mmHg"]
 
 
+@pytest.mark.parametrize("realism", ["ideal", "default", "thesis-rig"])
+def test_learning_stays_converged_for_two_minutes_on_every_rig(realism):
+    """120 s at partial support, 91 bpm, on each realism profile (a loop lag of 10 to 20 ms against one lead): the
+    per-beat LV e RMSE of the last 40 s no higher than over 40-80 s (+ 0.05 mmHg), and under the partial-91 target."""
+    p = protocol("partial-91", duration_s=120.0)
+    p = p.model_copy(update={"realism": p.realism.model_copy(update={"profile": realism})})
+    result = run_fast(p, "atraumatic", "mimo-ff", 0)
+    assert result.state == "stopped", result.fault_cause
+    t, rmse = beat_rmse_mmHg(result)
+    assert np.max(rmse[t >= 80.0]) <= np.max(rmse[(t >= 40.0) & (t < 80.0)]) + 0.05
+    assert np.max(rmse[t >= 40.0]) <= TRACKING_TARGETS["partial-91"].lv_e_rmse_mmHg
+
+
 @pytest.mark.parametrize("design", DESIGNS)
 def test_learning_switched_off_mid_run(design):
     """Learning on for 15 s, then off (live change): no trip, and from two beats after the switch the loop is plain

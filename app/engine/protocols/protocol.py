@@ -107,12 +107,22 @@ class PressureLearningSettings(_Strict):
     """Whether mimo-ff learns; off, it is the plain reference feedforward (also a live change, pressure_learning)."""
     gain_per_beat: LearningFraction = 0.3
     """γ: fraction of the repeating error cleared per beat, −."""
-    leak_per_beat: LearningFraction = 0.02
-    """λ: fraction of the learnt correction forgotten per beat, −."""
-    lead_ms: LearningTime = 20.0
-    """L: how much earlier in the beat an error is corrected, ms (measurement delay + valve lag + 1/a_k0)."""
-    half_width_ms: LearningTime = 8.0
-    """W: half-width of the triangular spread of each correction over the phase, ms (the learning's low-pass)."""
+    leak_per_beat: LearningFraction = 0.05
+    """λ: fraction of the learnt correction forgotten per beat, − (leaves λ/(γ + λ) of the repeating error)."""
+    lead_ms: LearningTime = 15.0
+    """L: how much earlier in the beat an error is corrected, ms: the loop's lag, measurement delay + valve lag +
+    1/a_k0, is 10 ms on the ideal rig and 20 ms on the thesis-rig; 15 ms converges on both (on the thesis-rig,
+    10-25 ms do; 0 and 30 ms diverge to the memory's bound)."""
+    half_width_ms: LearningTime = 12.0
+    """W: half-width of the triangular spread of each correction over the phase, ms (the learning's low-pass; with
+    8 ms and λ = 0.02 a 30 Hz content grew over a minute on the ideal and default rigs). At most the lead."""
+
+    @model_validator(mode="after")
+    def _spread_behind_the_lead(self):
+        if self.half_width_ms > self.lead_ms:
+            raise _field_error("half_width_ms", f"{self.half_width_ms:g} ms must not exceed lead_ms "
+                                                f"{self.lead_ms:g} ms (a correction is spread over phases already past)")
+        return self
 
 
 class SisoSettings(_Strict):
