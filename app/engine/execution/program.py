@@ -11,8 +11,8 @@ this program's telemetry columns.
 Set-points come from the protocol's schedule, re-read (`prepare`) at its breakpoints and every
 `program_state.RAMP_CHUNK_STEPS` steps during a ramp; between two re-reads they are constant, so an
 unpaced run computes the steps in between as one compiled chunk (`steps_until_refresh`). Live changes
-from an operator (`change`) override the schedule for the rest of the run, ramped at `LIVE_RATES` where
-a step would be unsafe.
+from an operator (`change`) override the schedule for the rest of the run, ramped at the rates of
+`limits.LIVE_PARAMETERS` where a step would be unsafe.
 """
 
 import math
@@ -26,11 +26,11 @@ from app.engine import frames as F
 from app.engine.physiology import patient
 from app.engine.control import controller as C
 from app.engine.control.reference import ReferencePoles
-from app.engine.limits import CONDITION_RAMP_S, ENGINE_STEP_S, HEART_RATE_BPM, LIVE_RATES, PUMP_SPEED_RPM
-from app.engine.physiology.patient_params import load_patient_set
+from app.engine.limits import CONDITION_RAMP_S, ENGINE_STEP_S, LIVE_PARAMETERS
+from app.engine.physiology.patient_params import load_patient_set, modulated
 from app.engine.plant.rig_params import rig_for_design
 from app.engine.protocols.protocol import Schedule
-from app.units import rpm_to_hz
+from app.units import ml_to_m3, rpm_to_hz
 
 PROGRAM_SIGNALS = (
     ("w_lv_Pa", "Pa"), ("w_ao_Pa", "Pa"), ("w_h_ao_m", "m"), ("y_ref_lv_Pa", "Pa"), ("y_ref_ao_Pa", "Pa"),
@@ -142,6 +142,8 @@ class ProtocolProgram:
         self._last_q_pump: float | None = None
         """The pump flow measured in the last step, m³/s (None before the first: the set-up's own flow is used)."""
         self._next_refresh_s = 0.0
+        self._closed = False
+        """Whether the running patient's circulation is closed (set when it starts)."""
         first = self.schedule.at(0.0)
         if first.patient_params is None:
             self.state.set_rig_pressures(*first.references_abs_Pa_m[:2])
@@ -157,22 +159,29 @@ class ProtocolProgram:
         """Re-read the schedule (plus live overrides) at t and cache the kernel arguments until the next change."""
         point = self.schedule.at(t_s)
         self.point = point
-        if point.patient_params is not None and not self.state.patient_started:
-            self.state.start_patient(point.patient_set, point.patient_params, point.hr_bpm, point.pump_speed_rpm,
-                                     PS.SETTLE_BEATS)
-        hr = point.hr_bpm if point.hr_bpm is not None else 60.0
-        speed_rpm = point.pump_speed_rpm
-        if "hr_bpm" in self._overrides:
-            hr = self._overrides["hr_bpm"].at(t_s)
-        if "pump_speed_rpm" in self._overrides:
-            speed_rpm = self._overrides["pump_speed_rpm"].at(t_s)
+        scheduled = {"hr_bpm": point.hr_bpm if point.hr_bpm is not None else 60.0,
+                     "pump_speed_rpm": point.pump_speed_rpm, "contractility": point.contractility,
+                     "systemic_resistance": point.systemic_resistance,
+                     "blood_volume_change_mL": point.blood_volume_change_mL}
+        self.live = {name: float(ramp.at(t_s)) if (ramp := self._overrides.get(name)) is not None else float(value)
+                     for name, value in scheduled.items()}
+        """The ramped live parameters in force (limits.LIVE_PARAMETERS names, their units)."""
         params = point.patient_params
         if self._condition_ramp is not None and params is not None:
             old, new, t0 = self._condition_ramp
             params = _blend_params(old, new, min(1.0, (t_s - t0) / CONDITION_RAMP_S))
-        self.hr_bpm, self.speed_rpm = float(hr), float(speed_rpm)
+        self.hr_bpm, self.speed_rpm = self.live["hr_bpm"], self.live["pump_speed_rpm"]
         patient_on = params is not None
-        params = params if params is not None else self._type_params
+        self._condition_params = params
+        """The condition's kernel parameters in force (a live condition change blended in), before the factors."""
+        params = (modulated(params, self.live["contractility"], self.live["systemic_resistance"]) if patient_on
+                  else self._type_params)
+        if patient_on and not self.state.patient_started:
+            self._closed = point.patient_set.closed
+            self.state.start_patient(point.patient_set, params, self.hr_bpm, self.speed_rpm, PS.SETTLE_BEATS,
+                                     self._volume_target_m3())
+        elif patient_on and self._closed:
+            patient.infuse(self.arrays.patient, self._volume_target_m3() - self.arrays.patient[patient.X_BOUNDARY])
         self.state.prepare_set_points(params, self.hr_bpm, self.speed_rpm, patient_on, self._last_q_pump)
         refs = (np.full(3, np.nan) if point.references_abs_Pa_m is None
                 else np.asarray(point.references_abs_Pa_m, dtype=np.float64))
@@ -185,6 +194,10 @@ class ProtocolProgram:
         upcoming = [t for t in self._breakpoints if t > t_s + 0.5 * self.dt_s]
         next_break = upcoming[0] if upcoming else math.inf
         self._next_refresh_s = min(next_break, t_s + PS.RAMP_CHUNK_STEPS * self.dt_s) if ramping else next_break
+
+    def _volume_target_m3(self) -> float:
+        """The blood given so far should be this, m³ (the live or scheduled change; X_BOUNDARY holds what was given)."""
+        return ml_to_m3(self.live["blood_volume_change_mL"])
 
     def prepare(self, t_s: float, last_q_pump_m3_s: float) -> None:
         """Before the step at t_s: re-read the set-points if they are due (module docstring). last_q_pump_m3_s: the
@@ -208,46 +221,19 @@ class ProtocolProgram:
         """Whether the present segment runs the virtual patient."""
         return self.setpoints[SETPOINT_FIELDS.index("patient_on")]
 
-    @property
-    def patient_params(self):
-        """The patient's kernel parameters of the present set-points."""
-        return self.setpoints[SETPOINT_FIELDS.index("patient_params")]
-
     def is_last_step(self, t_s: float) -> bool:
         """Whether the step at t_s completes the protocol."""
         return t_s + 1.5 * self.dt_s >= self.duration_s
 
     def change(self, name: str, value: Any) -> tuple[Any, Any]:
-        """Live change of hr_bpm, pump_speed_rpm, condition (partial | full), pressure_pole_rad_s or pressure_learning
-        (true | false: mimo-ff's learning on or off; off clears its memory).
+        """Live change of a limits.LIVE_PARAMETERS parameter, of the condition (partial | full) or of pressure_learning
+        (true | false: mimo-ff's learning of the repeating pressure error on or off; off clears its memory).
 
-        Validated against limits.py (ValueError naming the value and range); heart rate and speed ramp at
-        LIVE_RATES, a condition over CONDITION_RAMP_S; a pole changes the controller gains at once.
+        Validated against its range (ValueError naming the value and range); ramped at its rate, a condition over
+        CONDITION_RAMP_S; the pressure pole and the learning change the controller gains at once.
         """
         t_s = self._t_s
-        if name in LIVE_RATES:
-            allowed = HEART_RATE_BPM if name == "hr_bpm" else PUMP_SPEED_RPM
-            unit = "bpm" if name == "hr_bpm" else "rpm"
-            value = float(value)
-            if not allowed.contains(value):
-                raise ValueError(f"{name} {value:g} {unit} is outside the allowed range "
-                                 f"{allowed.low:g}-{allowed.high:g} {unit}")
-            if name == "hr_bpm" and not self.patient_on:
-                raise ValueError("hr_bpm cannot change in a segment without a virtual patient")
-            old = self.hr_bpm if name == "hr_bpm" else self.speed_rpm
-            self._overrides[name] = _Ramp(old, value, LIVE_RATES[name], t_s)
-        elif name == "condition":
-            if value not in self._conditions:
-                raise ValueError(f"condition {value!r} is not one of {', '.join(self._conditions)}")
-            if not self.patient_on:
-                raise ValueError("condition cannot change in a segment without a virtual patient")
-            old, new = self.patient_params, self._conditions[value]
-            if type(old) is not type(new):
-                raise ValueError(f"condition {value!r} uses another patient model than the running one")
-            self._condition_ramp = (old, new, t_s)
-            old = self._condition or self.point.patient_set.name
-            self._condition = value
-        elif name == "pressure_learning":
+        if name == "pressure_learning":
             if not isinstance(value, bool):
                 raise ValueError(f"pressure_learning {value!r} is not true or false")
             learning = self.protocol.controller.pressure_learning
@@ -257,14 +243,42 @@ class ProtocolProgram:
             self.protocol = self.protocol.model_copy(update={"controller": settings})
             self.state.gains = PS.gains_for(settings.model_copy(update={"reference_poles": self.poles}),
                                             self.rig_nominal, self.controller, self.dt_s)
-        elif name == "pressure_pole_rad_s":
-            poles = ReferencePoles(pressure_pole_rad_s=float(value), level_poles_rad_s=self.poles.level_poles_rad_s)
+            self._refresh(t_s)
+            return old, value
+        if name == "condition":
+            if value not in self._conditions:
+                raise ValueError(f"condition {value!r} is not one of {', '.join(self._conditions)}")
+            if not self.patient_on:
+                raise ValueError("condition cannot change in a segment without a virtual patient")
+            old, new = self._condition_params, self._conditions[value]
+            if type(old) is not type(new):
+                raise ValueError(f"condition {value!r} uses another patient model than the running one")
+            self._condition_ramp = (old, new, t_s)
+            old = self._condition or self.point.patient_set.name
+            self._condition = value
+            self._refresh(t_s)
+            return old, value
+        if name not in LIVE_PARAMETERS:
+            raise ValueError(f"{name!r} cannot be changed live; allowed: {', '.join(LIVE_PARAMETERS)}, condition, "
+                             "pressure_learning")
+        spec = LIVE_PARAMETERS[name]
+        value = float(value)
+        if not spec.allowed.contains(value):
+            raise ValueError(f"{name} {value:g} {spec.unit} is outside the allowed range "
+                             f"{spec.allowed.low:g}-{spec.allowed.high:g} {spec.unit}")
+        if spec.patient and not self.patient_on:
+            raise ValueError(f"{name} cannot change in a segment without a virtual patient")
+        if name == "blood_volume_change_mL" and not self._closed:
+            raise ValueError("blood_volume_change_mL needs a condition with a closed circulation (this one has fixed "
+                             "venous pressures)")
+        if name == "pressure_pole_rad_s":
+            poles = ReferencePoles(pressure_pole_rad_s=value, level_poles_rad_s=self.poles.level_poles_rad_s)
             settings = self.protocol.controller.model_copy(update={"reference_poles": poles})
             old = self.poles.pressure_pole_rad_s
             self.poles = poles
             self.state.gains = PS.gains_for(settings, self.rig_nominal, self.controller, self.dt_s)
         else:
-            raise ValueError(f"{name!r} cannot be changed live; allowed: hr_bpm, pump_speed_rpm, condition, "
-                             "pressure_pole_rad_s, pressure_learning")
+            old = self.live[name]
+            self._overrides[name] = _Ramp(old, value, spec.rate_per_s, t_s)
         self._refresh(t_s)
         return old, value

@@ -104,7 +104,7 @@ def step_with_references(kind, design, gains, rig_nominal, patient_on, patient_p
 
 
 @njit(cache=True)
-def _settle_patient(x, p, hm3, n_Hz, hr_bpm, dt_s, n_steps, y, last_q_p, last_head, q_p=0.0):
+def _settle_patient(x, p, hm3, n_Hz, hr_bpm, dt_s, n_steps, y, last_q_p, last_head, q_p):
     """Patient + HeartMate 3 without the rig for n_steps from pump flow q_p (as heart_sim couples them);
     returns the final Q_p.
 
@@ -155,19 +155,23 @@ class ProgramState:
         self.patient_started = False
         self.predicted_speed_Hz = np.nan
 
-    def start_patient(self, patient_set, params, hr_bpm: float, speed_rpm: float, settle_beats: int) -> None:
-        """Start at the periodic state: the patient after settle_beats beats with the HeartMate 3 alone
+    def start_patient(self, patient_set, params, hr_bpm: float, speed_rpm: float, settle_beats: int,
+                      volume_change_m3: float = 0.0) -> None:
+        """Start at the periodic state: the patient (with volume_change_m3 of blood given, closed circulation: see
+        patient.infuse) after settle_beats beats with the HeartMate 3 alone
         (as heart_sim couples them), the rig's pressures and pump flow where the patient is, and, on the
         atraumatic design, the AO level at its phase of the periodic level cycle (mean on target) with
         that cycle in the level law's history and the valve factor β at its pulsation factor
         (level_ilc.pulsation_factor at the balancing slide), so the first beat starts from a balanced valve."""
         x = self.arrays.patient
         x[:] = patient_set.initial_state()
+        if volume_change_m3 != 0.0:
+            patient.infuse(x, volume_change_m3)
         y = self.arrays.patient_out
         n_cycle = int(round(60.0 / hr_bpm / self.dt_s))
         last_q_p, last_head = np.zeros(n_cycle), np.zeros(n_cycle)
         q_p = _settle_patient(x, params, self.rig_nominal.hm3, rpm_to_hz(speed_rpm), float(hr_bpm), self.dt_s,
-                              settle_beats * n_cycle, y, last_q_p, last_head)
+                              settle_beats * n_cycle, y, last_q_p, last_head, 0.0)  # from rest; q_p given: one compile
         self.set_rig_pressures(y[patient.Y_P_LV_ABS_PA], y[patient.Y_P_AO_ABS_PA])
         plant = self.plant
         plant[rig.I_Q_P] = q_p
@@ -205,7 +209,8 @@ class ProgramState:
         last = history[level_ilc.HIST_HEAD, (int(control[C.C_HIST_POS]) - 1 - np.arange(n_last)) % history.shape[1]]
         x_hv = control[C.C_X_HV]
         ratio = (level_ilc.pulsation_factor(self.rig_nominal, x_hv, head, self.dt_s)
-                 / level_ilc.pulsation_factor(self.rig_nominal, x_hv, last[::-1], self.dt_s)) if n_last > 0 else 1.0
+                 / level_ilc.pulsation_factor(self.rig_nominal, x_hv, np.ascontiguousarray(last[::-1]),
+                                              self.dt_s)) if n_last > 0 else 1.0  # contiguous: one specialisation
         refs = self.arrays.refs
         refs[C.R_FF_SPEED], refs[C.R_FF_Q_P], refs[C.R_FF_HEAD] = rpm_to_hz(speed_rpm), np.mean(q_p), np.mean(head)
         refs[C.R_FF_BETA_RATIO] = ratio

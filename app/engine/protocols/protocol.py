@@ -31,6 +31,8 @@ from pydantic_core import PydanticCustomError
 
 from app.engine.control.reference import ReferencePoles
 from app.engine.limits import (
+    BLOOD_VOLUME_CHANGE_ML,
+    CONTRACTILITY_FACTOR,
     HEART_RATE_BPM,
     LEVEL_LAW_GAIN,
     PRESSURE_LEARNING_GAIN,
@@ -40,6 +42,7 @@ from app.engine.limits import (
     REFERENCE_PRESSURE_MMHG,
     SEGMENT_DURATION_S,
     SISO_DESIGN_HEAD_MMHG,
+    SYSTEMIC_RESISTANCE_FACTOR,
     Range,
 )
 from app.engine.physiology.patient_params import PATIENT_SET_NAMES, PatientSet, patient_set_with_overrides
@@ -72,6 +75,9 @@ def _in_range(allowed: Range, unit: str):
 
 HeartRate = Annotated[float, _in_range(HEART_RATE_BPM, "bpm")]
 PumpSpeed = Annotated[float, _in_range(PUMP_SPEED_RPM, "rpm")]
+Contractility = Annotated[float, _in_range(CONTRACTILITY_FACTOR, "x condition")]
+SystemicResistance = Annotated[float, _in_range(SYSTEMIC_RESISTANCE_FACTOR, "x condition")]
+VolumeChange = Annotated[float, _in_range(BLOOD_VOLUME_CHANGE_ML, "mL")]
 Duration = Annotated[float, _in_range(SEGMENT_DURATION_S, "s")]
 Offset = Annotated[float, _in_range(Range(0.0, SEGMENT_DURATION_S.high), "s")]
 Pressure = Annotated[float, _in_range(REFERENCE_PRESSURE_MMHG, "mmHg")]
@@ -268,6 +274,13 @@ class Segment(_Strict):
     """Heart rate, bpm (patient segments; default: the condition's default_heart_rate_bpm)."""
     pump_speed_rpm: PumpSpeed | None = None
     """Blood-pump speed, rpm (default: the condition's; required in references segments)."""
+    contractility: Contractility = 1.0
+    """Factor on the condition's ESPVR (patient segments), − (limits.CONTRACTILITY_FACTOR)."""
+    systemic_resistance: SystemicResistance = 1.0
+    """Factor on the condition's systemic vascular resistance (patient segments), − (limits.SYSTEMIC_RESISTANCE_FACTOR)."""
+    blood_volume_change_mL: VolumeChange = 0.0
+    """Blood given (+) or withdrawn (−) relative to the condition, mL (closed-circulation conditions), reached at the
+    segment's transition (a ramp: an infusion over ramp_s)."""
     transition: Literal["step", "ramp"] = "step"
     """How the segment's heart rate, pump speed and patient parameters are reached."""
     ramp_s: Offset | None = None
@@ -280,14 +293,18 @@ class Segment(_Strict):
         if (self.condition is None) == (self.references is None):
             raise _field_error("condition", "a segment needs exactly one of condition (patient) or references")
         if self.references is not None:
-            if self.hr_bpm is not None:
-                raise _field_error("hr_bpm", "a references segment has no patient, so no heart rate")
+            for name in ("hr_bpm", "contractility", "systemic_resistance", "blood_volume_change_mL"):
+                if name in self.model_fields_set:
+                    raise _field_error(name, f"a references segment has no patient, so no {name}")
             if self.pump_speed_rpm is None:
                 raise _field_error("references", "a references segment needs pump_speed_rpm")
             late = [s.t_s for s in self.references.steps if s.t_s >= self.duration_s]
             if late:
                 raise _field_error("references.steps", f"a step at {late[0]:g} s is not within the segment's "
                                                        f"{self.duration_s:g} s")
+        if self.blood_volume_change_mL != 0.0 and self.condition is not None and not self.condition.patient_set().closed:
+            raise _field_error("blood_volume_change_mL", f"condition '{self.condition.base}' has an open circulation "
+                                                         "(fixed venous pressures): blood volume needs a closed one")
         if self.transition == "ramp":
             if self.ramp_s is None or not 0.0 < self.ramp_s <= self.duration_s:
                 raise _field_error("ramp_s", f"a ramp needs ramp_s in 0-{self.duration_s:g} s (the duration)")
@@ -379,9 +396,8 @@ def _dotted(loc) -> str:
     return text
 
 
-def _model_at(loc) -> type[BaseModel] | None:
-    """The pydantic model that holds the last part of loc (walking Protocol's field annotations)."""
-    model = Protocol
+def _model_at(loc, model: type[BaseModel]) -> type[BaseModel] | None:
+    """The pydantic model that holds the last part of loc (walking the field annotations from model)."""
     for part in loc[:-1]:
         if isinstance(part, int):
             continue
@@ -399,16 +415,16 @@ def _model_at(loc) -> type[BaseModel] | None:
     return model
 
 
-def _problem(root, error: dict) -> tuple[int | None, str, str]:
-    """(line, field, message) of one pydantic error."""
+def _problem(root, error: dict, model: type[BaseModel]) -> tuple[int | None, str, str]:
+    """(line, field, message) of one pydantic error of model."""
     loc = list(error["loc"])
     message = error["msg"]
     if error["type"] == "protocol_field":
         loc += [int(p) if p.isdigit() else p for p in error["ctx"]["field"].split(".")]
         message = error["ctx"]["message"]
     elif error["type"] == "extra_forbidden":
-        model = _model_at(loc)
-        allowed = f" (allowed: {', '.join(model.model_fields)})" if model is not None else ""
+        holder = _model_at(loc, model)
+        allowed = f" (allowed: {', '.join(holder.model_fields)})" if holder is not None else ""
         message = f"unknown field{allowed}"
     message = re.sub(r"^Value error, ", "", message)
     return _node_line(root, loc), _dotted(loc), message
@@ -435,16 +451,16 @@ def _check_structure(text: str, source: str, loader: type) -> None:
             depth -= 1
 
 
-def parse_protocol(text: str, source: str = "<protocol>") -> Protocol:
-    """Validate protocol YAML text; ProtocolError naming source, line and field otherwise.
+def parse_yaml_model(text: str, source: str, model: type[BaseModel], what: str, max_items: dict | None = None):
+    """YAML text validated into a pydantic model; ProtocolError naming source, line and field otherwise.
 
     Bounded before any parse: at most MAX_PROTOCOL_BYTES of UTF-8 (ProtocolTooLarge), MAX_NESTING_DEPTH
-    levels, no aliases, at most MAX_SEGMENTS segments; parsed once (libyaml when present), checked in
-    linear time.
+    levels, no aliases; parsed once (libyaml when present), checked in linear time. max_items: top-level list
+    field -> most entries (checked before validation). what names the document in messages ("a protocol").
     """
     size = len(text.encode("utf-8", "surrogatepass"))
     if size > MAX_PROTOCOL_BYTES:
-        raise ProtocolTooLarge(source, [(None, "", f"the protocol is {size} bytes of UTF-8 (allowed: at most "
+        raise ProtocolTooLarge(source, [(None, "", f"{what} is {size} bytes of UTF-8 (allowed: at most "
                                          f"{MAX_PROTOCOL_BYTES})")])
     loader_class = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
     try:
@@ -460,15 +476,22 @@ def parse_protocol(text: str, source: str = "<protocol>") -> Protocol:
         problem = getattr(error, "problem", None) or str(error).splitlines()[0]
         raise ProtocolError(source, [(mark.line + 1 if mark else None, "", f"invalid YAML: {problem}")]) from None
     if not isinstance(data, dict):
-        raise ProtocolError(source, [(1, "", "a protocol is a mapping of fields (name, rig, segments, ...)")])
-    segments = data.get("segments")
-    if isinstance(segments, list) and len(segments) > MAX_SEGMENTS:
-        raise ProtocolError(source, [(_node_line(root, ["segments"]), "segments", f"{len(segments)} segments "
-                                      f"(allowed: at most {MAX_SEGMENTS})")])
+        raise ProtocolError(source, [(1, "", f"{what} is a mapping of fields ({', '.join(model.model_fields)})")])
+    for name, most in (max_items or {}).items():
+        items = data.get(name)
+        if isinstance(items, list) and len(items) > most:
+            raise ProtocolError(source, [(_node_line(root, [name]), name, f"{len(items)} {name} "
+                                          f"(allowed: at most {most})")])
     try:
-        return Protocol.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as error:
-        raise ProtocolError(source, [_problem(root, e) for e in error.errors()]) from None
+        raise ProtocolError(source, [_problem(root, e, model) for e in error.errors()]) from None
+
+
+def parse_protocol(text: str, source: str = "<protocol>") -> Protocol:
+    """Validate protocol YAML text (parse_yaml_model, at most MAX_SEGMENTS segments); ProtocolError naming source,
+    line and field otherwise."""
+    return parse_yaml_model(text, source, Protocol, "the protocol", {"segments": MAX_SEGMENTS})
 
 
 def load_protocol(path: str | Path) -> Protocol:
@@ -494,7 +517,14 @@ class SetPoints(NamedTuple):
     patient_set: PatientSet | None
     """The segment's patient set (model kind, initial state); None in a references segment."""
     patient_params: tuple | None
-    """SI kernel parameters of the patient (PatientParams or SimaanParams), ramped; None without a patient."""
+    """SI kernel parameters of the patient's condition (PatientParams or SimaanParams), ramped, before the factors
+    below; None without a patient."""
+    contractility: float
+    """Factor on the ESPVR, −, ramped (patient_params.modulated applies it)."""
+    systemic_resistance: float
+    """Factor on R_s, −, ramped."""
+    blood_volume_change_mL: float
+    """Blood given (+) or withdrawn (−) relative to the condition, mL, ramped."""
     references_abs_Pa_m: tuple[float, float, float] | None
     """Explicit (p_LV, p_AO in Pa absolute, h_AO in m), or None when the patient gives w."""
     in_analysis: bool
@@ -584,10 +614,14 @@ class Schedule:
         segment = current.segment
         local = t_s - current.start_s
         hr, speed, params = current.hr_bpm, current.pump_speed_rpm, current.patient_params
+        contractility, resistance, volume = segment.contractility, segment.systemic_resistance, segment.blood_volume_change_mL
         if index > 0 and segment.transition == "ramp" and local < segment.ramp_s:
             previous = self._segments[index - 1]
             f = max(0.0, local / segment.ramp_s)
             speed = _lerp(previous.pump_speed_rpm, speed, f)
+            contractility = _lerp(previous.segment.contractility, contractility, f)
+            resistance = _lerp(previous.segment.systemic_resistance, resistance, f)
+            volume = _lerp(previous.segment.blood_volume_change_mL, volume, f)
             if hr is not None and previous.hr_bpm is not None:
                 hr = _lerp(previous.hr_bpm, hr, f)
             if params is not None and type(previous.patient_params) is type(params):
@@ -599,4 +633,5 @@ class Schedule:
         window = segment.analysis
         in_analysis = (window is not None
                        and window.start_s - TIME_TOLERANCE_S <= local < window.end_s - TIME_TOLERANCE_S)
-        return SetPoints(index, segment.name, local, hr, speed, current.patient_set, params, references, in_analysis)
+        return SetPoints(index, segment.name, local, hr, speed, current.patient_set, params, contractility, resistance,
+                         volume, references, in_analysis)
