@@ -1,7 +1,7 @@
 """Repetitive learning of the pressure channels, indexed by cardiac phase (`mimo-ff`; issue 14).
 
 The heartbeat repeats: on a rig with measurement delay and valve lag the error e = w − y of the feedforward
-law repeats beat after beat too (on the thesis-rig 97 % of the LV error's power at partial support, 91 bpm;
+law repeats beat after beat too (on the thesis-rig 95 % of the LV error's power at partial support, 91 bpm;
 what is left is sensor noise). Each pressure channel k keeps a memory f_k[j] of a synthetic-input correction
 (Pa/s) over the phase j = steps since the beat started; the law applies v_k = ẇ_k + f_k[j] + a_k0 (w_k − y_k)
 (the learnt part inside the reach-limited feedforward, mimo.limited_feedforward), and learns, one bin per
@@ -11,8 +11,8 @@ step, the thesis's cycle-to-cycle idea for the level (section 2.3.3, (2.62)-(2.6
 
 - L, the lead (steps): the error at phase j was made by the input about L steps earlier (measurement delay,
   valve lag, the loop's own 1/a_k0): phase-lead learning compensates the known delay and lag;
-- W, the half-width of the symmetric (zero-phase) spread: the learning's Q-filter, so the memory holds no
-  content above ~1/(2 W dt) that the delayed loop could not follow;
+- W, the half-width of the symmetric (zero-phase) spread: the learning's Q-filter (gain sinc²(f W dt): one half
+  at 0.32/(W dt), 27 Hz for 12 ms, zero at 1/(W dt)), so the memory learns little the delayed loop cannot follow;
 - γ, the fraction of the error cleared per beat; λ, the leakage per beat (forgetting: the memory stays
   bounded, and content the loop cannot follow decays instead of growing).
 
