@@ -21,6 +21,7 @@ sys.path.insert(0, str(ROOT))
 from app.engine.execution.fast import run_fast, run_summary  # noqa: E402
 from app.engine.physiology.conditions import evaluate, library  # noqa: E402
 from app.engine.protocols.protocol import load_protocol  # noqa: E402
+from app.engine.protocols.tracking_targets import TRACKING_TARGETS  # noqa: E402
 from app.engine.protocols.thesis_tables import (LEVEL_SPREAD_MM, TABLE_3_3_SISO_91, TABLE_3_4_MIMO_91,  # noqa: E402
                                                 TABLE_3_5_MIMO_60_120)
 
@@ -39,10 +40,20 @@ LEVEL_TOLERANCE = 0.3
 """The level spread within ± 30 % of the thesis's (issue 13: 'the level spread is the thesis's')."""
 
 
-def run_cell(design: str, controller: str, condition: str, hr_bpm: int, realism: str = REALISM) -> dict:
+def load_case(name: str, realism: str = REALISM, learning: bool = True):
+    """protocols/NAME.yaml on the realism profile, mimo-ff's pressure learning on (its default) or off."""
+    protocol = load_protocol(ROOT / "protocols" / f"{name}.yaml")
+    controller = protocol.controller
+    settings = controller.model_copy(update={"pressure_learning": controller.pressure_learning.model_copy(
+        update={"enabled": learning})})
+    return protocol.model_copy(update={"realism": protocol.realism.model_copy(update={"profile": realism}),
+                                       "controller": settings})
+
+
+def run_cell(design: str, controller: str, condition: str, hr_bpm: int, realism: str = REALISM,
+             learning: bool = True) -> dict:
     """Metrics of one cell (the analysis window of protocols/{condition}-{hr}.yaml), JSON keys of `hmcl run`."""
-    protocol = load_protocol(ROOT / "protocols" / f"{condition}-{hr_bpm}.yaml")
-    protocol = protocol.model_copy(update={"realism": protocol.realism.model_copy(update={"profile": realism})})
+    protocol = load_case(f"{condition}-{hr_bpm}", realism, learning)
     summary = run_summary(run_fast(protocol, design, controller, None, keep_rows=False))
     return summary["segments"][0]["metrics"]
 
@@ -146,13 +157,52 @@ def conditions_section() -> list[str]:
     return lines
 
 
+TRACKING_CASES = (("partial", 91), ("partial", 120), ("full", 91))
+"""Issue 14's steady cases (protocols/{condition}-{hr}.yaml; hr-steps: scripts/tracking_table.py)."""
+TRACKING_CONTROLLERS = (("siso", True), ("mimo", True), ("mimo-ff", False), ("mimo-ff", True))
+"""(controller, learning) rows of the tracking section: mimo-ff without and with its pressure learning."""
+
+
+def tracking_key(design: str, controller: str, condition: str, hr_bpm: int, learning: bool) -> tuple:
+    """run_cell's arguments for a tracking row (with learning, the thesis tables' own cell key)."""
+    return (design, controller, condition, hr_bpm) + (() if learning else (REALISM, False))
+
+
+def tracking_section(results) -> list[str]:
+    """Issue 14: the absolute error e = w − y of every controller beside the issue's targets (seed 0)."""
+    lines = ["## Tracking the patient itself (issue 14)", "",
+             "Absolute error e = w − y on the thesis-rig, seed 0, a row per controller (`mimo-ff` without and with "
+             "its pressure learning, control/pressure_learning.py). Targets: app/engine/protocols/"
+             "tracking_targets.py ('met': LV, AO and max all within); every case on seeds 0-4 and the hr-steps "
+             "windows: `python3 scripts/tracking_table.py`. The e* columns are against G_c w, the reference "
+             "behaviour of `mimo` (section 2.4.2); `mimo-ff`'s feedforward makes y = w its own reference behaviour, "
+             "so its e* in that sense is its e.", "",
+             "| case | design | controller | LV e RMSE | AO e RMSE | LV e max | LV e* RMSE | AO e* RMSE | target LV / AO / "
+             "max | |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for condition, hr in TRACKING_CASES:
+        target = TRACKING_TARGETS[f"{condition}-{hr}"]
+        for design in DESIGNS:
+            for controller, learning in TRACKING_CONTROLLERS:
+                m = results[tracking_key(design, controller, condition, hr, learning)]
+                lv, ao = m["p_lv"], m["p_ao"]
+                met = (lv["e_rmse_mmHg"] <= target.lv_e_rmse_mmHg and ao["e_rmse_mmHg"] <= target.ao_e_rmse_mmHg
+                       and lv["e_max_mmHg"] <= target.lv_e_max_mmHg)
+                name = controller if controller != "mimo-ff" else f"mimo-ff, learning {'on' if learning else 'off'}"
+                lines.append(f"| {condition}-{hr} | {design} | {name} | {lv['e_rmse_mmHg']:.3f} | "
+                             f"{ao['e_rmse_mmHg']:.3f} | {lv['e_max_mmHg']:.2f} | {lv['e_star_rmse_mmHg']:.3f} | "
+                             f"{ao['e_star_rmse_mmHg']:.3f} | {target.lv_e_rmse_mmHg} / {target.ao_e_rmse_mmHg} / "
+                             f"{target.lv_e_max_mmHg} | {'met' if met else ''} |")
+    return lines + [""]
+
+
 def report(results) -> str:
     head = ["# Validation: hmcl beside the thesis", "",
             "Generated by `python3 scripts/validate.py` (do not edit by hand). Closed-loop simulation on the "
             f"`{REALISM}` realism (app/engine/plant/realism.py), seed 0 of each protocol, analysis over the last "
             "10 s of 20 s of protocols/{partial,full}-{60,91,120}.yaml. Ratio = hmcl / thesis; the bands are "
             "issue 13's. Thesis values: section 3.2 (app/engine/protocols/thesis_tables.py).", ""]
-    return "\n".join(head + table_3_3(results) + table_3_4(results) + table_3_5(results) + conditions_section())
+    return "\n".join(head + table_3_3(results) + table_3_4(results) + table_3_5(results) + tracking_section(results)
+                     + conditions_section())
 
 
 def main():
@@ -161,7 +211,9 @@ def main():
     args = parser.parse_args()
     keys = [(d, "siso", c, 91) for d in DESIGNS for c in CONDITIONS]
     keys += [(d, "mimo", c, hr) for hr in (91, 60, 120) for d in DESIGNS for c in CONDITIONS]
-    text = report(run_all(keys))
+    keys += [tracking_key(d, k, c, hr, learning) for c, hr in TRACKING_CASES for d in DESIGNS
+             for k, learning in TRACKING_CONTROLLERS]
+    text = report(run_all(list(dict.fromkeys(keys))))
     Path(args.out).write_text(text + "\n")
     print(f"wrote {args.out}")
 

@@ -226,12 +226,25 @@ class ProtocolProgram:
         return t_s + 1.5 * self.dt_s >= self.duration_s
 
     def change(self, name: str, value: Any) -> tuple[Any, Any]:
-        """Live change of a limits.LIVE_PARAMETERS parameter or of the condition (partial | full).
+        """Live change of a limits.LIVE_PARAMETERS parameter, of the condition (partial | full) or of pressure_learning
+        (true | false: mimo-ff's learning of the repeating pressure error on or off; off clears its memory).
 
         Validated against its range (ValueError naming the value and range); ramped at its rate, a condition over
-        CONDITION_RAMP_S; the pressure pole changes the controller gains at once.
+        CONDITION_RAMP_S; the pressure pole and the learning change the controller gains at once.
         """
         t_s = self._t_s
+        if name == "pressure_learning":
+            if not isinstance(value, bool):
+                raise ValueError(f"pressure_learning {value!r} is not true or false")
+            learning = self.protocol.controller.pressure_learning
+            old = learning.enabled
+            settings = self.protocol.controller.model_copy(
+                update={"pressure_learning": learning.model_copy(update={"enabled": value})})
+            self.protocol = self.protocol.model_copy(update={"controller": settings})
+            self.state.gains = PS.gains_for(settings.model_copy(update={"reference_poles": self.poles}),
+                                            self.rig_nominal, self.controller, self.dt_s)
+            self._refresh(t_s)
+            return old, value
         if name == "condition":
             if value not in self._conditions:
                 raise ValueError(f"condition {value!r} is not one of {', '.join(self._conditions)}")
@@ -246,7 +259,8 @@ class ProtocolProgram:
             self._refresh(t_s)
             return old, value
         if name not in LIVE_PARAMETERS:
-            raise ValueError(f"{name!r} cannot be changed live; allowed: {', '.join(LIVE_PARAMETERS)}, condition")
+            raise ValueError(f"{name!r} cannot be changed live; allowed: {', '.join(LIVE_PARAMETERS)}, condition, "
+                             "pressure_learning")
         spec = LIVE_PARAMETERS[name]
         value = float(value)
         if not spec.allowed.contains(value):

@@ -35,6 +35,8 @@ from app.engine.limits import (
     CONTRACTILITY_FACTOR,
     HEART_RATE_BPM,
     LEVEL_LAW_GAIN,
+    PRESSURE_LEARNING_GAIN,
+    PRESSURE_LEARNING_LEAD_MS,
     LEVEL_WARN_MM,
     PUMP_SPEED_RPM,
     REFERENCE_PRESSURE_MMHG,
@@ -81,6 +83,8 @@ Offset = Annotated[float, _in_range(Range(0.0, SEGMENT_DURATION_S.high), "s")]
 Pressure = Annotated[float, _in_range(REFERENCE_PRESSURE_MMHG, "mmHg")]
 Level = Annotated[float, _in_range(LEVEL_WARN_MM, "mm")]
 Fraction = Annotated[float, _in_range(LEVEL_LAW_GAIN, "per beat")]
+LearningFraction = Annotated[float, _in_range(PRESSURE_LEARNING_GAIN, "per beat")]
+LearningTime = Annotated[float, _in_range(PRESSURE_LEARNING_LEAD_MS, "ms")]
 
 
 def field_error(field: str, message: str) -> PydanticCustomError:
@@ -99,6 +103,32 @@ class LevelLawSettings(_Strict):
     """Proportional gain: fraction of the mean level error cleared in the next beat, − (0-2)."""
     ki: Fraction = 0.1
     """Integral gain per beat, − (0-2)."""
+
+
+class PressureLearningSettings(_Strict):
+    """Repetitive learning of the pressure channels over the cardiac phase, `mimo-ff` only
+    (control/pressure_learning.py; issue 14)."""
+
+    enabled: bool = True
+    """Whether mimo-ff learns; off, it is the plain reference feedforward (also a live change, pressure_learning)."""
+    gain_per_beat: LearningFraction = 0.3
+    """γ: fraction of the repeating error cleared per beat, −."""
+    leak_per_beat: LearningFraction = 0.05
+    """λ: fraction of the learnt correction forgotten per beat, − (leaves λ/(γ + λ) of the repeating error)."""
+    lead_ms: LearningTime = 15.0
+    """L: how much earlier in the beat an error is corrected, ms: the loop's lag, measurement delay + valve lag +
+    1/a_k0, is 10 ms on the ideal rig and 20 ms on the thesis-rig; 15 ms converges on both (on the thesis-rig,
+    10-25 ms do; 0 and 30 ms diverge to the memory's bound)."""
+    half_width_ms: LearningTime = 12.0
+    """W: half-width of the triangular spread of each correction over the phase, ms (the learning's low-pass; with
+    8 ms and λ = 0.02 a 30 Hz content grew over a minute on the ideal and default rigs). At most the lead."""
+
+    @model_validator(mode="after")
+    def _spread_behind_the_lead(self):
+        if self.half_width_ms > self.lead_ms:
+            raise _field_error("half_width_ms", f"{self.half_width_ms:g} ms must not exceed lead_ms "
+                                                f"{self.lead_ms:g} ms (a correction is spread over phases already past)")
+        return self
 
 
 class SisoSettings(_Strict):
@@ -120,6 +150,8 @@ class ControllerSettings(_Strict):
     """Atraumatic level law gains."""
     siso: SisoSettings = SisoSettings()
     """SISO baseline settings."""
+    pressure_learning: PressureLearningSettings = PressureLearningSettings()
+    """mimo-ff's learning of the repeating pressure error."""
 
 
 class RealismSettings(_Strict):
