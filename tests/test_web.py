@@ -105,7 +105,9 @@ def test_operator_runs_watches_estops_and_acknowledges(browser, server):
                            timeout=TIMEOUT_MS)
     assert "FAULT LATCHED" in text(page, "#safety-state") and "safe state" in text(page, "#message")
     assert "success" not in page.get_attribute("#message", "class")  # the E-stop is danger, in red
-    assert page.locator("#start").is_disabled() and page.locator("#stop").is_disabled()
+    # the run's state says faulted at once; the engine process ends a moment later (0.16 s), and with it the run
+    page.wait_for_function("() => document.getElementById('stop').disabled", timeout=TIMEOUT_MS)
+    assert page.locator("#start").is_disabled()  # the latched fault, until acknowledged
     assert page.locator("#alarm").is_visible() and "FAULT LATCHED" in text(page, "#alarm")
     assert "E-stop" in text(page, "#alarm-cause") and "latched" in page.get_attribute("#estop", "class")
     page.screenshot(path=str(ARTIFACTS / "web_live_faulted.png"))
