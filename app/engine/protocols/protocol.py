@@ -126,7 +126,7 @@ class PressureLearningSettings(_Strict):
     @model_validator(mode="after")
     def _spread_behind_the_lead(self):
         if self.half_width_ms > self.lead_ms:
-            raise _field_error("half_width_ms", f"{self.half_width_ms:g} ms must not exceed lead_ms "
+            raise field_error("half_width_ms", f"{self.half_width_ms:g} ms must not exceed lead_ms "
                                                 f"{self.lead_ms:g} ms (a correction is spread over phases already past)")
         return self
 
