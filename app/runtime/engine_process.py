@@ -113,15 +113,13 @@ class CommandInbox:
         if os.getppid() != self._parent_pid:
             return [Command("abort", "engine: parent process gone")]
         arrived = []
-        try:
-            if self._commands.empty():  # the common case: one poll of the pipe, without the queue's lock
-                return arrived
-            while True:
+        while True:
+            try:
                 arrived.append(self._commands.get_nowait())
-        except queue.Empty:
-            return arrived
-        except (OSError, EOFError, ValueError):  # the pipe closed: the parent died
-            return arrived + [Command("abort", "engine: parent process gone")]
+            except queue.Empty:
+                return arrived
+            except (OSError, EOFError, ValueError):  # the pipe closed: the parent died
+                return arrived + [Command("abort", "engine: parent process gone")]
 
 
 def _make_driver(spec: RunSpec, program: ProtocolProgram):
