@@ -317,6 +317,20 @@ const LIVE_PARAMETERS = {
 };
 const NUMERIC_CHANGES = ["hr_bpm", "pump_speed_rpm", "contractility", "systemic_resistance", "blood_volume_change_mL"];
 const PROTOCOL_INPUTS = ["condition", "contractility", "systemic_resistance", "blood_volume_change_mL"];
+
+// The patient inputs' forms are made from the table above, in the markup of the heart-rate form, before the
+// condition's.
+for (const name of PROTOCOL_INPUTS.filter((n) => n !== "condition")) {
+  const p = LIVE_PARAMETERS[name], form = document.createElement("form");
+  form.id = `${p.input}-form`;
+  form.className = "change";
+  form.noValidate = true;
+  form.innerHTML = `<label for="${p.input}">${p.label}</label>`
+    + `<span><input id="${p.input}" type="number" step="any" inputmode="decimal"> ${p.unit}</span>`
+    + '<button type="submit" class="change-apply" disabled>Apply</button>'
+    + `<span id="${p.input}-now" class="change-now"></span><span id="${p.input}-range" class="hint"></span>`;
+  $("change-condition-form").before(form);
+}
 const OUTCOME_WAIT_MS = 4000;
 let liveRanges = {}, liveDetail = null, protocolNow = { runId: null, segment: null, values: {} };
 
