@@ -9,6 +9,7 @@ import pytest
 
 from app.cli import main
 from app.engine.protocols.protocol import ProtocolError
+from app.studies import runner
 from app.studies.runner import run_study
 from app.studies.study import load_study, members
 
@@ -136,3 +137,14 @@ def test_a_short_study_runs_in_this_process_without_a_pool(tmp_path, monkeypatch
     monkeypatch.setattr(multiprocessing.get_context("spawn"), "Pool", no_pool)
     study, _ = load_study(study_file(tmp_path, PATIENT_GRID))
     assert run_study(study, None, tmp_path / "out", workers=2)["completed"] == 6
+
+
+def test_a_member_failing_after_the_first_batch_keeps_its_error(tmp_path, monkeypatch):
+    monkeypatch.setattr(runner, "BATCH_ROWS", 1)  # the first member alone fixes the columns' types
+    text = PATIENT_GRID.replace("  condition: {values: [hf-partial, hf-full]}\n", "").replace(
+        "pump_speed_rpm: {low: 4000, high: 6000, steps: 3}", "hr_bpm: {values: [91, 30]}")
+    study, _ = load_study(study_file(tmp_path, text))
+    summary = run_study(study, None, tmp_path / "out", workers=1)  # 8 s at 30 bpm: too few beats
+    rows = pq.read_table(tmp_path / "out" / "members.parquet").to_pylist()
+    assert summary["failed"] == 1 and rows[0]["error"] is None and "complete beats" in rows[1]["error"]
+    assert rows[1]["mean_q_pump_L_min"] is None and rows[0]["mean_q_pump_L_min"] > 0

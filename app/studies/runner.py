@@ -97,6 +97,17 @@ def run_member(args) -> dict:
     return row
 
 
+TEXT_COLUMNS = ("error", "state", "fault_cause", "condition", "controller", "realism")
+"""Columns of words: typed as text even when the first batch holds none of them (an error that comes later)."""
+
+
+def _schema(rows: list[dict], names: list[str]) -> pa.Schema:
+    """The first batch's column types; a column that is null throughout it is text (TEXT_COLUMNS) or a number."""
+    inferred = pa.Table.from_pylist(rows).select(names).schema
+    return pa.schema([pa.field(f.name, (pa.string() if f.name in TEXT_COLUMNS else pa.float64())
+                               if pa.types.is_null(f.type) else f.type) for f in inferred])
+
+
 class _ParquetRows:
     """Rows appended in batches to one Parquet file; the columns are the first batch's (later rows missing one get a
     null, a column a later row adds is listed in `dropped`)."""
@@ -107,8 +118,7 @@ class _ParquetRows:
     def write(self, rows: list[dict]) -> None:
         if self._writer is None:
             self._names = list(dict.fromkeys(k for row in rows for k in row))
-            table = pa.Table.from_pylist(rows)
-            self._writer = pq.ParquetWriter(self.path, table.select(self._names).schema)
+            self._writer = pq.ParquetWriter(self.path, _schema(rows, self._names))
         self.dropped.update(k for row in rows for k in row if k not in self._names)
         table = pa.Table.from_pylist([{k: row.get(k) for k in self._names} for row in rows],
                                      schema=self._writer.schema)
