@@ -76,6 +76,10 @@ def bad_patient_file(tmp_path):
     (["--condition", "full", "--hr", "91", "--duration", "5", "--patient", "nobody"], "patient 'nobody'"),
     (["--condition", "full", "--hr", "91", "--duration", "5", "--patient", "BAD"],
      "r_s_mmHg_s_per_mL = 12 is outside the allowed range 0.2-5"),
+    (["--condition", "full", "--duration", "8", "--contractility", "5"],
+     "contractility 5 x condition is outside the allowed range 0.2-2.5 x condition"),
+    (["--condition", "full", "--duration", "8", "--patient", "simaan2009", "--blood-volume-change-mL", "100"],
+     "open circulation: blood volume needs a closed one"),
 ])
 def test_bad_input_one_line_exit_2_nothing_written(capsys, tmp_path, argv, needle):
     out = tmp_path / "never.csv"
@@ -100,3 +104,12 @@ def test_suction_beats_and_their_times_in_the_json(capsys):
     times = s["suction_beat_times_s"]
     assert len(times) >= 10 and times == sorted(times) and times[-1] <= 30.0
     assert np.all(np.diff(times) > 0.5 * 60.0 / 91.0)  # at most one entry per beat
+
+
+def test_patient_inputs_move_the_hemodynamics_and_the_given_blood_is_conserved(capsys):
+    base = run_json(capsys, "--condition", "hf-partial", "--duration", "15")
+    more_blood = run_json(capsys, "--condition", "hf-partial", "--duration", "15", "--blood-volume-change-mL", "300")
+    stronger = run_json(capsys, "--condition", "hf-partial", "--duration", "15", "--contractility", "1.3")
+    assert more_blood["mean_p_la_mmHg"] > base["mean_p_la_mmHg"] + 2.0  # congestion
+    assert abs(more_blood["total_volume_drift_mL"]) < 1e-6  # the 300 mL given are counted, not lost
+    assert stronger["p_lv_max_mmHg"] > base["p_lv_max_mmHg"] + 5.0

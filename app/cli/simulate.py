@@ -12,10 +12,13 @@ import numpy as np
 
 from app.cli.errors import CliError, require_in_range
 from app.engine.physiology.heart_sim import SimulationResult, simulate, summarize, summary_clinical
-from app.engine.limits import HEART_RATE_BPM, PUMP_SPEED_RPM, SIMULATION_DURATION_S
+from app.engine.limits import HEART_RATE_BPM, LIVE_PARAMETERS, PUMP_SPEED_RPM, SIMULATION_DURATION_S
 from app.engine.physiology.patient_params import (CONDITION_ALIASES, CONDITION_NAMES, PATIENT_SET_NAMES,
                                                   load_patient_file, load_patient_set)
-from app.units import m3_to_ml, m3s_to_lmin, pa_to_mmhg
+from app.units import m3_to_ml, m3s_to_lmin, ml_to_m3, pa_to_mmhg
+
+PATIENT_INPUTS = ("contractility", "systemic_resistance", "blood_volume_change_mL")
+"""The patient inputs of protocols and live changes (limits.LIVE_PARAMETERS) that simulate takes as options."""
 
 CONDITIONS = CONDITION_NAMES + tuple(CONDITION_ALIASES)
 """Conditions of the library (patient_params) and the thesis's older names partial / full."""
@@ -72,11 +75,19 @@ def run(args) -> int:
                        f"{SIMULATION_DURATION_S.low:g} (exclusive)-{SIMULATION_DURATION_S.high:g} s")
     if args.speed is not None:
         require_in_range("pump speed", args.speed, PUMP_SPEED_RPM, "rpm")
+    for name in PATIENT_INPUTS:
+        spec = LIVE_PARAMETERS[name]
+        require_in_range(name, getattr(args, name), spec.allowed, spec.unit)
     condition_set = load_patient_set(args.condition)
     patient_set = condition_set if args.patient is None else _patient_set(args.patient)
     speed = condition_set.default_pump_speed_rpm if args.speed is None else args.speed
     hr = condition_set.default_heart_rate_bpm if args.hr is None else args.hr
-    result = simulate(patient_set, hr, args.duration, speed_rpm=speed, pump_on=not args.no_pump)
+    try:
+        result = simulate(patient_set, hr, args.duration, speed_rpm=speed, pump_on=not args.no_pump,
+                          contractility=args.contractility, systemic_resistance=args.systemic_resistance,
+                          blood_volume_change_m3=ml_to_m3(args.blood_volume_change_mL))
+    except ValueError as error:  # blood volume on an open circulation
+        raise CliError(str(error)) from None
     try:
         summary = summarize(result, SUMMARY_BEATS)
     except ValueError:
@@ -112,6 +123,12 @@ def register(subparsers) -> None:
     parser.add_argument("--patient", default=None,
                         help=f"parameter set ({' | '.join(PATIENT_SET_NAMES)}) or a .yaml file; "
                              "default: the condition's set (the speed stays the condition's)")
+    for name, help_text in (("contractility", "factor on the ESPVR"), ("systemic_resistance", "factor on R_s"),
+                            ("blood_volume_change_mL", "blood given (+) or withdrawn (-), closed circulation")):
+        spec = LIVE_PARAMETERS[name]
+        parser.add_argument(f"--{name.replace('_', '-')}", dest=name, type=float,
+                            default=0.0 if spec.unit == "mL" else 1.0,
+                            help=f"{help_text}, {spec.unit} ({spec.allowed.low:g} to {spec.allowed.high:g})")
     parser.add_argument("--no-pump", action="store_true", help="run without the pump (Q_p = 0)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     parser.add_argument("--out", default=None, help="write the waveforms to this CSV file")
