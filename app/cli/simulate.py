@@ -12,13 +12,10 @@ import numpy as np
 
 from app.cli.errors import CliError, require_in_range
 from app.engine.physiology.heart_sim import SimulationResult, simulate, summarize, summary_clinical
-from app.engine.limits import HEART_RATE_BPM, LIVE_PARAMETERS, PUMP_SPEED_RPM, SIMULATION_DURATION_S
+from app.engine.limits import HEART_RATE_BPM, LIVE_PARAMETERS, PATIENT_INPUTS, PUMP_SPEED_RPM, SIMULATION_DURATION_S
 from app.engine.physiology.patient_params import (CONDITION_ALIASES, CONDITION_NAMES, PATIENT_SET_NAMES,
                                                   load_patient_file, load_patient_set)
 from app.units import m3_to_ml, m3s_to_lmin, ml_to_m3, pa_to_mmhg
-
-PATIENT_INPUTS = ("contractility", "systemic_resistance", "blood_volume_change_mL")
-"""The patient inputs of protocols and live changes (limits.LIVE_PARAMETERS) that simulate takes as options."""
 
 CONDITIONS = CONDITION_NAMES + tuple(CONDITION_ALIASES)
 """Conditions of the library (patient_params) and the thesis's older names partial / full."""

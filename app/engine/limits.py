@@ -70,6 +70,10 @@ class LiveParameter(NamedTuple):
     """Whether it acts on the virtual patient (refused in a segment without one)."""
 
 
+PATIENT_INPUTS = ("contractility", "systemic_resistance", "blood_volume_change_mL")
+"""The inputs that act on the patient's condition (factors on its parameters, blood given): protocol segment
+fields, live parameters, `hmcl simulate` options and study parameters alike."""
+
 LIVE_PARAMETERS = {
     "hr_bpm": LiveParameter(HEART_RATE_BPM, "bpm", 20.0, True),
     "pump_speed_rpm": LiveParameter(PUMP_SPEED_RPM, "rpm", 1000.0, False),

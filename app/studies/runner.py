@@ -26,6 +26,7 @@ import pyarrow.parquet as pq
 
 from app.engine.execution.fast import run_fast
 from app.engine.execution.metrics import segment_schema
+from app.engine.limits import PATIENT_INPUTS
 from app.engine.physiology.heart_sim import simulate, summarize, summary_clinical
 from app.engine.physiology.patient_params import load_patient_set
 from app.engine.protocols.protocol import Protocol
@@ -40,9 +41,6 @@ POOL_WORTH_S = 10.0
 (estimated from the first member, which runs here): each spawned worker imports numpy, scipy and numba and loads the
 kernels first, about 4 s (measured with benchmarks/study_speed.py: 40 patient members of 20 s took 0.9 s serially
 and 5.2 s on a fresh pool of 2)."""
-
-PATIENT_INPUTS = ("contractility", "systemic_resistance")
-"""Numeric parameters set on the patient as factors (the others: heart rate, pump speed, blood volume)."""
 
 
 def patient_member(study: Study, member: dict) -> dict:
@@ -63,7 +61,7 @@ def member_protocol(protocol: Protocol, member: dict) -> Protocol:
     for segment in data["segments"]:
         if segment["condition"] is None:
             continue
-        for name in ("hr_bpm", "pump_speed_rpm", "blood_volume_change_mL", *PATIENT_INPUTS):
+        for name in ("hr_bpm", "pump_speed_rpm", *PATIENT_INPUTS):
             if name in member:
                 segment[name] = member[name]
         if "condition" in member:

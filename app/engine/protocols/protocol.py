@@ -38,6 +38,7 @@ from app.engine.limits import (
     PRESSURE_LEARNING_GAIN,
     PRESSURE_LEARNING_LEAD_MS,
     LEVEL_WARN_MM,
+    PATIENT_INPUTS,
     PUMP_SPEED_RPM,
     REFERENCE_PRESSURE_MMHG,
     SEGMENT_DURATION_S,
@@ -293,7 +294,7 @@ class Segment(_Strict):
         if (self.condition is None) == (self.references is None):
             raise field_error("condition", "a segment needs exactly one of condition (patient) or references")
         if self.references is not None:
-            for name in ("hr_bpm", "contractility", "systemic_resistance", "blood_volume_change_mL"):
+            for name in ("hr_bpm", *PATIENT_INPUTS):
                 if name in self.model_fields_set:
                     raise field_error(name, f"a references segment has no patient, so no {name}")
             if self.pump_speed_rpm is None:
