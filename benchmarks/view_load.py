@@ -5,7 +5,8 @@ Like `hmcl serve` will: one process holds the run manager, the live view (viser 
 each viewer count it runs protocols/partial-91.yaml paced (20 s) through the run manager, the engine
 in its own process, while the viewers watch through the proxy, and prints the engine's missed
 deadlines, lateness and execution time, the frames the publisher sent, the CPU the publisher thread
-and the whole server process took, and what each viewer received.
+and the whole server process took, and what each viewer received (frames/s and kB/s; issue 16's budget is
+300 kB/s per viewer).
 
 Viewers (`--viewers`): `ws` (default) are raw WebSocket clients in one child process that speak to
 the proxy like the browser's worker does and read every frame (the server's cost of a viewer without
@@ -190,10 +191,10 @@ def main() -> None:
     print(f"{Path(args.protocol).name} paced, engine in its own process; viewers: {args.viewers}; "
           f"lateness and execution in µs; CPU in % of one core")
     print(f"{'viewers':>7s} {'missed':>9s} {'cycles':>7s} {'late p99':>9s} {'p99.9':>8s} {'max':>8s} "
-          f"{'exec':>6s} {'p99':>6s} {'frames/s':>9s} {'publ. CPU':>9s} {'proc CPU':>9s}  per viewer frames/s, MB/s")
+          f"{'exec':>6s} {'p99':>6s} {'frames/s':>9s} {'publ. CPU':>9s} {'proc CPU':>9s}  per viewer frames/s, kB/s")
     for count, r in rows:
         t, late, execution = r["timing"], r["timing"]["lateness"], r["timing"]["execution"]
-        per_viewer = ", ".join(f"{f / s:.1f} {b / s / 1e6:.2f}" for f, b, s in r["viewers"]) or "-"
+        per_viewer = ", ".join(f"{f / s:.1f} {b / s / 1e3:.0f}" for f, b, s in r["viewers"]) or "-"
         print(f"{count:7d} {t['missed_fraction'] * 100:8.3f}% {t['missed_cycles']:7d} {late['p99_us']:9.1f} "
               f"{late['p99_9_us']:8.1f} {late['max_us']:8.1f} {execution['mean_us']:6.1f} {execution['p99_us']:6.1f} "
               f"{r['fps']:9.1f} {r['publisher_cpu'] * 100:8.1f}% {r['process_cpu'] * 100:8.1f}%  {per_viewer}")

@@ -9,8 +9,12 @@ const POLL_MS = 500;
 // The start form's first choice: the thesis's partial-support condition, not an engineering test.
 const DEFAULT_PROTOCOL = "partial-91";
 const $ = (id) => document.getElementById(id);
+const VIEW_MODE_KEY = "hmcl_view_mode";
+const NARROW_PX = 700;  // below this window width the Live page starts in 2D mode (no 3D twin)
+// The rig designs and their names for a clinician (the API's values are the engineering ones).
+const DESIGNS = { sota: "State of the art (gear pump)", atraumatic: "Atraumatic (pinch valve)" };
 let role = null, runId = null, pollTimer = null, socket = null;
-let samples = { t: [], plv: [], pao: [], hr: [], speed: [] };
+let samples = { t: [], hr: [], speed: [] };
 
 // A message in the header: danger in red (failures, the E-stop), success in green, never the other way round.
 function say(text, ok) {
@@ -46,7 +50,14 @@ async function api(method, path, body, raw) {
 }
 
 // The live view's iframe signs in with a single-use ticket (it cannot send a header; the token never goes in a URL).
+// In 2D mode (chosen, or the default on a narrow screen) there is no iframe: the page's own waveforms only.
 async function openView() {
+  const twoD = viewMode() === "2d";
+  $("view-panel").hidden = twoD;
+  if (twoD) {
+    $("view").src = "about:blank";  // closes the view's WebSocket: nothing is sent for it
+    return;
+  }
   try {
     const { ticket } = await api("POST", "/view/ticket");
     $("view").src = `/view/?ticket=${encodeURIComponent(ticket)}`;
@@ -74,8 +85,10 @@ async function signIn(token) {
   $("signout").hidden = false;
   showPage("live");
   say("");
+  $("view-mode").value = viewMode();
   openView();
   if (role !== "viewer") { loadProtocols(); loadLiveRanges(); }
+  loadConditions();
   openStream(token);
   poll();
   pollTimer = setInterval(poll, POLL_MS);
@@ -144,7 +157,7 @@ function showRun(detail) {
   $("run-state").textContent = !detail ? "no run" : starting ? "starting…" : detail.state;
   $("run-state").className = detail && detail.state === "faulted" ? "faulted" : "";
   $("run-id").textContent = detail ? `${detail.id} (${detail.protocol_name} rev ${detail.protocol_revision}, `
-                                     + `${detail.rig_design})` : "—";
+                                     + `${DESIGNS[detail.rig_design] || detail.rig_design})` : "—";
   $("run-segment").textContent = detail && detail.segment ? detail.segment : "—";
   $("run-elapsed").textContent = detail ? fmt(detail.elapsed_s, 1, "s") : "—";
   showProgress(detail);
@@ -152,6 +165,7 @@ function showRun(detail) {
   $("stop").disabled = !active;
   showChangeControls(detail);
   showLastBeat(detail);
+  window.hmcl.live.showRun(detail);
 }
 
 // The last beat belongs to one run: a new run clears the panel (no value of the previous run under its id), and a
@@ -163,7 +177,7 @@ function showLastBeat(detail) {
   if (!detail || detail.id !== beatRunId) {
     beatRunId = detail ? detail.id : null;
     for (const id of BEAT_FIELDS) $(id).textContent = "—";
-    samples = { t: [], plv: [], pao: [], hr: [], speed: [] };
+    samples = { t: [], hr: [], speed: [] };
   }
   const ended = !!detail && !detail.active;
   $("lastbeat").classList.toggle("stale", ended);
@@ -172,8 +186,8 @@ function showLastBeat(detail) {
   const m = beat && beat.metrics;
   if (!m) return;
   $("m-beat").textContent = `#${beat.beat}, started at ${fmt(beat.start_s, 2, "s")}`;
-  $("m-qp").textContent = fmt(m.q_pump && m.q_pump.mean_L_min, 2, "L/min");
-  $("m-hao").textContent = fmt(m.h_ao && m.h_ao.mean_mm, 1, "mm");
+  show("m-qp", m.q_pump && m.q_pump.mean_L_min, 2, "L/min");
+  show("m-hao", m.h_ao && m.h_ao.mean_mm, 1, "mm");
   $("m-xhv").textContent = m.x_hv ? fmt(m.x_hv.mean_steps, 0, "steps") : "no pinch valve (gear-pump design)";
   $("m-erms").textContent = `${fmt(m.p_lv && m.p_lv.e_star_rmse_mmHg, 2, "mmHg")} / `
                             + fmt(m.p_ao && m.p_ao.e_star_rmse_mmHg, 2, "mmHg");
@@ -201,6 +215,7 @@ async function segmentsOf(detail) {
 
 async function showProgress(detail) {
   const segments = detail ? await segmentsOf(detail) : null;
+  window.hmcl.live.setSegments(segments);
   const total = segments ? segments.reduce((sum, s) => sum + s.duration_s, 0) : 0;
   const elapsed = detail && Number.isFinite(detail.elapsed_s) ? Math.min(detail.elapsed_s, total) : 0;
   $("progress-fill").style.width = total ? `${(100 * elapsed / total).toFixed(2)}%` : "0";
@@ -209,6 +224,10 @@ async function showProgress(detail) {
   if (detail && detail.segment && segments && Number.isInteger(detail.segment_index)) {
     $("run-segment").textContent = `${detail.segment} (${detail.segment_index + 1} of ${segments.length})`;
   }
+  $("waves-progress").textContent = !detail || !total ? "" : !detail.active
+    ? `Run ${detail.id} ended at ${fmt(detail.elapsed_s, 1, "s")} of ${fmt(total, 0, "s")}.`
+    : `Segment ${$("run-segment").textContent} · ${fmt(elapsed, 1, "s")} of ${fmt(total, 0, "s")} · `
+      + `${fmt(total - elapsed, 1, "s")} left`;
   const marks = [];
   let start = 0;
   for (const segment of segments || []) {
@@ -254,20 +273,20 @@ async function poll() {
   }
 }
 
-// Pressures of the last beat, from the telemetry stream: mean p_AO and p_LV max/min over the last 60/HR seconds;
-// the newest heart rate and pump-speed set-point are the "now" values of the live changes.
+// The telemetry stream feeds the waveforms and the trend strip (live.js); the newest heart rate and pump-speed
+// set-point are the "now" values of the live changes and the Last-beat heart rate.
 function openStream(token) {
+  const { STREAM_SIGNALS, STREAM_RATE_HZ, STREAM_SAMPLE_HZ } = window.hmcl.live;
   const url = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}${API}/stream`
-              + "?signals=sensor_p_lv_Pa,sensor_p_ao_Pa,hr_bpm,command_pump_speed_Hz&rate_hz=5&sample_hz=200";
+              + `?signals=${STREAM_SIGNALS.join(",")}&rate_hz=${STREAM_RATE_HZ}&sample_hz=${STREAM_SAMPLE_HZ}`;
   socket = new WebSocket(url, ["hmcl", "bearer." + token]);  // the token in a subprotocol, never in the URL
   socket.onmessage = (event) => {
     const message = JSON.parse(event.data);
-    if (message.type === "meta") samples = { t: [], plv: [], pao: [], hr: [], speed: [] };
+    if (message.type === "meta") samples = { t: [], hr: [], speed: [] };
     if (message.type !== "data") return;
     const s = message.signals;
+    if (changeRunActive()) window.hmcl.live.feed(message);
     samples.t.push(...message.t_s);
-    samples.plv.push(...s.sensor_p_lv_mmHg);
-    samples.pao.push(...s.sensor_p_ao_mmHg);
     samples.hr.push(...s.hr_bpm);
     samples.speed.push(...s.command_pump_speed_rpm);
     const keep = samples.t.length - 600;
@@ -278,22 +297,77 @@ function openStream(token) {
   socket.onclose = () => { if (sessionStorage.getItem(TOKEN_KEY)) setTimeout(() => openStream(token), 2000); };
 }
 
+// Pressures of the last complete beat (the trend strip's newest row: its samples of the stream) and the newest
+// heart rate, each coloured when outside its target band.
 function showPressures() {
   if (!changeRunActive()) return;  // the stream's samples belong to the active run only
-  const n = samples.t.length;
-  const hr = samples.hr[n - 1];
-  if (!n || !(hr > 0) || samples.t[n - 1] - samples.t[0] < 60 / hr) return;
-  const since = samples.t[n - 1] - 60 / hr;
-  const plv = [], pao = [];
-  for (let i = 0; i < n; i++) {
-    if (samples.t[i] <= since) continue;
-    if (samples.plv[i] !== null) plv.push(samples.plv[i]);
-    if (samples.pao[i] !== null) pao.push(samples.pao[i]);
+  const n = samples.t.length, beat = window.hmcl.live.latest();
+  if (n) show("m-hr", samples.hr[n - 1], 0, "bpm");
+  if (!beat || beat.pao === null) return;
+  show("m-pao", beat.pao, 1, "mmHg");
+  const lv = [bandOf("p_lv_max_mmHg"), bandOf("p_lv_min_mmHg")];
+  $("m-plv").textContent = `${fmt(beat.plvMax, 1, "mmHg")} / ${fmt(beat.plvMin, 1, "mmHg")}`;
+  $("m-plv").classList.toggle("off-target", outside(beat.plvMax, lv[0]) || outside(beat.plvMin, lv[1]));
+}
+
+// Targets of the Last-beat panel: the bands of the condition in force (GET /conditions: the thesis's value and its
+// band, e.g. mean AoP 84 mmHg, 81-87), the heart rate of the protocol segment or the newest live change (±5 %),
+// the AO level's target w_h,AO (±10 %). A value outside its band is coloured (class off-target); the rule is
+// written under the table.
+const TARGET_QUANTITY = { "m-pao": "mean_p_ao_mmHg", "m-qp": "mean_q_pump_L_min" };
+let conditions = null;
+
+async function loadConditions() {
+  try {
+    conditions = await api("GET", "/conditions");
+    if (changeRunActive()) refreshProtocolInputs();  // the targets of the run already shown
+  } catch (error) {
+    say(`Could not read the condition library (targets): ${error.message}`);
   }
-  if (!pao.length || !plv.length) return;
-  $("m-pao").textContent = fmt(pao.reduce((a, b) => a + b, 0) / pao.length, 1, "mmHg");
-  $("m-plv").textContent = `${fmt(Math.max(...plv), 1, "mmHg")} / ${fmt(Math.min(...plv), 1, "mmHg")}`;
-  $("m-hr").textContent = fmt(hr, 0, "bpm");
+}
+
+function conditionNamed(name) {
+  return (conditions || []).find((c) => c.name === name || c.aliases.includes(name)) || null;
+}
+
+function bandOf(quantity) {
+  const condition = conditionNamed(protocolNow.values.condition);
+  const target = condition && condition.targets.find((t) => t.quantity === quantity);
+  return target ? { low: target.low, high: target.high } : null;
+}
+
+function relativeBand(value, fraction) {
+  return Number.isFinite(value) ? { low: value * (1 - fraction), high: value * (1 + fraction) } : null;
+}
+
+function bandFor(id) {
+  if (TARGET_QUANTITY[id]) return bandOf(TARGET_QUANTITY[id]);
+  if (id === "m-hr") return relativeBand(protocolNow.values.hr_bpm, 0.05);
+  if (id === "m-hao") return relativeBand(window.hmcl.live.levelTarget(), 0.10);
+  return null;
+}
+
+const outside = (value, band) => !!band && Number.isFinite(value) && (value < band.low || value > band.high);
+
+// A Last-beat value in its unit, coloured when outside the band of its target.
+function show(id, value, digits, unit) {
+  $(id).textContent = fmt(value, digits, unit);
+  $(id).classList.toggle("off-target", outside(value, bandFor(id)));
+}
+
+function showTargets() {
+  const condition = conditionNamed(protocolNow.values.condition), v = protocolNow.values;
+  const band = (b, unit, digits = 0) => (b ? `${b.low.toFixed(digits)}–${b.high.toFixed(digits)}${unit}` : "—");
+  $("t-pao").textContent = band(bandOf("mean_p_ao_mmHg"), " mmHg");
+  const lvMax = bandOf("p_lv_max_mmHg"), lvMin = bandOf("p_lv_min_mmHg");
+  $("t-plv").textContent = lvMax && lvMin ? `${band(lvMax, "")} / ${band(lvMin, " mmHg")}` : "—";
+  $("t-hr").textContent = Number.isFinite(v.hr_bpm) ? `${fmt(v.hr_bpm, 0, "bpm")} ± 5 %` : "—";
+  $("t-qp").textContent = band(bandOf("mean_q_pump_L_min"), " L/min", 2);
+  const level = window.hmcl.live.levelTarget();
+  $("t-hao").textContent = Number.isFinite(level) ? `${fmt(level, 1, "mm")} ± 10 %` : "—";
+  $("target-note").textContent = condition
+    ? `Targets of the condition “${condition.description.split(":")[0]}” (the thesis's values with their bands, at `
+      + "its own heart rate and pump speed) and of the protocol; a value outside its band is shown in orange." : "";
 }
 
 // Live changes (operators and admins): heart rate, pump speed, the patient's contractility, systemic resistance
@@ -401,16 +475,21 @@ async function refreshProtocolInputs(events) {
                                     + `?revision=${encodeURIComponent(detail.protocol_revision)}`);
     const segment = (stored.protocol && stored.protocol.segments[detail.segment_index || 0]) || {};
     const values = {};
-    for (const name of PROTOCOL_INPUTS) {
+    for (const name of [...PROTOCOL_INPUTS, "hr_bpm"]) {
       const changed = log.filter((e) => e.kind === "parameter" && e.message === name).pop();
       const own = name === "condition" ? (segment.condition || {}).base : segment[name];
       values[name] = changed ? changed.new : (own ?? LIVE_PARAMETERS[name].fromProtocol ?? null);
+    }
+    if (values.hr_bpm === null) {  // a segment without its own heart rate has its condition's
+      const condition = conditionNamed(values.condition);
+      values.hr_bpm = condition ? condition.default_heart_rate_bpm : null;
     }
     if (protocolNow.runId === detail.id) protocolNow.values = values;
   } catch (error) {
     say(`Could not read the run's patient inputs: ${error.message}`);
   }
   showChangeNow();
+  showTargets();
 }
 
 function currentValue(name) {
@@ -467,7 +546,7 @@ async function showOutcome(name, run, afterId) {
     } else {
       say(`${p.label} ${showParameter(name, outcome.old)} → ${showParameter(name, outcome.new)} applied at `
           + `${fmt(outcome.t_s, 2, "s")} of the run; the engine ramps it.`, true);
-      if (PROTOCOL_INPUTS.includes(name)) refreshProtocolInputs(events);
+      if (PROTOCOL_INPUTS.includes(name) || name === "hr_bpm") refreshProtocolInputs(events);
     }
     return;
   }
@@ -561,6 +640,14 @@ for (const name of [...NUMERIC_CHANGES, "condition"]) {
     requestChange(name);
   });
 }
+// 3D view or 2D waveforms only: the user's choice, kept over reloads; on a narrow screen 2D until chosen.
+function viewMode() {
+  return localStorage.getItem(VIEW_MODE_KEY) || (window.innerWidth < NARROW_PX ? "2d" : "3d");
+}
+$("view-mode").addEventListener("change", () => {
+  localStorage.setItem(VIEW_MODE_KEY, $("view-mode").value);
+  openView();
+});
 for (const button of document.querySelectorAll("#pages button")) {
   button.addEventListener("click", () => showPage(button.dataset.page));
 }

@@ -9,6 +9,7 @@ const COLOURS = ["#2e86c1", "#c0392b", "#1e8449", "#8e44ad", "#d68910", "#17202a
 const MARKS = {  // event kind -> colour and legend words of its marker line
   fault: ["#c0392b", "fault"], alarm: ["#d68910", "warning"], parameter: ["#1a5490", "parameter change"],
   operator: ["#8e44ad", "operator action"], state: ["#7f8c8d", "state change"],
+  segment: ["#1d2a3a", "segment start"],
 };
 const BAND_FILL = "rgba(39, 174, 96, 0.12)";
 const HEIGHT = 230;  // plot height in CSS pixels, axes included
@@ -67,20 +68,24 @@ function drawBands(u, bands) {
   ctx.restore();
 }
 
-// Event markers ([{t, kind}], s): a vertical line each, dashed but for faults, in the colour of its kind.
+// Event markers ([{t, kind, label}], s): a vertical line each, dashed but for faults, in the colour of its kind,
+// with its label (if any) at the top of the plot area.
 function drawMarkers(u, markers) {
   const { ctx, bbox } = u;
   ctx.save();
   ctx.lineWidth = 1.5 * devicePixelRatio;
-  for (const { t, kind } of markers) {
+  ctx.font = `${11 * devicePixelRatio}px system-ui, sans-serif`;
+  ctx.textBaseline = "top";
+  for (const { t, kind, label } of markers) {
     const x = Math.round(u.valToPos(t, "x", true));
     if (x < bbox.left || x > bbox.left + bbox.width) continue;
-    ctx.strokeStyle = (MARKS[kind] || MARKS.state)[0];
+    ctx.strokeStyle = ctx.fillStyle = (MARKS[kind] || MARKS.state)[0];
     ctx.setLineDash(kind === "fault" ? [] : [5 * devicePixelRatio, 4 * devicePixelRatio]);
     ctx.beginPath();
     ctx.moveTo(x, bbox.top);
     ctx.lineTo(x, bbox.top + bbox.height);
     ctx.stroke();
+    if (label) ctx.fillText(label, x + 3 * devicePixelRatio, bbox.top + 2 * devicePixelRatio);
   }
   ctx.restore();
 }
@@ -148,6 +153,28 @@ function timeChart({ title, unit, t, series, xLabel = "run time (s)", dataTitle 
   }, [legend.node]);
 }
 
+// A time chart fed as data arrive (the Live page): `node.update(t, columns, markers)` draws the columns (one per
+// series, aligned with t in s; null is a gap) with the markers ([{t, kind, label}]) and keeps the x range on the
+// data. series: [{label, colour, dash, width}], drawn in order (the last on top); height in CSS pixels.
+function liveChart({ title, unit, series, digits = 1, height = HEIGHT, xLabel = "run time (s)" }) {
+  let data = [[], ...series.map(() => [])], markers = [];
+  const node = figure({ title, unit }, (width, h, holder) => new uPlot({
+    width, height: h, scales: { x: { time: false } }, legend: { live: false },
+    axes: [{ label: xLabel, labelSize: 18, size: 30 }, { label: unit, labelSize: 18, size: 48 }],
+    series: [{ label: "t", value: reading("s", 2) },
+             ...series.map((s, i) => ({ label: s.label, stroke: s.colour || COLOURS[i % COLOURS.length],
+                                        width: s.width || 1.5, dash: s.dash, value: reading(unit, digits),
+                                        points: { show: false } }))],
+    hooks: { draw: [(u) => drawMarkers(u, markers)] },
+  }, data, holder), [], () => height);
+  node.update = (t, columns, marks = []) => {
+    data = [t, ...columns];
+    markers = marks;
+    if (node.plot) node.plot.setData(data);
+  };
+  return node;
+}
+
 // Path through the points of a mode-2 (x–y) series in their order: a loop, however x goes back and forth.
 function loopPath(u, seriesIndex) {
   const [xs, ys] = u.data[seriesIndex];
@@ -189,5 +216,5 @@ function aligned(list) {
   return { t, series: list.map((s, i) => ({ label: s.label, values: columns[i] })) };
 }
 
-window.hmcl.draw = { el, plain, timeChart, xyChart, aligned, replaceCharts };
+window.hmcl.draw = { el, plain, timeChart, liveChart, xyChart, aligned, replaceCharts };
 })();

@@ -88,7 +88,13 @@ def _live_view(run_manager):
         run = run_manager.active
         return run.telemetry if run is not None and not run.finished.is_set() else None
 
-    return LiveView(active_telemetry)
+    def alarm():
+        fault = run_manager.latched_fault
+        if fault is None:
+            return None
+        return "E-stop latched" if fault["cause"].startswith("E-stop") else f"Fault latched: {fault['cause']}"
+
+    return LiveView(active_telemetry, get_alarm=alarm)
 
 
 SWAGGER_UI = "/vendor/swagger-ui"

@@ -1,11 +1,15 @@
 """The live view: a viser server on the loopback interface and the thread that feeds it.
 
-`LiveView(get_buffer)` owns one viser server (display only: a status line, the plots of app/view/panels
-and the twin of app/view/scene, no control that changes anything; commands go through the
-authenticated API) and a publisher thread. Every 1/rate_hz s the publisher asks get_buffer() for the
+`LiveView(get_buffer, get_alarm)` owns one viser server (display only: a status line, the plots of
+app/view/panels and the twin of app/view/scene, no control that changes anything; commands go through
+the authenticated API) and a publisher thread. Every 1/rate_hz s the publisher asks get_buffer() for the
 telemetry of the active run (None between runs; a new buffer object starts a new window), reads the
 rows written since its last read, reduces them (app/view/window) and, while a viewer is connected,
-has viser's loop thread apply one batched frame (`server.atomic()`). The engine runs in its own
+has viser's loop thread apply one batched frame (`server.atomic()`): the twin and the status line in
+every frame, the plots in every `rate_hz / PLOT_RATE_HZ`-th (viser resends a plot's whole window at
+each change, 8 B per point: the plots are what weighs, the twin's changed props are small). The status
+line says what get_alarm() returns (the latched fault or E-stop, None when there is none) before "No run
+active" or the run time. The engine runs in its own
 process and only ever writes the shared ring, so the publisher cannot delay its steps except by the
 CPU it takes; `cpu_seconds` reports that CPU.
 
@@ -32,10 +36,16 @@ from app.view.window import LiveWindow
 
 WINDOW_S = 5.0
 """Time the panels show, s."""
-BUCKET_ROWS = 80
-"""Telemetry rows per envelope bucket (40 ms at 2 kHz: 250 min/max pairs per 5 s series)."""
-SAMPLE_ROWS = 10
-"""Telemetry rows per sample of the pressure-volume loop (5 ms at 2 kHz)."""
+BUCKET_ROWS = 120
+"""Telemetry rows per envelope bucket (60 ms at 2 kHz: 83 min/max pairs, 166 points per 5 s series, about one
+point per 2-3 px of a plot in viser's side panel)."""
+SAMPLE_ROWS = 20
+"""Telemetry rows per sample of the pressure-volume loop (10 ms at 2 kHz: ~200 points over 3 beats at 91 bpm)."""
+PLOT_RATE_HZ = 7.5
+"""How often the plots are sent, frames/s (the twin and status line go at the publisher's rate_hz, every 4th
+frame at 30 Hz carries the plots). The 5 plots (19 columns × 166 points × 8 B) and the PV loop (~200 × 2 × 8 B)
+weigh ~28 kB a plot frame: 10 Hz measured 270 kB/s per viewer with 5 viewers (benchmarks/view_load.py), 7.5 Hz
+keeps the view under 300 kB/s with room to spare."""
 FRAME_TIMEOUT_S = 1.0
 """Longest wait for viser's loop to apply one frame, s."""
 COLUMNS = ("t_s",) + tuple(dict.fromkeys(PANEL_COLUMNS + SCENE_COLUMNS))
@@ -58,12 +68,15 @@ class LiveView:
     `frames_sent`."""
 
     def __init__(self, get_buffer: Callable[[], TelemetryBuffer | None], host: str = "127.0.0.1", port: int = 0,
-                 *, rate_hz: float = 30.0) -> None:
-        """port 0 lets the OS choose; rate_hz is the publishing rate, 1-60 frames/s (viser sends ≤ 60)."""
+                 *, rate_hz: float = 30.0, get_alarm: Callable[[], str | None] = lambda: None) -> None:
+        """port 0 lets the OS choose; rate_hz is the publishing rate, 1-60 frames/s (viser sends ≤ 60); get_alarm:
+        the latched alarm in words (None when there is none), shown first in the status line."""
         _require_loopback(host)
         if not 1.0 <= rate_hz <= 60.0:
             raise ValueError(f"live view rate {rate_hz} frames/s is outside 1-60")
         self._get_buffer, self.host, self._requested_port, self.rate_hz = get_buffer, host, port, rate_hz
+        self._get_alarm = get_alarm
+        self._plot_every = max(1, round(rate_hz / PLOT_RATE_HZ))
         self.server: viser.ViserServer | None = None
         self.frames_sent = 0
         """Batched frames the publisher has sent since start() (none while no viewer is connected)."""
@@ -174,15 +187,18 @@ class LiveView:
 
     def _tick(self, dt_s: float) -> None:
         rows = self._read()
+        alarm = self._get_alarm()
         if rows is None:
-            if self._status.content != "No run active":
-                self._on_viser_loop(self._show_idle)
+            idle = f"**{alarm}**" if alarm else "No run active"
+            if self._status.content != idle:
+                self._on_viser_loop(lambda: self._show_idle(idle))
             return
         window = self._window
         window.feed(rows)
         if window.latest is None or not self.server.get_clients():
             return  # nobody watches: keep the window current, send nothing (a new viewer gets the next frame)
-        self._on_viser_loop(lambda: self._send(window, dt_s))
+        plots = self.frames_sent % self._plot_every == 0
+        self._on_viser_loop(lambda: self._send(window, dt_s, plots, alarm))
         self.frames_sent += 1
 
     def _on_viser_loop(self, update: Callable[[], None]) -> None:
@@ -198,12 +214,14 @@ class LiveView:
 
         self._loop_cpu_s += asyncio.run_coroutine_threadsafe(run(), self.server.get_event_loop()).result(FRAME_TIMEOUT_S)
 
-    def _show_idle(self) -> None:
-        self._status.content = "No run active"
+    def _show_idle(self, text: str) -> None:
+        self._status.content = text
 
-    def _send(self, window: LiveWindow, dt_s: float) -> None:
-        """One batched frame: panels, twin, status line."""
+    def _send(self, window: LiveWindow, dt_s: float, plots: bool, alarm: str | None) -> None:
+        """One batched frame: twin and status line, and the panels when `plots`."""
         with self.server.atomic():
-            self._panels.update(window)
+            if plots:
+                self._panels.update(window)
             self._twin.update(window, dt_s)
-            self._status.content = f"Run time **{window.latest[0]:.1f} s** since start"
+            run_time = f"Run time **{window.latest[0]:.1f} s** since start"
+            self._status.content = f"**{alarm}** · {run_time}" if alarm else run_time
