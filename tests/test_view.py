@@ -281,6 +281,48 @@ def test_view_follows_runs_coming_and_going():
         second.close()
 
 
+def test_plots_go_at_the_plot_rate_and_the_twin_at_every_frame():
+    """The plots weigh (viser resends their whole window): they go in every rate_hz / PLOT_RATE_HZ-th frame, the
+    twin and the status line in every frame."""
+    buffer = TelemetryBuffer(SIGNALS, 4000)
+    for row in synthetic_rows(np.arange(800) * ENGINE_STEP_S, buffer.names):
+        buffer.write(row)
+    with LiveView(lambda: buffer, rate_hz=30.0) as view, Viewer(view):
+        counts = {"plots": 0, "twin": 0}
+
+        def counted(name, update):
+            def wrapper(*args):
+                counts[name] += 1
+                return update(*args)
+            return wrapper
+
+        view._panels.update = counted("plots", view._panels.update)
+        view._twin.update = counted("twin", view._twin.update)
+        time.sleep(1.0)
+        twin, plots = counts["twin"], counts["plots"]
+    buffer.close()
+    every = round(30.0 / live_module.PLOT_RATE_HZ)
+    assert every == 4 and twin > 10 and abs(plots - twin / every) <= 1, (twin, plots)
+
+
+def test_status_line_says_a_latched_estop_between_runs_and_during_one():
+    alarm = {"text": "E-stop latched"}
+    current = {"buffer": None}
+    with LiveView(lambda: current["buffer"], rate_hz=50.0, get_alarm=lambda: alarm["text"]) as view, Viewer(view):
+        time.sleep(0.2)
+        assert view._status.content == "**E-stop latched**"  # not "No run active"
+        buffer = TelemetryBuffer(SIGNALS, 4000)
+        for row in synthetic_rows(np.arange(400) * ENGINE_STEP_S, buffer.names):
+            buffer.write(row)
+        current["buffer"] = buffer
+        time.sleep(0.2)
+        assert view._status.content.startswith("**E-stop latched** · Run time **0.2 s**")
+        alarm["text"], current["buffer"] = None, None
+        time.sleep(0.2)
+        assert view._status.content == "No run active"
+    buffer.close()
+
+
 def test_scene_labels_show_clinical_units():
     buffer = TelemetryBuffer(SIGNALS, 4000)
     t = np.arange(800) * ENGINE_STEP_S

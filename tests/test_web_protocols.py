@@ -120,8 +120,13 @@ def test_operator_cannot_save_but_runs_preflight_and_sees_the_prediction(browser
     page.fill(HR, "91")
     no_problem(page, HR_PROBLEM)
     page.click("#pl-preflight")
+    # while it runs: its phase and the seconds so far beside a bar, not only "Simulating…"
+    page.wait_for_function("() => document.getElementById('pl-action-status').textContent.includes('s so far')",
+                           timeout=TIMEOUT_MS)
+    assert page.locator("#pl-progress").is_visible()
     page.wait_for_function("() => /^(PASS|FAIL)/.test(document.getElementById('pl-verdict').textContent)",
                            timeout=PREFLIGHT_TIMEOUT_MS)
+    assert page.locator("#pl-progress").is_hidden() and "Pre-flight done" in page.inner_text("#pl-action-status")
     assert page.inner_text("#pl-verdict").startswith("PASS: the run is predicted to stay within the safety limits")
     assert "atraumatic design, mimo controller" in page.inner_text("#pl-verdict")
     assert page.locator("#pl-warnings li").count() >= 1 and page.locator("#pl-saturations li").count() >= 1

@@ -498,12 +498,35 @@ async function save() {
 
 // ---- pre-flight
 
+// While a pre-flight runs: its phase and the seconds so far, once a second, with the bar beside the button: the
+// simulation kernels still loading (the first start of a version compiles them, GET /system says for how long
+// so far; pre-flights wait for them), then the simulation itself. Returns the function that stops it.
+function showPreflightProgress(duration) {
+  const started = Date.now();
+  const bar = $("pl-progress");
+  bar.hidden = false;
+  bar.removeAttribute("value");  // indeterminate: the server does not say how far it is
+  const tick = async () => {
+    const since = `${Math.round((Date.now() - started) / 1000)} s so far`;
+    const system = await api("GET", "/system").catch(() => null);
+    if (!timer) return;
+    const kernels = system && system.kernels;
+    status(kernels && kernels.state === "compiling"
+      ? `Waiting for the simulation kernels (${since}): ${kernels.message}. The simulation of `
+        + `${withUnit(duration, "s")} of protocol follows.`
+      : `Simulating ${withUnit(duration, "s")} of protocol on the simulated rig (${since})…`);
+  };
+  let timer = setInterval(tick, 1000);
+  tick();
+  return () => { clearInterval(timer); timer = null; bar.hidden = true; };
+}
+
 async function preflight() {
   const duration = state.doc.segments.reduce((sum, s) => sum + (Number(s.duration_s) || 0), 0);
   $("pl-preflight").disabled = true;
-  status(`Simulating ${withUnit(duration, "s")} of protocol on the simulated rig…`);
+  const done = showPreflightProgress(duration);
   try {
-    const report = await api("POST", "/preflight", { yaml: documentText() });
+    const report = await api("POST", "/preflight", { yaml: documentText() }).finally(done);
     showReport(report);
     status(`Pre-flight done: ${withUnit(report.duration_s, "s")} simulated in ${withUnit(report.compute_s, "s")}.`);
   } catch (error) {
