@@ -5,7 +5,7 @@ A paced run of a two-segment protocol (partial support, then the same patient wi
 mean aortic pressure falls far below the condition's band of 81-87 mmHg): the big waveforms show the run's
 measured and target pressures above the fold, the trend strip gains a point per beat, the progress line and bar
 advance through the segments, the weak-heart segment's mean aortic pressure is coloured as off target, the Details
-toggle shows the engineering names and survives a reload; on the phone the page opens in 2D mode (no 3D view),
+toggle shows the engineering names and survives a reload, a live heart-rate change moves its target; on the phone the page opens in 2D mode (no 3D view),
 and an E-stop pressed while scrolled to the bottom shows its alarm in sight with E-STOP latched until
 acknowledged. Screenshots go to test-artifacts/.
 """
@@ -112,6 +112,11 @@ def test_a_run_on_the_live_page_at_1280(server):
         page.uncheck("#details")
         assert "w_LV" not in legend(page)
         assert page.locator("#view-panel").is_visible()  # 3D on a wide screen
+        # a live change of the heart rate moves its target (a small step: applied without a question)
+        page.fill("#change-hr", "100")
+        page.click("#change-hr-form button[type=submit]")
+        page.wait_for_function("() => document.getElementById('t-hr').textContent === '100 bpm ± 5 %'",
+                               timeout=TIMEOUT_MS)
         page.click("#stop")
         page.wait_for_function("() => document.getElementById('run-state').textContent === 'stopped'",
                                timeout=TIMEOUT_MS)
