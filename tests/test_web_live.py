@@ -1,13 +1,15 @@
 """The Live page a clinician runs an experiment from (web/live.js, web/app.js) in headless Chromium at 1280×800 and
-390×844, against a real uvicorn with the engine.
+390×844, against a real uvicorn with the engine and the live view.
 
 A paced run of a two-segment protocol (partial support, then the same patient with 0.6 × its contractility, whose
-mean aortic pressure falls far below the condition's band of 81-87 mmHg): the big waveforms show the run's
+mean aortic pressure falls far below the condition's band of 81-87 mmHg): on the wide screen the page opens with
+the 3D view and the user switches it to 2D (no iframe, kept over a reload); the big waveforms show the run's
 measured and target pressures above the fold, the trend strip gains a point per beat, the progress line and bar
-advance through the segments, the weak-heart segment's mean aortic pressure is coloured as off target, the Details
-toggle shows the engineering names and survives a reload, a live heart-rate change moves its target; on the phone the page opens in 2D mode (no 3D view),
-and an E-stop pressed while scrolled to the bottom shows its alarm in sight with E-STOP latched until
-acknowledged. Screenshots go to test-artifacts/.
+advance through the segments, a live heart-rate change moves its target, the weak-heart segment's mean aortic
+pressure is coloured as off target, Pause holds the waveforms and a longer window shows more, the Details toggle
+shows the engineering names and survives a reload. On the phone the page opens in 2D mode, and an E-stop pressed
+while scrolled to the bottom shows its alarm in sight with E-STOP latched until acknowledged. Screenshots go to
+test-artifacts/.
 """
 
 import pytest
@@ -27,11 +29,11 @@ segments:
     hr_bpm: 91
     analysis: {start_s: 2, end_s: 9}
   - name: weak heart
-    duration_s: 11
+    duration_s: 31
     condition: partial
     hr_bpm: 91
     contractility: 0.6
-    analysis: {start_s: 4, end_s: 11}
+    analysis: {start_s: 4, end_s: 31}
 """
 WAVE_DATA = """(i) => { const c = document.querySelectorAll('#waves-plots .chart')[i];
   return c && c.plot ? c.plot.data.map((column) => column.filter((v) => v !== null).length) : null; }"""
@@ -41,7 +43,7 @@ TREND_POINTS = "() => { const c = document.querySelector('#trend-plots .chart');
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    with engine_server(tmp_path_factory.mktemp("web-live"), PROTOCOL) as served:
+    with engine_server(tmp_path_factory.mktemp("web-live"), PROTOCOL, live_view=True) as served:
         yield served
 
 
@@ -56,6 +58,12 @@ def test_a_run_on_the_live_page_at_1280(server):
         page = signed_in(browser, live.url, tokens["operator"], "operator")
         page.wait_for_selector("#protocol option[value=web-waves]", state="attached", timeout=TIMEOUT_MS)
         page.evaluate("() => localStorage.removeItem('hmcl_details')")
+        # a wide screen opens with the 3D view; the user's 2D choice closes it (and spares the software WebGL here)
+        page.wait_for_function("() => document.getElementById('view').src.includes('/view/?ticket=')",
+                               timeout=TIMEOUT_MS)
+        assert page.locator("#view-panel").is_visible() and page.input_value("#view-mode") == "3d"
+        page.select_option("#view-mode", "2d")
+        assert page.locator("#view-panel").is_hidden() and page.locator("#view").get_attribute("src") == "about:blank"
         page.select_option("#protocol", "web-waves")
         page.click("#start")
         page.wait_for_function("() => document.getElementById('run-state').textContent === 'running'",
@@ -82,13 +90,19 @@ def test_a_run_on_the_live_page_at_1280(server):
         page.wait_for_function(f"n => ({TREND_POINTS})() > n", arg=points, timeout=TIMEOUT_MS)
         assert page.locator("#progress-marks .mark").count() == 2
         progress = text(page, "#waves-progress")
-        assert progress.startswith("Segment partial (1 of 2)") and progress.endswith("left") and "of 20 s" in progress
+        assert progress.startswith("Segment partial (1 of 2)") and progress.endswith("left") and "of 40 s" in progress
         fill = page.evaluate("() => parseFloat(document.getElementById('progress-fill').style.width)")
         page.wait_for_function("f => parseFloat(document.getElementById('progress-fill').style.width) > f", arg=fill,
                                timeout=TIMEOUT_MS)
         # the condition's targets, not fixed text
         assert text(page, "#t-pao") == "81–87 mmHg" and text(page, "#t-hr") == "91 bpm ± 5 %"
+        assert text(page, "#t-plv") == "87.2–95.2 / 4.5–12.5 mmHg"  # the condition's bands (thesis 3.2.2 ± 4)
         page.screenshot(path=str(ARTIFACTS / "web_live_waves_1280.png"))
+        # a live change of the heart rate moves its target (a small step: applied without a question)
+        page.fill("#change-hr", "100")
+        page.click("#change-hr-form button[type=submit]")
+        page.wait_for_function("() => document.getElementById('t-hr').textContent === '100 bpm ± 5 %'",
+                               timeout=TIMEOUT_MS)
 
         # the weak heart: its mean aortic pressure far below the band, coloured
         page.wait_for_function("() => document.getElementById('waves-progress').textContent.includes('weak heart')",
@@ -100,6 +114,18 @@ def test_a_run_on_the_live_page_at_1280(server):
         assert "outside its band" in text(page, "#target-note")
         page.screenshot(path=str(ARTIFACTS / "web_live_off_target_1280.png"))
 
+        # Pause holds the waveforms still while the samples go on; Resume shows the newest again; a longer window
+        page.click("#wave-pause")
+        newest = "() => { const t = document.querySelector('#waves-plots .chart').plot.data[0]; return t[t.length - 1]; }"
+        held = page.evaluate(newest)
+        page.wait_for_timeout(1000)
+        assert page.evaluate(newest) == held and text(page, "#wave-pause") == "Resume"
+        page.click("#wave-pause")
+        assert page.evaluate(newest) > held + 0.5
+        page.select_option("#wave-seconds", "16")
+        span = "() => { const t = document.querySelector('#waves-plots .chart').plot.data[0]; return t[t.length - 1] - t[0]; }"
+        assert page.evaluate(span) > 9  # more than the default 8 s (the run is past 10 s)
+
         # Details: the engineering names beside the words, kept over a reload
         page.check("#details")
         assert "(w_LV)" in legend(page) and page.locator("#lastbeat .eng").first.is_visible()
@@ -107,16 +133,11 @@ def test_a_run_on_the_live_page_at_1280(server):
         page.wait_for_function("r => document.getElementById('who').textContent.includes(`(${r})`)", arg="operator",
                                timeout=TIMEOUT_MS)
         assert page.is_checked("#details") and "(w_LV)" in legend(page)
+        assert page.input_value("#view-mode") == "2d" and page.locator("#view-panel").is_hidden()
         page.wait_for_function(f"() => ({WAVE_DATA})(0) && ({WAVE_DATA})(0)[0] > 50", timeout=TIMEOUT_MS)
         page.screenshot(path=str(ARTIFACTS / "web_live_details_1280.png"))
         page.uncheck("#details")
         assert "w_LV" not in legend(page)
-        assert page.locator("#view-panel").is_visible()  # 3D on a wide screen
-        # a live change of the heart rate moves its target (a small step: applied without a question)
-        page.fill("#change-hr", "100")
-        page.click("#change-hr-form button[type=submit]")
-        page.wait_for_function("() => document.getElementById('t-hr').textContent === '100 bpm ± 5 %'",
-                               timeout=TIMEOUT_MS)
         page.click("#stop")
         page.wait_for_function("() => document.getElementById('run-state').textContent === 'stopped'",
                                timeout=TIMEOUT_MS)
@@ -132,6 +153,8 @@ def test_the_phone_opens_in_2d_and_an_estop_scrolled_down_stays_in_sight_latched
         page.wait_for_selector("#protocol option[value=web-waves]", state="attached", timeout=TIMEOUT_MS)
         page.select_option("#protocol", "web-waves")
         page.click("#start")
+        page.wait_for_function("() => document.getElementById('run-state').textContent === 'running'",
+                               timeout=TIMEOUT_MS)
         page.wait_for_function(f"() => ({WAVE_DATA})(0) && ({WAVE_DATA})(0)[0] > 200", timeout=TIMEOUT_MS)
         page.evaluate("() => window.scrollTo(0, 0)")
         box = page.locator("#waves-plots .chart").first.bounding_box()

@@ -357,12 +357,13 @@ function show(id, value, digits, unit) {
 
 function showTargets() {
   const condition = conditionNamed(protocolNow.values.condition), v = protocolNow.values;
-  const band = (b, unit, digits = 0) => (b ? `${b.low.toFixed(digits)}–${b.high.toFixed(digits)}${unit}` : "—");
+  const num = (x) => String(Number(x.toPrecision(4)));  // the band's own numbers, not rounded into or out of it
+  const band = (b, unit) => (b ? `${num(b.low)}–${num(b.high)}${unit}` : "—");
   $("t-pao").textContent = band(bandOf("mean_p_ao_mmHg"), " mmHg");
   const lvMax = bandOf("p_lv_max_mmHg"), lvMin = bandOf("p_lv_min_mmHg");
   $("t-plv").textContent = lvMax && lvMin ? `${band(lvMax, "")} / ${band(lvMin, " mmHg")}` : "—";
   $("t-hr").textContent = Number.isFinite(v.hr_bpm) ? `${fmt(v.hr_bpm, 0, "bpm")} ± 5 %` : "—";
-  $("t-qp").textContent = band(bandOf("mean_q_pump_L_min"), " L/min", 2);
+  $("t-qp").textContent = band(bandOf("mean_q_pump_L_min"), " L/min");
   const level = window.hmcl.live.levelTarget();
   $("t-hao").textContent = Number.isFinite(level) ? `${fmt(level, 1, "mm")} ± 10 %` : "—";
   $("target-note").textContent = condition

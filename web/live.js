@@ -11,8 +11,7 @@ const { liveChart, replaceCharts } = window.hmcl.draw;
 const STREAM_SIGNALS = ["sensor_p_lv_Pa", "w_lv_Pa", "sensor_p_ao_Pa", "w_ao_Pa", "sensor_q_pump_m3_s", "sensor_h_lv_m",
                         "sensor_h_ao_m", "w_h_ao_m", "hr_bpm", "command_pump_speed_Hz"];
 const STREAM_RATE_HZ = 10, STREAM_SAMPLE_HZ = 100;  // 10 messages/s of 10 samples per signal: ~10 kB/s of JSON
-const WAVE_S = 8;        // the waveforms show the newest 8 s of run time
-const KEEP_S = 30;       // samples kept to average over beats that end later (a beat is read up to ~1 s after it ends)
+const KEEP_S = 30;  // samples kept: the longest window shown, and beats are averaged up to ~1 s after they end
 const DETAILS_KEY = "hmcl_details";
 const TARGET = "#111", RIG_LV = "#e57373", RIG_AO = "#64b5f6";
 
@@ -34,20 +33,21 @@ const WAVES = [
 ];
 // The trend strip: one value per complete beat (key of trendRow), on the beat's start time.
 const TRENDS = [
-  { title: "Mean aortic pressure", unit: "mmHg", series: [{ key: "pao", label: "mean", eng: "mean y_AO" }] },
-  { title: "LV pressure max / min", unit: "mmHg", series: [
+  { title: "Mean aortic pressure", unit: "mmHg", minSpan: 10, series: [{ key: "pao", label: "mean", eng: "mean y_AO" }] },
+  { title: "LV pressure max / min", unit: "mmHg", minSpan: 20, series: [
     { key: "plvMax", label: "max", eng: "max y_LV", colour: "#c62828" },
     { key: "plvMin", label: "min", eng: "min y_LV", colour: "#ef9a9a" }] },
-  { title: "Pump flow", unit: "L/min", digits: 2, series: [{ key: "qp", label: "mean", eng: "mean Q_p", colour: "#2e7d32" }] },
-  { title: "Heart rate", unit: "bpm", digits: 0, series: [{ key: "hr", label: "beat", eng: "60 / beat length",
-                                                             colour: "#6a1b9a" }] },
-  { title: "Tracking error", unit: "mmHg", digits: 2, series: [
+  { title: "Pump flow", unit: "L/min", digits: 2, minSpan: 1, series: [{ key: "qp", label: "mean", eng: "mean Q_p",
+                                                                          colour: "#2e7d32" }] },
+  { title: "Heart rate", unit: "bpm", digits: 0, minSpan: 10, series: [{ key: "hr", label: "beat",
+                                                                          eng: "60 / beat length", colour: "#6a1b9a" }] },
+  { title: "Tracking error", unit: "mmHg", digits: 2, minSpan: 0.5, series: [
     { key: "eLv", label: "LV", eng: "e*_LV RMSE", colour: "#c62828" },
     { key: "eAo", label: "aortic", eng: "e*_AO RMSE", colour: "#1565c0" }] },
 ];
 
 let samples = empty(), beats = [], runId = null, lastBeat = 0, reading = false, markers = [];
-let waveCharts = [], trendCharts = [];
+let waveCharts = [], trendCharts = [], paused = false;
 
 function empty() {
   return Object.fromEntries(["t_s", ...WAVES.flatMap((w) => w.series.map((s) => s.column))].map((c) => [c, []]));
@@ -60,6 +60,7 @@ function build() {
   waveCharts = WAVES.map((w) => liveChart({ title: w.title, unit: w.unit, digits: w.digits, height: 170,
     series: w.series.map((s) => ({ label: labelOf(s), colour: s.colour, width: s.width, dash: s.dash })) }));
   trendCharts = TRENDS.map((w) => liveChart({ title: w.title, unit: w.unit, digits: w.digits, height: 120,
+    minSpan: w.minSpan,
     xLabel: "beat start (s)", series: w.series.map((s) => ({ label: labelOf(s), colour: s.colour, width: 1.6 })) }));
   replaceCharts($("waves-plots"), ...waveCharts);
   replaceCharts($("trend-plots"), ...trendCharts);
@@ -67,9 +68,11 @@ function build() {
   drawTrend();
 }
 
+// The waveforms: the newest `#wave-seconds` s of the samples, unless paused (the samples still arrive).
 function draw() {
+  if (paused) return;
   const t = samples.t_s, n = t.length;
-  const from = n ? t[n - 1] - WAVE_S : 0;
+  const from = n ? t[n - 1] - Number($("wave-seconds").value) : 0;
   let i0 = 0;
   while (i0 < n && t[i0] < from) i0++;
   waveCharts.forEach((chart, i) => chart.update(t.slice(i0),
@@ -84,6 +87,9 @@ function drawTrend() {
 
 function reset(id) {
   runId = id;
+  paused = false;
+  $("wave-pause").textContent = "Pause";
+  $("wave-pause").setAttribute("aria-pressed", "false");
   samples = empty();
   beats = [];
   lastBeat = 0;
@@ -114,14 +120,15 @@ function over(column, t0, t1) {
   return n ? { mean: sum / n, max, min } : { mean: null, max: null, min: null };
 }
 
-// One trend row of a beat of GET /runs/{id}/beats: the server's per-beat metrics (MODEL.md §9), the heart rate
-// from the beat's length, the pressures from the stream's samples inside the beat (null before the page was open).
+// One trend row of a beat of GET /runs/{id}/beats: the server's per-beat metrics (MODEL.md §9), the pressures from
+// the stream's samples inside the beat (null before the page was open); its heart rate, 60 s over the time to the
+// next beat's start, comes with that beat.
 function trendRow(beat) {
   const m = beat.metrics || {}, end = beat.start_s + (m.duration_s || 0);
   const pao = over("sensor_p_ao_mmHg", beat.start_s, end), plv = over("sensor_p_lv_mmHg", beat.start_s, end);
   const get = (group, field) => (m[group] && Number.isFinite(m[group][field]) ? m[group][field] : null);
   return { beat: beat.beat, start_s: beat.start_s, pao: pao.mean, plvMax: plv.max, plvMin: plv.min,
-           qp: get("q_pump", "mean_L_min"), hao: get("h_ao", "mean_mm"), hr: m.duration_s ? 60 / m.duration_s : null,
+           qp: get("q_pump", "mean_L_min"), hao: get("h_ao", "mean_mm"), hr: null,
            eLv: get("p_lv", "e_star_rmse_mmHg"), eAo: get("p_ao", "e_star_rmse_mmHg") };
 }
 
@@ -135,7 +142,12 @@ async function showRun(detail) {
   try {
     const fresh = await api("GET", `/runs/${encodeURIComponent(detail.id)}/beats?last=${Math.min(600, newest - lastBeat)}`);
     if (detail.id !== runId) return;
-    for (const beat of fresh) if (beat.beat > lastBeat) beats.push(trendRow(beat));
+    for (const beat of fresh) {
+      if (beat.beat <= lastBeat) continue;
+      const before = beats[beats.length - 1];
+      if (before && before.beat === beat.beat - 1) before.hr = 60 / (beat.start_s - before.start_s);
+      beats.push(trendRow(beat));
+    }
     beats.splice(0, Math.max(0, beats.length - 600));
     lastBeat = Math.max(lastBeat, ...fresh.map((b) => b.beat));
     drawTrend();
@@ -176,6 +188,13 @@ function setDetails(on) {
 }
 
 $("details").addEventListener("change", () => setDetails($("details").checked));
+$("wave-seconds").addEventListener("change", draw);
+$("wave-pause").addEventListener("click", () => {
+  paused = !paused;
+  $("wave-pause").textContent = paused ? "Resume" : "Pause";
+  $("wave-pause").setAttribute("aria-pressed", String(paused));
+  draw();
+});
 document.body.classList.toggle("details", localStorage.getItem(DETAILS_KEY) === "1");
 $("details").checked = details();
 build();

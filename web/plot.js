@@ -155,11 +155,15 @@ function timeChart({ title, unit, t, series, xLabel = "run time (s)", dataTitle 
 
 // A time chart fed as data arrive (the Live page): `node.update(t, columns, markers)` draws the columns (one per
 // series, aligned with t in s; null is a gap) with the markers ([{t, kind, label}]) and keeps the x range on the
-// data. series: [{label, colour, dash, width}], drawn in order (the last on top); height in CSS pixels.
-function liveChart({ title, unit, series, digits = 1, height = HEIGHT, xLabel = "run time (s)" }) {
+// data. series: [{label, colour, dash, width}], drawn in order (the last on top); height in CSS pixels; minSpan:
+// the least y range shown, in the unit (a steady value stays a flat line, not its noise magnified).
+function liveChart({ title, unit, series, digits = 1, height = HEIGHT, xLabel = "run time (s)", minSpan = 0 }) {
   let data = [[], ...series.map(() => [])], markers = [];
+  const yRange = (u, low, high) => (!Number.isFinite(low) || !Number.isFinite(high) ? [0, minSpan || 1]
+    : high - low >= minSpan ? uPlot.rangeNum(low, high, 0.1, true)
+      : [(low + high - minSpan) / 2, (low + high + minSpan) / 2]);
   const node = figure({ title, unit }, (width, h, holder) => new uPlot({
-    width, height: h, scales: { x: { time: false } }, legend: { live: false },
+    width, height: h, scales: { x: { time: false }, y: { range: yRange } }, legend: { live: false },
     axes: [{ label: xLabel, labelSize: 18, size: 30 }, { label: unit, labelSize: 18, size: 48 }],
     series: [{ label: "t", value: reading("s", 2) },
              ...series.map((s, i) => ({ label: s.label, stroke: s.colour || COLOURS[i % COLOURS.length],

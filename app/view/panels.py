@@ -1,7 +1,8 @@
 """Live uPlot panels of the view: the last seconds of the run, seconds since its start on the x axis.
 
-Each time panel plots the min/max envelope of its signals (LiveWindow) in clinical units (app/units):
-LV and AO pressure (the patient's w, the reference behaviour y_ref and the measured y, mmHg gauge),
+Each time panel plots the min/max envelope of its signals (LiveWindow) in clinical units (app/units), each
+labelled in words with its thesis symbol: LV and AO pressure (the patient's w, the reference behaviour
+y_ref and the rig's measured y, mmHg gauge),
 levels (mm), pump flow Q_p and backflow (L/min), the pneumatic valve slides (−1 .. 1) with the
 pinch-valve slide x_hv (steps, right axis). The pressure-volume panel plots the patient's LV pressure w_lv
 against its volume V_LV (mL) over the last PV_BEATS beats at the window's sample rate; it stays
@@ -53,20 +54,20 @@ def _identity(x):
 _LV, _AO, _REF = "#c62828", "#1565c0", "#555555"
 TIME_PANELS = (
     TimePanel("LV pressure [mmHg]", (
-        Trace("w_LV", "w_lv_Pa", abs_pa_to_gauge_mmhg, _REF, (4, 3)),
-        Trace("y_ref,LV", "y_ref_lv_Pa", abs_pa_to_gauge_mmhg, "#ef9a9a"),
-        Trace("y_LV", "sensor_p_lv_Pa", abs_pa_to_gauge_mmhg, _LV))),
+        Trace("patient w_LV", "w_lv_Pa", abs_pa_to_gauge_mmhg, _REF, (4, 3)),
+        Trace("reference y_ref,LV", "y_ref_lv_Pa", abs_pa_to_gauge_mmhg, "#ef9a9a"),
+        Trace("rig y_LV", "sensor_p_lv_Pa", abs_pa_to_gauge_mmhg, _LV))),
     TimePanel("AO pressure [mmHg]", (
-        Trace("w_AO", "w_ao_Pa", abs_pa_to_gauge_mmhg, _REF, (4, 3)),
-        Trace("y_ref,AO", "y_ref_ao_Pa", abs_pa_to_gauge_mmhg, "#90caf9"),
-        Trace("y_AO", "sensor_p_ao_Pa", abs_pa_to_gauge_mmhg, _AO))),
+        Trace("patient w_AO", "w_ao_Pa", abs_pa_to_gauge_mmhg, _REF, (4, 3)),
+        Trace("reference y_ref,AO", "y_ref_ao_Pa", abs_pa_to_gauge_mmhg, "#90caf9"),
+        Trace("rig y_AO", "sensor_p_ao_Pa", abs_pa_to_gauge_mmhg, _AO))),
     TimePanel("Levels [mm]", (
-        Trace("h_LV", "sensor_h_lv_m", m_to_mm, _LV),
-        Trace("h_AO", "sensor_h_ao_m", m_to_mm, _AO),
-        Trace("w_h,AO", "w_h_ao_m", m_to_mm, _REF, (4, 3)))),
+        Trace("LV h_LV", "sensor_h_lv_m", m_to_mm, _LV),
+        Trace("AO h_AO", "sensor_h_ao_m", m_to_mm, _AO),
+        Trace("target w_h,AO", "w_h_ao_m", m_to_mm, _REF, (4, 3)))),
     TimePanel("Flows [L/min]", (
-        Trace("Q_p", "sensor_q_pump_m3_s", m3s_to_lmin, "#2e7d32"),
-        Trace("Q_back", "sensor_q_back_m3_s", m3s_to_lmin, "#ef6c00"))),
+        Trace("pump Q_p", "sensor_q_pump_m3_s", m3s_to_lmin, "#2e7d32"),
+        Trace("backflow Q_back", "sensor_q_back_m3_s", m3s_to_lmin, "#ef6c00"))),
     TimePanel("Valve slides [−1..1] · x_hv [steps]", (
         Trace("x_pv,LV", "command_x_pv_lv", _identity, _LV),
         Trace("x_pv,AO", "command_x_pv_ao", _identity, _AO),
