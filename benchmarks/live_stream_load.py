@@ -14,7 +14,6 @@ import re
 import secrets
 import tempfile
 import time
-from pathlib import Path
 
 import websockets
 
