@@ -10,7 +10,7 @@ const { liveChart, replaceCharts } = window.hmcl.draw;
 
 const STREAM_SIGNALS = ["sensor_p_lv_Pa", "w_lv_Pa", "sensor_p_ao_Pa", "w_ao_Pa", "sensor_q_pump_m3_s", "sensor_h_lv_m",
                         "sensor_h_ao_m", "w_h_ao_m", "hr_bpm", "command_pump_speed_Hz"];
-const STREAM_RATE_HZ = 10, STREAM_SAMPLE_HZ = 100;  // 10 messages/s of 10 samples per signal: ~10 kB/s of JSON
+const STREAM_RATE_HZ = 10, STREAM_SAMPLE_HZ = 100;  // 15 kB/s of JSON (benchmarks/live_stream_load.py)
 const KEEP_S = 30;  // samples kept: the longest window shown, and beats are averaged up to ~1 s after they end
 const DETAILS_KEY = "hmcl_details";
 const TARGET = "#111", RIG_LV = "#e57373", RIG_AO = "#64b5f6";
