@@ -14,7 +14,7 @@ test-artifacts/.
 
 import pytest
 
-from web_support import ARTIFACTS, TIMEOUT_MS, chromium, engine_server, signed_in, text
+from web_support import ARTIFACTS, TIMEOUT_MS, chromium, engine_server, signed_in, text, wait_text
 
 PROTOCOL = """
 name: web-waves
@@ -66,8 +66,7 @@ def test_a_run_on_the_live_page_at_1280(server):
         assert page.locator("#view-panel").is_hidden() and page.locator("#view").get_attribute("src") == "about:blank"
         page.select_option("#protocol", "web-waves")
         page.click("#start")
-        page.wait_for_function("() => document.getElementById('run-state').textContent === 'running'",
-                               timeout=TIMEOUT_MS)
+        wait_text(page, "run-state", "running")
         # the waveforms fill with the run's samples: measured and target of LV and aortic pressure, flow, levels
         page.wait_for_function(f"() => ({WAVE_DATA})(0) && ({WAVE_DATA})(0)[0] > 200", timeout=TIMEOUT_MS)
         for i in range(4):
@@ -101,8 +100,7 @@ def test_a_run_on_the_live_page_at_1280(server):
         # a live change of the heart rate moves its target (a small step: applied without a question)
         page.fill("#change-hr", "100")
         page.click("#change-hr-form button[type=submit]")
-        page.wait_for_function("() => document.getElementById('t-hr').textContent === '100 bpm ± 5 %'",
-                               timeout=TIMEOUT_MS)
+        wait_text(page, "t-hr", "100 bpm ± 5 %")
 
         # the weak heart: its mean aortic pressure far below the band, coloured
         page.wait_for_function("() => document.getElementById('waves-progress').textContent.includes('weak heart')",
@@ -139,8 +137,7 @@ def test_a_run_on_the_live_page_at_1280(server):
         page.uncheck("#details")
         assert "w_LV" not in legend(page)
         page.click("#stop")
-        page.wait_for_function("() => document.getElementById('run-state').textContent === 'stopped'",
-                               timeout=TIMEOUT_MS)
+        wait_text(page, "run-state", "stopped")
         page.close()
 
 
@@ -153,8 +150,7 @@ def test_the_phone_opens_in_2d_and_an_estop_scrolled_down_stays_in_sight_latched
         page.wait_for_selector("#protocol option[value=web-waves]", state="attached", timeout=TIMEOUT_MS)
         page.select_option("#protocol", "web-waves")
         page.click("#start")
-        page.wait_for_function("() => document.getElementById('run-state').textContent === 'running'",
-                               timeout=TIMEOUT_MS)
+        wait_text(page, "run-state", "running")
         page.wait_for_function(f"() => ({WAVE_DATA})(0) && ({WAVE_DATA})(0)[0] > 200", timeout=TIMEOUT_MS)
         page.evaluate("() => window.scrollTo(0, 0)")
         box = page.locator("#waves-plots .chart").first.bounding_box()

@@ -64,3 +64,9 @@ def signed_in(browser, url: str, token: str, role: str | None = None):
 
 def text(page, selector: str) -> str:
     return page.locator(selector).inner_text()
+
+
+def wait_text(page, element_id: str, value: str) -> None:
+    """Wait until the element's textContent is value (TIMEOUT_MS)."""
+    page.wait_for_function("([id, v]) => document.getElementById(id).textContent === v", arg=[element_id, value],
+                           timeout=TIMEOUT_MS)
