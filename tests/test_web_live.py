@@ -87,6 +87,10 @@ def test_a_run_on_the_live_page_at_1280(server):
         page.wait_for_function(f"() => ({TREND_POINTS})() >= 3", timeout=TIMEOUT_MS)
         points = page.evaluate(TREND_POINTS)
         page.wait_for_function(f"n => ({TREND_POINTS})() > n", arg=points, timeout=TIMEOUT_MS)
+        # one point per beat, none left out: beat starts 60/91 s apart, each with its heart rate but the newest
+        starts, hr = page.evaluate("() => document.querySelectorAll('#trend-plots .chart')[3].plot.data")
+        assert all(abs(b - a - 60 / 91) < 0.01 for a, b in zip(starts, starts[1:])), starts
+        assert all(abs(v - 91) < 1 for v in hr[:-1]) and hr[-1] is None, hr
         assert page.locator("#progress-marks .mark").count() == 2
         progress = text(page, "#waves-progress")
         assert progress.startswith("Segment partial (1 of 2)") and progress.endswith("left") and "of 40 s" in progress

@@ -140,7 +140,10 @@ async function showRun(detail) {
   if (newest <= lastBeat || reading) return;
   reading = true;
   try {
-    const fresh = await api("GET", `/runs/${encodeURIComponent(detail.id)}/beats?last=${Math.min(600, newest - lastBeat)}`);
+    // `last` counts back from the server's newest beat, which may be newer than the poll's: a margin of 3 beats
+    // keeps the one after lastBeat in the answer (the ones already shown are skipped below)
+    const ask = Math.min(600, newest - lastBeat + 3);
+    const fresh = await api("GET", `/runs/${encodeURIComponent(detail.id)}/beats?last=${ask}`);
     if (detail.id !== runId) return;
     for (const beat of fresh) {
       if (beat.beat <= lastBeat) continue;
