@@ -82,7 +82,8 @@ function draw() {
 function drawTrend() {
   const t = beats.map((b) => b.start_s);
   trendCharts.forEach((chart, i) => chart.update(t, TRENDS[i].series.map((s) => beats.map((b) => b[s.key])), markers));
-  $("trend-note").textContent = beats.length ? `${beats.length} beats of run ${runId}` : "no complete beat yet";
+  $("trend-note").textContent = !beats.length ? "no complete beat yet" : `${beats.length} beats of run ${runId}`
+    + (beats[0].pao === null ? " (the pressures of the beats since this page opened)" : "");
 }
 
 function reset(id) {
