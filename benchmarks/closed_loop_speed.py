@@ -4,9 +4,10 @@ Runs protocols/partial-91.yaml (20 s) with each design and controller through `f
 patient, HeartMate 3, controller, safety supervisor, simulated rig with realism (noise, delay, valve lag,
 mismatch), a telemetry row per step and the run's streaming metrics — best of 3 after a warm-up that
 compiles. Then it splits one step's cost into its kernels (each in its own numba loop over the same number
-of steps) and prints what the engine's per-period path costs (one compiled step called from Python with
-the sim driver's read and write around it, as a paced run does). Wall clock and process CPU time (the
-latter is what the loop costs when other processes share the cores).
+of steps) and prints what the engine's paced path costs without its waiting (blocks of
+pacing.PACED_BLOCK_STEPS periods, the sim driver's read and write inside, Python between blocks taking
+the rows into the telemetry ring and the timing record, as a paced run does). Wall clock and process CPU
+time (the latter is what the loop costs when other processes share the cores).
 
     python3 benchmarks/closed_loop_speed.py [--protocol protocols/partial-91.yaml] [--json]
 
@@ -25,6 +26,9 @@ from app.drivers.sim import SimDriver
 from app.engine import frames as F
 from app.engine.execution.fast import run_fast
 from app.engine.execution.loop import Engine
+from app.engine.execution.pacing import PACED_BLOCK_STEPS
+from app.engine.execution.step import telemetry_signals
+from app.engine.execution.telemetry import TelemetryBuffer
 from app.engine.execution.program import ProtocolProgram
 from app.engine.execution.program_state import gains_for
 from app.engine.execution.safety import SafetySupervisor
@@ -155,14 +159,14 @@ def main() -> None:
     program = ProtocolProgram(protocol, "atraumatic", "mimo")
     driver = SimDriver(design="atraumatic", seed=program.seed, realism=program.realism)
     driver.plant[:] = program.initial_plant_state()
-    sink = type("Sink", (), {"write": lambda self, row: None})()
-    engine = Engine(driver, program, SafetySupervisor(), sink, ENGINE_STEP_S)
+    engine = Engine(driver, program, SafetySupervisor(), TelemetryBuffer(telemetry_signals(program.signals), 4096),
+                    ENGINE_STEP_S)
     engine.warm_up()
     python_steps = 20000
     started = time.perf_counter()
     engine.run(paced=False, max_steps=python_steps)
     t_python = time.perf_counter() - started
-    print(f"  the engine's per-period path (Python around engine_step, sim driver read and write): "
+    print(f"  the engine's paced path without its waiting (blocks of {PACED_BLOCK_STEPS} periods, Python between): "
           f"{per_step_us(t_python, python_steps):7.3f} µs/step")
 
 

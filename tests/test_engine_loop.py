@@ -198,8 +198,8 @@ def test_overrun_policy_warns_and_goes_on_with_the_simulated_rig():
     driver.plant[:] = program.initial_plant_state()
     original_prepare = program.prepare
 
-    def slow_prepare(t_s, last_q_pump_m3_s):  # the Python side of steps 100-109 takes 1.2 ms each
-        if 100 <= driver.k < 110:
+    def slow_prepare(t_s, last_q_pump_m3_s):  # the Python side before each block from step 100 to 300 takes 1.2 ms
+        if 100 <= driver.k < 300:
             time.sleep(0.0012)
         original_prepare(t_s, last_q_pump_m3_s)
 

@@ -40,6 +40,9 @@ class _Rows:
     def write(self, row: np.ndarray) -> None:
         self.rows.append(row.copy())
 
+    def write_block(self, rows: np.ndarray) -> None:
+        self.rows.extend(rows.copy())
+
 
 class _AsHardware:
     """The sim driver seen as hardware: read and write only, so the engine takes its path for a real rig (the

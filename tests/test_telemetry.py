@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from app.engine.execution.telemetry import TelemetryBuffer, decimate, ring_write
+from app.engine.execution.telemetry import HOLD_METRICS, HOLD_RECORDING, TelemetryBuffer, decimate, ring_write
 
 SIGNALS = (("t_s", "s"), ("p_lv_Pa", "Pa"), ("h_ao_m", "m"))
 
@@ -29,6 +29,21 @@ def test_wraparound_keeps_the_newest_rows_in_order_and_counts_the_overwritten():
     assert (next_seq, missed) == (20, 13)
     np.testing.assert_array_equal(buf.latest(3), np.array([_row(k) for k in (17, 18, 19)]))
     assert buf.read_since(20)[0].shape == (0, 3)
+
+
+def test_a_hold_bounds_the_room_of_a_writer_that_waits_and_none_bounds_nothing():
+    buf = TelemetryBuffer(SIGNALS, capacity=100)
+    buf.write_block(np.array([_row(k) for k in range(80)]))
+    assert buf.room() == 100  # no hold: a paced writer's ring, overwritten freely
+    buf.hold(HOLD_RECORDING, 0)
+    buf.hold(HOLD_METRICS, 60)
+    assert buf.room() == 19  # the slowest hold counts; one slot stays for the row being written
+    assert not buf.wait_for_room(20, timeout_s=0.02)
+    buf.hold(HOLD_RECORDING, 50)
+    assert buf.wait_for_room(20, timeout_s=0.02) and buf.room() == 69
+    buf.write_block(np.array([_row(k) for k in range(80, 149)]))
+    rows, next_seq, missed = buf.read_since(50)
+    assert missed == 0 and next_seq == 149 and rows[0, 0] == _row(50)[0]
 
 
 def test_paged_reads_and_overrun_accounting_add_up():

@@ -22,6 +22,8 @@ import os
 import queue
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from app.engine import frames as F
 from app.engine.limits import ENGINE_STEP_S
 from app.engine.execution.loop import Command, Engine
@@ -58,6 +60,8 @@ class _EstopFlag:
 
     def __init__(self, shared, who) -> None:
         self._shared, self._who = shared, who
+        self.view = np.frombuffer(shared, dtype=np.int8)
+        """The shared byte itself as an int8[1] array: a paced block on the simulated rig reads it every period."""
 
     def __bool__(self) -> bool:
         return bool(self._shared.value)

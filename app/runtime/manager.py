@@ -42,7 +42,7 @@ from app.engine.protocols.protocol import parse_protocol
 from app.engine.plant.rig_params import NOMINAL_RIG
 from app.engine.execution.run_state import RunState
 from app.engine.execution.safety import SafetyLimits
-from app.engine.execution.telemetry import TelemetryBuffer
+from app.engine.execution.telemetry import HOLD_METRICS, HOLD_RECORDING, TelemetryBuffer
 from app.engine.execution.timing import OverrunPolicy
 from app.runtime.engine_process import RunSpec, engine_main, estop_source
 from app.runtime.fault_latch import FaultLatch
@@ -338,8 +338,9 @@ class RunManager:
             raise StorageFull(f"the run cannot be recorded: {error}") from None
         capacity = int(TELEMETRY_SECONDS / ENGINE_STEP_S)
         telemetry = TelemetryBuffer(telemetry_signals(PROGRAM_SIGNALS), capacity, shared=True)
+        telemetry.hold(HOLD_METRICS, 0)  # the metrics follower reads every row from the first (_follow_metrics)
         recorder = Recorder(telemetry, self.recording_dir(run_id), sample_period_s=ENGINE_STEP_S,
-                            float32_signals=RECORDING_FLOAT32,
+                            float32_signals=RECORDING_FLOAT32, start_seq=0, hold=HOLD_RECORDING,
                             metadata={"run_id": run_id, "design": design, "controller": controller})
         spec = RunSpec(run_id, protocol_text, source, design, controller, seed, driver, paced, telemetry.name,
                        self.safety, self.policy, tuple(faults))
@@ -625,22 +626,27 @@ class RunManager:
             self._write(kind, "log_event", run.run_id, kind, **fields)
 
     def _follow_metrics(self, run: ActiveRun) -> None:
-        """Feed the live per-beat and per-window metrics from the ring buffer while the run lasts."""
-        seq = run.telemetry.count
+        """Feed the live per-beat and per-window metrics from the ring buffer while the run lasts, every row from
+        the first (its hold, telemetry.HOLD_METRICS, keeps an unpaced engine from overwriting unread rows)."""
+        seq = 0
         warn_column, warn_mask = run.telemetry.column("warn_mask"), 0
-        while True:
-            ended = not run.process.is_alive()  # checked before reading: rows written before the end are read
-            rows, seq, _missed = run.telemetry.read_since(seq)
-            run.metrics.feed(rows)
-            if len(rows):
-                run.t_s = float(rows[-1, 0])
-                if int(rows[-1, warn_column]) != warn_mask:  # at most one alarm event per poll
-                    warn_mask = int(rows[-1, warn_column])
-                    self._feed.publish({"kind": "alarm", "run_id": run.run_id, "t_s": run.t_s,
-                                        "warn_mask": warn_mask})
-            elif ended:
-                return
-            time.sleep(MONITOR_POLL_S)
+        try:
+            while True:
+                ended = not run.process.is_alive()  # checked before reading: rows written before the end are read
+                rows, seq, _missed = run.telemetry.read_since(seq)
+                run.telemetry.hold(HOLD_METRICS, seq)
+                run.metrics.feed(rows)
+                if len(rows):
+                    run.t_s = float(rows[-1, 0])
+                    if int(rows[-1, warn_column]) != warn_mask:  # at most one alarm event per poll
+                        warn_mask = int(rows[-1, warn_column])
+                        self._feed.publish({"kind": "alarm", "run_id": run.run_id, "t_s": run.t_s,
+                                            "warn_mask": warn_mask})
+                elif ended:
+                    return
+                time.sleep(MONITOR_POLL_S)
+        finally:
+            run.telemetry.hold(HOLD_METRICS, -1)
 
     def _metrics_from_recording(self, run_id: str, max_beats_kept: int) -> RunMetrics:
         """A finished run's metrics recomputed from its recording (streamed chunk by chunk); computed once per

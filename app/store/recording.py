@@ -54,8 +54,12 @@ class Recorder(threading.Thread):
     def __init__(self, buffer: TelemetryBuffer, directory: str | os.PathLike, *, sample_period_s: float,
                  time_signal: str = "t_s", flush_interval_s: float = 0.25, segment_s: float = 3600.0,
                  compression: str | None = "zstd", float32_signals: Collection[str] = (), fsync: bool = True,
-                 metadata: dict | None = None, start_seq: int | None = None) -> None:
+                 metadata: dict | None = None, start_seq: int | None = None, hold: int | None = None) -> None:
         """Record `buffer` from start_seq (default: its current count) into `directory` (new or empty).
+
+        hold: a hold slot of the buffer (telemetry.HOLD_RECORDING) in which the recorder publishes what it has
+        read, from start_seq on, so that an unpaced writer waits for it instead of overwriting rows not yet on
+        disk; released when the recorder ends.
 
         float32_signals are stored in single precision (never the time signal); metadata (JSON
         values, for example the run id) goes into every segment's schema.
@@ -82,6 +86,9 @@ class Recorder(threading.Thread):
              for (name, unit), dtype in zip(buffer.signals, self._dtypes)], metadata=schema_metadata)
         self._fsync = fsync
         self._seq = buffer.count if start_seq is None else start_seq
+        self._hold = hold
+        if hold is not None:
+            buffer.hold(hold, self._seq)
         self._stop_requested = threading.Event()
         self._segment_index = 0
         self._rows_in_segment = 0
@@ -131,6 +138,8 @@ class Recorder(threading.Thread):
         while self._buffer.count - self._seq >= waiting:
             room = self._segment_rows - self._rows_in_segment
             rows, self._seq, missed = self._buffer.read_since(self._seq, max_rows=min(room, self._batch_rows))
+            if self._hold is not None:
+                self._buffer.hold(self._hold, self._seq)
             waiting = chase_rows
             self.rows_missed += missed
             if len(rows):
@@ -156,6 +165,9 @@ class Recorder(threading.Thread):
             self._close_segment()
         except BaseException as error:  # kept for the engine to report; the thread must not die silently
             self.error = error
+        finally:
+            if self._hold is not None:
+                self._buffer.hold(self._hold, -1)
 
     def stop(self, timeout: float | None = 10.0) -> None:
         """Record what is left in the buffer, close the recording and wait for the thread."""

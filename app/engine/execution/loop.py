@@ -2,11 +2,14 @@
 
 One `Engine` owns a driver, a step program (the virtual patient and the controller of a run, see
 `program.py`), the safety supervisor and the telemetry sink (the ring buffer). `run(paced=True)` keeps
-absolute deadlines t0 + k dt: it sleeps until shortly before a deadline and spins for the rest, and calls
-`step.engine_step` once per period between the driver's read and write; `run(paced=False)` runs as fast
-as it computes. Unpaced on the simulated rig with `chunked=True` (hmcl run --fast, pre-flight), the steps
-between two set-point changes run as one compiled `step.sim_chunk` and the sink takes their rows as a
-block; commands and the E-stop are then taken between chunks. The step code is the same in all of them.
+absolute deadlines t0 + k dt: it sleeps until shortly before a deadline and spins for the rest; `run(paced=
+False)` runs as fast as it computes. With a hardware driver it calls `step.engine_step` once per period
+between the driver's read and write. On the simulated rig, whose read and write are compiled too, the steps
+up to the next set-point change run as one compiled `step.sim_chunk` and the sink takes their rows as a
+block: unpaced a chunk of up to CHUNK_ROWS steps (`chunked=True`: hmcl run --fast, pre-flight), paced a
+block of up to pacing.PACED_BLOCK_STEPS periods that waits for each deadline inside the compiled code and
+reads the shared E-stop byte every period (pacing.py); commands and set-points are taken between blocks.
+The step code is the same in all of them.
 
 Other threads talk to the engine only through its command queue, applied at step boundaries (at most
 `MAX_COMMANDS_PER_STEP` per step, never waiting), and through `estop()`, which sets a flag that the next
@@ -39,6 +42,7 @@ from app.engine.compiled import entry_point
 from app.engine.execution.run_state import RunState, transition
 from app.engine.execution.safety import SafetySupervisor
 from app.engine.execution.program import P_SUCTION
+from app.engine.execution.pacing import PACE_PERIOD, PACE_RETURN_NS, PACE_T0_NS, PACED_BLOCK_STEPS, new_pace
 from app.engine.execution.period import hardware_period, new_period_context, sim_periods
 from app.engine.execution.step import E_EXEC, E_LATE, E_T, PROGRAM_COLUMN0, SENSOR_COLUMN0
 from app.engine.execution.timing import LoopTiming, OverrunPolicy
@@ -155,8 +159,15 @@ class Engine:
         self._row[SENSOR_COLUMN0 + F.S_Q_PUMP] = math.nan
         self._command = np.zeros(F.N_ACTUATORS)
         self._no_frame = np.zeros(F.N_SENSORS)
-        self._block = np.zeros((CHUNK_ROWS if self._chunked else 1, len(self._row)))
-        """The simulated rig's rows of one call (a chunk unpaced; one period paced)."""
+        self._block = np.zeros((CHUNK_ROWS if self._chunked else PACED_BLOCK_STEPS, len(self._row)))
+        """The simulated rig's rows of one call (a chunk unpaced; a block of periods paced)."""
+        self._pace = new_pace(dt_s, SPIN_S)
+        """The simulated rig's clock of a paced block (pacing.PACE_*); unpaced until run(paced=True) starts it."""
+        view = getattr(estop_flag, "view", None)
+        self._estop_view = view if view is not None else np.zeros(1, dtype=np.int8)
+        """The E-stop flag a paced block reads every period: the shared byte itself in the engine process."""
+        self._steps_since_poll = 1
+        self._wait_for_room = getattr(telemetry, "wait_for_room", None)
         self._period_kernel = self._context = None
 
     def warm_up(self) -> None:
@@ -167,17 +178,18 @@ class Engine:
         supervisor = type(self.supervisor.arrays)(*(np.copy(a) for a in self.supervisor.arrays))
         program = type(self.program.arrays)(*(np.copy(a) for a in self.program.arrays))
         command, row, rows = np.zeros(F.N_ACTUATORS), np.zeros_like(self._row), np.zeros_like(self._block)
+        pace, estop = new_pace(self.dt_s, SPIN_S), np.zeros_like(self._estop_view)
         rig = self._simulated_rig
         scratch_rig = None if rig is None else tuple(np.copy(a) if isinstance(a, np.ndarray) else a
                                                      for a in rig.kernel_state())
-        scratch = new_period_context(scratch_rig, supervisor, program, command, row, rows)
+        scratch = new_period_context(scratch_rig, supervisor, program, command, row, rows, pace, estop)
         if rig is not None:
             self._period_kernel = entry_point(sim_periods, scratch, self.program.setpoints, 1, 0, self.dt_s)
         else:
             self._period_kernel = entry_point(hardware_period, scratch, self.program.setpoints, 0.0, 0.0,
                                               self._no_frame.copy(), 0, False)
         self._context = new_period_context(self._rig_state, self.supervisor.arrays, self.program.arrays,
-                                           self._command, self._row, self._block)
+                                           self._command, self._row, self._block, self._pace, self._estop_view)
 
     def estop(self, source: str) -> None:
         """E-stop from any thread: the next step trips before it does anything else."""
@@ -193,8 +205,8 @@ class Engine:
         self._emit("state", t_s=t_s, source=source, old=old.value, new=target.value, message=reason)
 
     def _poll_inbox(self) -> None:
-        """Queue what the inbox holds, every INBOX_POLL_STEPS calls (each step, or each chunk)."""
-        self._steps_to_poll -= 1
+        """Queue what the inbox holds, every INBOX_POLL_STEPS steps (or before each block or chunk, if longer)."""
+        self._steps_to_poll -= self._steps_since_poll
         if self._steps_to_poll > 0:
             return
         self._steps_to_poll = INBOX_POLL_STEPS
@@ -274,23 +286,17 @@ class Engine:
                 self._set_state(RunState.FAULTED, trip.t_s, "safety", f"{trip.cause}: {trip.detail}")
 
     def _step(self, t_s: float, late_s: float) -> None:
-        """One period: the Python side (_before_step), the driver's read, the compiled step, the driver's write,
-        the telemetry row. A trip latched anywhere in the step (sensor checks, E-stop, the overrun policy, a
-        non-finite command) makes this step's one actuator frame the safe state and its row says so."""
+        """One period of a driver other than the simulated rig: the Python side (_before_step), the driver's read,
+        the compiled step, the driver's write, the telemetry row. A trip latched anywhere in the step (sensor
+        checks, E-stop, the overrun policy, a non-finite command) makes this step's one actuator frame the safe
+        state and its row says so."""
         started = time.perf_counter()
         tripped_before = self._before_step(t_s)
-        rig = self._simulated_rig
-        if rig is not None:
-            rig.noise_steps_left()
-            _, usable = self._period_kernel(self._context, self.program.setpoints, 1, rig.k, self.dt_s)
-            rig.advanced(1)
-            self._row[E_LATE] = late_s
-        else:
-            sensors, validity = self.driver.read()
-            have_frame = sensors is not None
-            usable = self._period_kernel(self._context, self.program.setpoints, t_s, late_s,
-                                         sensors if have_frame else self._no_frame, validity, have_frame)
-            self.driver.write(self._command)
+        sensors, validity = self.driver.read()
+        have_frame = sensors is not None
+        usable = self._period_kernel(self._context, self.program.setpoints, t_s, late_s,
+                                     sensors if have_frame else self._no_frame, validity, have_frame)
+        self.driver.write(self._command)
         self._after_step(t_s, tripped_before, usable)
         sucking = bool(self._row[SUCTION_COLUMN] > 0.0)
         if sucking and not self._sucking:
@@ -300,19 +306,39 @@ class Engine:
         self.telemetry.write(self._row)
 
     def _chunk(self, steps: int, max_steps: int | None) -> int:
-        """Steps from `steps` on, up to the next set-point change, as one compiled chunk; returns how many ran."""
+        """Steps from `steps` on, up to the next set-point change, as one compiled call on the simulated rig (a
+        chunk unpaced, a block of at most PACED_BLOCK_STEPS periods paced: pacing.py); returns how many ran."""
         t_s = steps * self.dt_s
         tripped_before = self._before_step(t_s)
         rig = self._simulated_rig
-        n = min(self.program.steps_until_refresh(t_s), rig.noise_steps_left(), CHUNK_ROWS)
+        n = min(self.program.steps_until_refresh(t_s), rig.noise_steps_left(), len(self._block))
         if max_steps is not None:
             n = min(n, max_steps - steps)
+        pace = self._pace
+        paced = pace[PACE_T0_NS] != 0
+        if paced:
+            self.timing.between_blocks.add((time.monotonic_ns() - pace[PACE_RETURN_NS]) * 1e-9)
         done, usable = self._period_kernel(self._context, self.program.setpoints, n, steps, self.dt_s)
         rig.advanced(done)
-        self._watch_suction(self._block[:done, E_T], self._block[:done, SUCTION_COLUMN])
-        self.telemetry.write_block(self._block[:done])
+        self._steps_since_poll = done
+        block = self._block[:done]
+        if self._estop_view[0] and self._estop_flag is not None:  # the block latched it: name who pressed it
+            self.supervisor.estop(getattr(self._estop_flag, "source", "an operator"))
+        self._watch_suction(block[:, E_T], block[:, SUCTION_COLUMN])
+        if not paced and self._wait_for_room is not None:  # unpaced: never lap the recorder (telemetry.py)
+            self._wait_for_room(done)
+        self.telemetry.write_block(block)
+        if paced:
+            for exec_s, late_s, t_s in block[:, (E_EXEC, E_LATE, E_T)].tolist():
+                self.timing.record(exec_s, late_s, t_s)
         self._after_step((steps + done - 1) * self.dt_s, tripped_before, usable)
         return done
+
+    def _start_clock(self) -> None:
+        """Pace the simulated rig's blocks from now: period 0's deadline one period ahead."""
+        self._pace[PACE_PERIOD] = 0
+        self._pace[PACE_T0_NS] = time.monotonic_ns() + round(self.dt_s * 1e9)
+        self._pace[PACE_RETURN_NS] = time.monotonic_ns()
 
     def _fault_now(self, t_s: float, cause: str, detail: str) -> None:
         """Latch a trip raised by the engine itself and send the safe state at once."""
@@ -344,12 +370,19 @@ class Engine:
         t0 = time.perf_counter()
         k = 0
         clocked = paced and getattr(self.driver, "clocked", False)
-        chunked = self._chunked and not paced
+        in_blocks = self._simulated_rig is not None  # its read and write are inside the compiled call
         previous_start = None
         try:
             while not self.state.terminal and (max_steps is None or steps < max_steps):
-                if chunked:
-                    steps += self._chunk(steps, max_steps)
+                if in_blocks:
+                    if paced and steps >= WARMUP_STEPS and self._pace[PACE_T0_NS] == 0:
+                        self._start_clock()
+                    limit = max_steps
+                    if paced and steps < WARMUP_STEPS:  # the warm-up steps run unpaced and untimed
+                        limit = WARMUP_STEPS if max_steps is None else min(WARMUP_STEPS, max_steps)
+                    steps += self._chunk(steps, limit)
+                    if self.timing.overrun_fault and not self.state.terminal and not self.supervisor.tripped:
+                        self._missed_deadlines()
                     if self.state is RunState.STOPPING:
                         self._set_state(RunState.STOPPED, (steps - 1) * self.dt_s, "engine", "stopped")
                     continue

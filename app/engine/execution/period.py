@@ -1,4 +1,4 @@
-"""The paced engine's call per period: the one step (step.py) with its long-lived arguments held in one object.
+"""The engine's compiled call: the one step (step.py) with its long-lived arguments held in one object.
 
 A call from Python into a numba kernel unboxes every argument each time: each array costs a MemInfo, each
 NamedTuple a float conversion per field. The step's arguments are the simulated rig's kernel state, the
@@ -9,8 +9,8 @@ StructRef) holds them and a period unboxes that one object (0.3 µs) plus the se
 replaces at its re-reads (program.SETPOINT_FIELDS, 1.25 µs).
 
     sim_periods(context, setpoints, n_steps, k0, dt_s)
-                                                  the simulated rig: step.sim_chunk, one period paced or
-                                                  a chunk of them unpaced (its rows into context.rows)
+                                                  the simulated rig: step.sim_chunk, a block of periods
+                                                  paced (pacing.py) or a chunk unpaced (rows into context.rows)
     hardware_period(context, setpoints, t_s, late_s, sensors, validity, have_frame)
                                                   any other driver: step.engine_step between its read and write
 
@@ -37,23 +37,25 @@ class PeriodContext(structref.StructRefProxy):
     """The step's long-lived arguments (module docstring); build it with `new_period_context`."""
 
 
-structref.define_proxy(PeriodContext, PeriodContextType, ["rig", "supervisor", "program", "command", "row", "rows"])
+structref.define_proxy(PeriodContext, PeriodContextType, ["rig", "supervisor", "program", "command", "row", "rows", "pace",
+                                                         "estop"])
 
 
 @njit(cache=True)
-def new_period_context(rig, supervisor, program, command, row, rows):
+def new_period_context(rig, supervisor, program, command, row, rows, pace, estop):
     """A PeriodContext of these objects (not copies: the kernels write into the caller's arrays). rig: the simulated
     rig's kernel_state() or None; supervisor: safety.SupervisorArrays; program: program_state.ProgramArrays; command:
-    the actuator frame; row: the telemetry row; rows: the block of rows sim_periods writes ((n, len(row)))."""
-    return PeriodContext(rig, supervisor, program, command, row, rows)
+    the actuator frame; row: the telemetry row; rows: the block of rows sim_periods writes ((n, len(row))); pace:
+    pacing.new_pace's clock of a paced block; estop: the shared E-stop flag (int8[1]) a paced block reads."""
+    return PeriodContext(rig, supervisor, program, command, row, rows, pace, estop)
 
 
 @njit(cache=True)
 def sim_periods(context, setpoints, n_steps, k0, dt_s):
-    """n_steps periods on the simulated rig from step k0 (step.sim_chunk; context.rows holds at least n_steps rows);
-    returns (steps run, whether the last frame was used)."""
+    """n_steps periods on the simulated rig from step k0 (step.sim_chunk; context.rows holds at least n_steps rows),
+    paced by context.pace; returns (steps run, whether the last frame was used)."""
     return sim_chunk(n_steps, k0, dt_s, context.rig, context.supervisor, setpoints, context.program, context.command,
-                     context.row, context.rows)
+                     context.row, context.rows, context.pace, context.estop)
 
 
 @njit(cache=True)

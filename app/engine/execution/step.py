@@ -4,9 +4,10 @@ As ros2_control runs one controller manager against mock or real hardware, every
 
 - the paced engine (execution/loop.py) calls `engine_step` once per period for any driver, between the
   driver's read and write;
-- an unpaced run on the simulated rig calls `sim_chunk`: the same `engine_step` between the simulated rig's
-  own read and write kernels (plant/simulated.py), N periods at a time with no Python in between. `hmcl run
-  --fast`, pre-flight and every batch computation run it (execution/fast.py).
+- a run on the simulated rig calls `sim_chunk`: the same `engine_step` between the simulated rig's own read
+  and write kernels (plant/simulated.py), N periods at a time with no Python in between. Unpaced (`hmcl run
+  --fast`, pre-flight and every batch computation, execution/fast.py) it runs as fast as it computes; paced
+  (the engine process with the sim driver) each period waits for its deadline inside the chunk (pacing.py).
 
 So both paths produce the same telemetry rows from the same seed, to rounding. The row's layout,
 `telemetry_signals(program_signals)`: the engine's columns (ENGINE_SIGNALS), the sensor frame as read (NaN when
@@ -27,7 +28,8 @@ from numba import njit
 from app.engine import frames as F
 from app.engine.compiled import copy_into
 from app.engine.execution.program import program_step
-from app.engine.execution.safety import SV_TRIP, SV_WARN_MASK, TRIP_NONE, guard_command, supervise_frame
+from app.engine.execution.pacing import PACE_RETURN_NS, PACE_T0_NS, monotonic_ns, wait_for_period
+from app.engine.execution.safety import SV_ESTOP, SV_TRIP, SV_WARN_MASK, TRIP_NONE, guard_command, supervise_frame
 from app.engine.plant.simulated import sim_read, sim_write
 
 ENGINE_SIGNALS = (("t_s", "s"), ("exec_s", "s"), ("late_s", "s"), ("tripped", "1"), ("warn_mask", "1"))
@@ -71,24 +73,37 @@ def engine_step(t_s, late_s, sensors, validity, have_frame, supervisor, setpoint
 
 
 @njit(cache=True)
-def sim_chunk(n_steps, k0, dt_s, rig, supervisor, setpoints, program, command, row, rows):
+def sim_chunk(n_steps, k0, dt_s, rig, supervisor, setpoints, program, command, row, rows, pace, estop):
     """n_steps periods of engine_step on the simulated rig from step k0 (engine time k dt), rows[i] getting step
     k0 + i's row; stops after a step that latched a trip. Returns (steps run, whether the last frame reached the
     program).
 
     rig: plant/simulated.SimulatedRig.kernel_state() (plant, plant params, height, realism, offsets, noise,
     applied frame, fault table, delay ring and its validity, frame buffer, design code), its noise drawn for
-    every step of the chunk."""
+    every step of the chunk. pace: pacing.PACE_* (PACE_T0_NS 0: unpaced, as fast as it computes; otherwise each
+    period waits for its deadline and its row gets its lateness and execution time, pacing.py); estop: a flag
+    (int8[1], shared memory in the engine process) read before every period: nonzero holds an E-stop."""
     plant, plant_params, height_m, realism, offsets, noise, applied, faults, ring, ring_valid, frame, design = rig
     usable = False
+    paced = pace[PACE_T0_NS] != 0
+    started, late_ns = 0, 0
     for i in range(n_steps):
+        if paced:
+            started, late_ns = wait_for_period(pace)
+        if estop[0] != 0:
+            supervisor.state[SV_ESTOP] = 1.0
         k = k0 + i
         validity = sim_read(k, plant, height_m, realism, offsets, noise, applied, dt_s, faults, ring, ring_valid,
                             frame)
         tripped_before = supervisor.state[SV_TRIP] != TRIP_NONE
-        usable = engine_step(k * dt_s, 0.0, frame, validity, True, supervisor, setpoints, program, command, row)
+        usable = engine_step(k * dt_s, late_ns * 1e-9, frame, validity, True, supervisor, setpoints, program,
+                             command, row)
         sim_write(plant, plant_params, design, command, applied, dt_s)
+        if paced:
+            row[E_EXEC] = (monotonic_ns() - started) * 1e-9
         copy_into(rows[i], 0, row)
         if not tripped_before and supervisor.state[SV_TRIP] != TRIP_NONE:
+            pace[PACE_RETURN_NS] = monotonic_ns()
             return i + 1, usable
+    pace[PACE_RETURN_NS] = monotonic_ns()
     return n_steps, usable

@@ -4,7 +4,7 @@ The signal set is data: an ordered tuple of (name, unit) pairs given at construc
 column each, names carrying their unit (`t_s`, `p_lv_Pa`). Memory is one block allocated up front:
 
     header  int64[8]                    magic, layout version, capacity, signal count, schema length,
-                                        write count (rows ever written)
+                                        write count (rows ever written), two holds (below)
     schema  UTF-8 JSON, padded to 64 B  [[name, unit], ...] so another process can attach by name
     data    float64[capacity, signals]  row k lives in slot k % capacity
 
@@ -18,6 +18,13 @@ overwritten during the copy (row c2 may be half written into its slot), so it is
 reported as missed, so one read returns at most capacity − 1 rows. A reader never retries, never
 waits and never stalls the writer.
 
+Holds, for the readers that must see every row (the recording, the run's metrics): such a reader
+publishes in a hold slot the sequence number it reads next (`hold`, −1 = no hold). A writer that is free to
+wait — an unpaced run, which would otherwise lap its recorder by computing faster than disk and metrics
+take rows — calls `wait_for_room(n)` before appending n rows, and waits while they would overwrite a row a
+hold still needs. A paced writer never waits: a reader that falls behind a real-time run counts the rows
+it missed.
+
 The backing store is private memory or, with `shared=True`, a `multiprocessing.shared_memory` block
 that another process opens with `TelemetryBuffer.attach(name)` (same API), so the engine can move
 into its own process. The fences are compiled into the numba kernels; on x86-64 they cost nothing
@@ -28,6 +35,7 @@ import json
 import mmap
 import os
 import sys
+import time
 from collections.abc import Sequence
 from multiprocessing.shared_memory import SharedMemory
 
@@ -38,7 +46,13 @@ from numba.extending import intrinsic
 _MAGIC = int.from_bytes(b"HMCLTEL1", "little")
 """Header word 0 of a telemetry block."""
 _LAYOUT_VERSION = 1
-_H_MAGIC, _H_VERSION, _H_CAPACITY, _H_SIGNALS, _H_SCHEMA_BYTES, _H_COUNT = range(6)
+_H_MAGIC, _H_VERSION, _H_CAPACITY, _H_SIGNALS, _H_SCHEMA_BYTES, _H_COUNT, _H_HOLD0 = range(7)
+HOLD_RECORDING, HOLD_METRICS = 0, 1
+"""Hold slots (module docstring): the recorder's and the run's metrics follower's."""
+_N_HOLDS = 2
+HOLD_WAIT_S = 10.0
+"""Longest a writer waits for a hold to move before it writes anyway (a reader that died must not stall a run;
+the reader, if alive, counts what it missed)."""
 _HEADER_WORDS = 8
 _ALIGN = 64
 
@@ -82,6 +96,13 @@ def ring_write(data, header, row):
         data[slot, j] = row[j]
     _release_fence()
     header[_H_COUNT] = seq + 1
+
+
+@njit(cache=True)
+def ring_write_block(data, header, rows):
+    """Append rows (float64[n, signals]) in order, each published as `ring_write` publishes one."""
+    for i in range(rows.shape[0]):
+        ring_write(data, header, rows[i])
 
 
 @njit(cache=True)
@@ -157,6 +178,7 @@ class TelemetryBuffer:
         self.header[_H_CAPACITY] = capacity
         self.header[_H_SIGNALS] = len(self.signals)
         self.header[_H_SCHEMA_BYTES] = len(schema_json)
+        self.header[_H_HOLD0:_H_HOLD0 + _N_HOLDS] = -1
         np.frombuffer(memory, np.uint8, len(schema_json), header_bytes)[:] = np.frombuffer(schema_json, np.uint8)
 
     @classmethod
@@ -206,6 +228,30 @@ class TelemetryBuffer:
     def write(self, row: np.ndarray) -> None:
         """Append one row (float64 array in schema order). The single writer only."""
         ring_write(self.data, self.header, row)
+
+    def write_block(self, rows: np.ndarray) -> None:
+        """Append rows (float64[n, signals] in schema order), oldest first. The single writer only."""
+        ring_write_block(self.data, self.header, rows)
+
+    def hold(self, slot: int, seq: int) -> None:
+        """Publish in hold `slot` (HOLD_*) that its reader reads row seq next (−1: it holds nothing)."""
+        self.header[_H_HOLD0 + slot] = seq
+
+    def room(self) -> int:
+        """Rows the writer can append now without overwriting one that a hold still needs (a reader treats the
+        slot of the row after the newest as being written, so a hold keeps capacity − 1 rows readable)."""
+        count = int(self.header[_H_COUNT])
+        holds = [int(h) for h in self.header[_H_HOLD0:_H_HOLD0 + _N_HOLDS] if h >= 0]
+        return self.capacity - 1 - (count - min(holds)) if holds else self.capacity
+
+    def wait_for_room(self, n: int, poll_s: float = 1e-3, timeout_s: float = HOLD_WAIT_S) -> bool:
+        """Wait until n rows fit without overwriting a held row (at most timeout_s); returns whether they do."""
+        deadline = time.monotonic() + timeout_s
+        while self.room() < n:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(poll_s)
+        return True
 
     def read_since(self, seq: int, max_rows: int | None = None) -> tuple[np.ndarray, int, int]:
         """Rows with sequence numbers from seq on (at most max_rows), as (rows, next_seq, missed).

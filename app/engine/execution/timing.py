@@ -102,6 +102,8 @@ class LoopTiming:
         self.last_overrun_step = -1
         self.last_overrun_t_s = math.nan
         self.gc_collections = 0
+        self.between_blocks = DurationStats()
+        """Python's time between two paced blocks of the simulated rig (pacing.py): in no period's execution."""
         self._recent: deque = deque()
         """(step, missed cycles) of the overruns in the last `window_steps` steps: a sliding window."""
         self._recent_missed = 0
@@ -154,4 +156,5 @@ class LoopTiming:
             "last_overrun_t_s": None if math.isnan(self.last_overrun_t_s) else self.last_overrun_t_s,
             "gc_collections": self.gc_collections,
             "overrun_fault": self.overrun_fault,
+            **({"between_blocks": self.between_blocks.summary_us()} if self.between_blocks.n else {}),
         }
