@@ -11,6 +11,10 @@ Python runs between blocks of at most `PACED_BLOCK_STEPS` periods (the inbox's p
 before the next block's first deadline; its time there is reported on its own (timing.LoopTiming's
 `between_blocks`), and a block boundary that overruns that slack shows as the next period's lateness.
 
+The block keeps the GIL while it sleeps: the engine process has no other thread that must run within 10 ms
+(its queues' feeder threads wait for the next block), and a kernel that released it would have to take it
+back on return, behind whichever thread held it then (up to the 5 ms switch interval: a missed deadline).
+
 The clock and the sleep are libc calls declared by name in the compiled code (not ctypes pointers), so the
 kernels that use them stay in numba's on-disk cache. CLOCK_MONOTONIC is the clock of Python's
 time.monotonic_ns and time.perf_counter on Linux.
