@@ -1,4 +1,5 @@
-"""Auth: each endpoint x {no token, viewer, operator, admin}; WebSocket and query tokens; hashed storage; audit log."""
+"""Auth: each endpoint x {no token, viewer, operator, admin}; WebSocket tokens, none in URLs; streams' Host and
+Origin; hashed storage; audit log."""
 
 import secrets
 import sqlite3
@@ -10,7 +11,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from api_support import PROTOCOLS_DIR, ROLES, bearer, open_context
 from app.api.app import create_app
-from app.api.auth import WS_SUBPROTOCOL, ensure_admin_token, require_role
+from app.api.auth import LOCAL_HOSTS, WS_SUBPROTOCOL, allowed_hosts, ensure_admin_token, host_name, require_role
 from app.api.context import DATABASE_FILE
 from app.store.api_db import ApiStore
 
@@ -47,6 +48,7 @@ RANK = {role: i for i, role in enumerate(ROLES)}
 @pytest.fixture(scope="module")
 def api(tmp_path_factory):
     context, tokens = open_context(tmp_path_factory.mktemp("auth"))
+    context.allowed_hosts = LOCAL_HOSTS | {"testserver"}  # the name TestClient sends
     app = create_app(context)
 
     @app.websocket("/api/v1/test-ws")
@@ -56,7 +58,7 @@ def api(tmp_path_factory):
         await websocket.close()
 
     @app.get("/api/v1/test-sse")
-    async def sse(principal=Depends(require_role("viewer", query_token=True))):
+    async def sse(principal=Depends(require_role("viewer", stream=True))):
         return {"role": principal.role}
 
     with TestClient(app) as client:
@@ -96,7 +98,7 @@ def test_websocket_auth_in_the_handshake(api):
     client, _, tokens = api
     with client.websocket_connect("/api/v1/test-ws", subprotocols=[WS_SUBPROTOCOL, f"bearer.{tokens['operator']}"]) as ws:
         assert ws.accepted_subprotocol == WS_SUBPROTOCOL and ws.receive_json() == {"role": "operator"}
-    with client.websocket_connect(f"/api/v1/test-ws?token={tokens['admin']}") as ws:
+    with client.websocket_connect("/api/v1/test-ws", headers=bearer(tokens["admin"])) as ws:
         assert ws.receive_json() == {"role": "admin"}
     for offered in ([WS_SUBPROTOCOL], [WS_SUBPROTOCOL, f"bearer.{tokens['viewer']}"], [WS_SUBPROTOCOL, "bearer.nope"]):
         with pytest.raises(WebSocketDisconnect) as refused:
@@ -105,11 +107,47 @@ def test_websocket_auth_in_the_handshake(api):
         assert refused.value.code == 1008
 
 
-def test_query_token_only_where_a_route_allows_it(api):
+def test_a_token_in_the_url_is_never_read(api):
+    """Issue 15: tokens never in URLs; SSE and WebSockets took ?token= (and logs and histories kept it)."""
     client, _, tokens = api
-    assert client.get(f"/api/v1/test-sse?token={tokens['viewer']}").json() == {"role": "viewer"}
-    assert client.get("/api/v1/test-sse").status_code == 401
-    assert client.get(f"/api/v1/protocols?token={tokens['admin']}").status_code == 401
+    assert client.get("/api/v1/test-sse", headers=bearer(tokens["viewer"])).json() == {"role": "viewer"}
+    for path in ("/api/v1/test-sse", "/api/v1/protocols"):
+        response = client.get(f"{path}?token={tokens['admin']}")
+        assert response.status_code == 401 and response.headers["content-type"] == "application/problem+json"
+    with pytest.raises(WebSocketDisconnect) as refused:
+        with client.websocket_connect(f"/api/v1/test-ws?token={tokens['admin']}"):
+            pass
+    assert refused.value.code == 1008
+
+
+def test_streams_answer_only_to_allowed_hosts_and_their_own_origin(api):
+    """DNS rebinding: a page of evil.example whose name now resolves to this server sends Host: evil.example."""
+    client, _, tokens = api
+    viewer = bearer(tokens["viewer"])
+    for host in ("evil.example", "evil.example:8000", "127.0.0.2"):
+        response = client.get("/api/v1/test-sse", headers={**viewer, "Host": host})
+        assert response.status_code == 421, host
+        assert response.headers["content-type"] == "application/problem+json"
+        assert "HMCL_ALLOWED_HOSTS" in response.json()["detail"]
+        with pytest.raises(WebSocketDisconnect) as refused:
+            with client.websocket_connect(f"ws://{host}/api/v1/test-ws", headers=bearer(tokens["admin"])):
+                pass
+        assert refused.value.code == 1008
+    assert client.get("/api/v1/test-sse", headers={**viewer, "Host": "localhost:8000"}).status_code == 200
+    assert client.get("/api/v1/test-sse", headers={**viewer, "Origin": "http://evil.example"}).status_code == 403
+    assert client.get("/api/v1/test-sse", headers={**viewer, "Origin": "http://testserver"}).status_code == 200
+    assert client.get("/api/v1/protocols", headers={**viewer, "Host": "evil.example"}).status_code == 200  # not a stream
+
+
+def test_allowed_hosts_setting():
+    assert allowed_hosts("127.0.0.1", {}) == LOCAL_HOSTS
+    assert allowed_hosts("10.0.0.5", {}) == LOCAL_HOSTS | {"10.0.0.5"}
+    assert allowed_hosts("0.0.0.0", {}) == LOCAL_HOSTS  # every interface is no name: the setting names them
+    assert allowed_hosts("0.0.0.0", {"HMCL_ALLOWED_HOSTS": "Rig-PC.lab, [::1]"}) == {"rig-pc.lab", "::1"}
+    for bad in ("rig-pc:8000", "http://rig-pc", "a,,b"):
+        with pytest.raises(ValueError, match="HMCL_ALLOWED_HOSTS"):
+            allowed_hosts("127.0.0.1", {"HMCL_ALLOWED_HOSTS": bad})
+    assert [host_name(h) for h in ("LocalHost:80", "[::1]:8000", "::1", "rig")] == ["localhost", "::1", "::1", "rig"]
 
 
 def test_tokens_are_stored_as_hashes_only(api):

@@ -143,13 +143,15 @@ def test_auth_of_websocket_and_sse(server):
         with connect(ws_url(live), subprotocols=[WS_SUBPROTOCOL, f"bearer.{tokens[role]}"], open_timeout=10) as ws:
             assert ws.subprotocol == WS_SUBPROTOCOL
             assert json.loads(ws.recv(timeout=10))["type"] == "idle"
-        with connect(ws_url(live, f"?token={tokens[role]}"), open_timeout=10) as ws:
-            assert json.loads(ws.recv(timeout=10))["type"] == "idle"
+        with pytest.raises(InvalidStatus) as refused:  # a token in the URL is not read
+            connect(ws_url(live, f"?token={tokens[role]}"), open_timeout=10)
+        assert refused.value.response.status_code == 403
     with httpx.Client(base_url=live.url, timeout=10) as http:
         assert http.get("/api/v1/events").status_code == 401
-        assert http.get("/api/v1/events?token=wrong").status_code == 401
+        assert http.get("/api/v1/events", headers=bearer("wrong")).status_code == 401
         for role in ROLES:
-            with http.stream("GET", f"/api/v1/events?token={tokens[role]}") as response:
+            assert http.get(f"/api/v1/events?token={tokens[role]}").status_code == 401
+            with http.stream("GET", "/api/v1/events", headers=bearer(tokens[role])) as response:
                 assert response.status_code == 200
                 assert response.headers["content-type"].startswith("text/event-stream")
                 lines = response.iter_lines()
@@ -159,7 +161,7 @@ def test_auth_of_websocket_and_sse(server):
 def read_sse(live, token, until_kind, found):
     """Collect SSE events into `found` until one of kind until_kind arrives (run in a thread)."""
     with httpx.Client(base_url=live.url, timeout=60) as http:
-        with http.stream("GET", f"/api/v1/events?token={token}") as response:
+        with http.stream("GET", "/api/v1/events", headers=bearer(token)) as response:
             for line in response.iter_lines():
                 if line.startswith("data: "):
                     event = json.loads(line[6:])

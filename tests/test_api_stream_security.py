@@ -76,11 +76,30 @@ def test_a_websocket_from_another_origin_is_refused(served):
     with connect(_ws(live), subprotocols=subprotocols, origin=f"http://127.0.0.1:{live.port}", open_timeout=10) as ws:
         assert json.loads(ws.recv(timeout=10))["type"] == "idle"
     with httpx.Client(base_url=live.url, timeout=10) as http:
-        assert http.get(f"/api/v1/events?token={token}", headers={"Origin": "http://evil.example"}).status_code == 403
+        assert http.get("/api/v1/events", headers={**bearer(token), "Origin": "http://evil.example"}).status_code == 403
+
+
+def test_streams_refuse_a_rebinding_host(served):
+    """DNS rebinding: a page of rebound.example, its name now resolving to 127.0.0.1, opens the streams; its
+    requests say Host: rebound.example (and Origin the same), which this server does not answer to."""
+    live, context = served
+    token, _ = context.api.create_token("viewer")
+    rebound = f"rebound.example:{live.port}"
+    with pytest.raises(InvalidStatus) as refused:  # the URL's host is the Host header; the socket goes to 127.0.0.1
+        connect(f"ws://{rebound}/api/v1/stream", sock=socket.create_connection(("127.0.0.1", live.port)),
+                subprotocols=[WS_SUBPROTOCOL, f"bearer.{token}"], open_timeout=10, origin=f"http://{rebound}")
+    assert refused.value.response.status_code == 403  # uvicorn refuses a WebSocket closed before accept with 403
+    with httpx.Client(base_url=live.url, timeout=10) as http:
+        response = http.get("/api/v1/events", headers={**bearer(token), "Host": rebound, "Origin": f"http://{rebound}"})
+        assert response.status_code == 421 and response.headers["content-type"] == "application/problem+json"
+        assert "rebound.example" in response.json()["detail"]
+        with http.stream("GET", "/api/v1/events", headers={**bearer(token), "Host": f"localhost:{live.port}"}) as ok:
+            assert ok.status_code == 200
 
 
 def test_no_token_reaches_the_log(tmp_path):
-    """The review: WebSocket handshakes are logged by uvicorn.error with their ?token= in clear."""
+    """The review: WebSocket handshakes are logged by uvicorn.error with their ?token= in clear. A token in a URL is
+    not read any more (401, or the upgrade refused); a client that still sends one must not get it logged."""
     context = open_server_context(tmp_path)
     token, _ = context.api.create_token("viewer")
     sock = socket.socket()
@@ -98,13 +117,14 @@ def test_no_token_reaches_the_log(tmp_path):
     try:
         while not server.started:
             time.sleep(0.02)
-        with connect(f"ws://127.0.0.1:{port}/api/v1/stream?token={token}", open_timeout=10) as ws:
-            ws.recv(timeout=10)
+        with pytest.raises(InvalidStatus):
+            connect(f"ws://127.0.0.1:{port}/api/v1/stream?token={token}", open_timeout=10)
         with connect(f"ws://127.0.0.1:{port}/api/v1/stream", subprotocols=[WS_SUBPROTOCOL, f"bearer.{token}"],
                      open_timeout=10) as ws:
             ws.recv(timeout=10)
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as http:
-            http.get(f"/api/v1/protocols?token={token}")
+            assert http.get(f"/api/v1/protocols?token={token}").status_code == 401
+            assert http.get(f"/api/v1/events?token={token}").status_code == 401
             http.get(f"/api/v1/{token}", headers=bearer(token))
         time.sleep(0.2)
     finally:

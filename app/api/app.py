@@ -1,8 +1,8 @@
 """The FastAPI application: `create_app(context)` with every router under /api/v1.
 
 Routers live one per module in app/api/routes (ROUTE_MODULES, each exposing `router`), so the run
-and stream endpoints plug in as further modules. Middleware, outermost first: the audit log of
-writes (app/api/audit.py), then the body guard (413 over 1 MiB, 422 for invalid or non-finite
+and stream endpoints plug in as further modules. Middleware, outermost first: the E-stop's lane (it
+presses the E-stop before anything else, app/api/estop.py), the audit log of writes (app/api/audit.py), then the body guard (413 over 1 MiB, 422 for invalid or non-finite
 JSON; app/api/problems.py). Every error is problem+json. The OpenAPI document
 (/api/v1/openapi.json, browsable at /api/v1/docs) marks each route's bearer security and the
 role it needs, and gives every 4xx/5xx response as application/problem+json. Shutting the app down
@@ -22,6 +22,7 @@ from app import __version__
 from app.api.audit import AuditLog
 from app.api.auth import require_role
 from app.api.context import AppContext
+from app.api.estop import EstopFirst
 from app.api.problems import PROBLEM_MEDIA_TYPE, BodyGuard, install_problem_handlers
 from app.api.web import mount_web
 from app.view.proxy import mount_view
@@ -136,9 +137,11 @@ def create_app(context: AppContext, live_view: bool = False) -> FastAPI:
     for router in routers:
         app.include_router(router, prefix=API_PREFIX)
     if view is not None:
-        mount_view(app, view, require_role("viewer"), ticket_path=f"{API_PREFIX}/view/ticket")
+        mount_view(app, view, require_role("viewer"), ticket_path=f"{API_PREFIX}/view/ticket",
+                   allowed_hosts=context.allowed_hosts)
     mount_web(app)
     app.add_middleware(BodyGuard, max_bytes=context.max_body_bytes)
     app.add_middleware(AuditLog, writer=context.audit)
+    app.add_middleware(EstopFirst, path=f"{API_PREFIX}/estop")
     app.openapi = lambda: _openapi(app, routers)
     return app

@@ -1,19 +1,23 @@
 """API tokens and roles (viewer < operator < admin), and the audit log of every write.
 
-A request authenticates with `Authorization: Bearer <token>`. Browsers cannot set that header on a
-WebSocket or an EventSource, so streams may carry the token elsewhere:
+A request authenticates with `Authorization: Bearer <token>`. A token never travels in a URL (query
+strings land in access logs, histories and Referer headers): `?token=` is not read anywhere. A browser's
+WebSocket cannot set that header, so a WebSocket may carry the token in its subprotocol list instead:
+`["hmcl", "bearer.<token>"]` (JavaScript: `new WebSocket(url, ["hmcl", "bearer." + token])`); the
+server accepts with subprotocol `hmcl` (`WS_SUBPROTOCOL`) so the token is never echoed. SSE clients
+send the header (fetch() with a streamed body, or any HTTP client); the dashboard's page-loaded views
+and downloads use short-lived tickets (app/api/tickets.py).
 
-- WebSocket: the subprotocol list `["hmcl", "bearer.<token>"]` (JavaScript:
-  `new WebSocket(url, ["hmcl", "bearer." + token])`); the server accepts with subprotocol `hmcl`
-  (`WS_SUBPROTOCOL`) so the token is never echoed. A `?token=` query parameter works too.
-- SSE (and any route that opts in with `query_token=True`): the `?token=` query parameter.
-  Query strings land in access logs, so prefer the header wherever the client can set it.
+Streams (every WebSocket, and a route with `require_role(..., stream=True)` such as SSE /events) also
+check where the request was sent (DNS rebinding: a page of another site resolving its own name to this
+server): its Host must be one of the server's `allowed_hosts` (HMCL_ALLOWED_HOSTS; default the bind
+address and the localhost names), else 421, and its Origin, when it has one, that Host, else 403.
 
 `require_role(role)` (or the route parameter types Viewer, Operator, Admin) is the dependency for
 all of these: it reads the token from the connection (Request or WebSocket), answers 401 (no valid token) or 403 (role too low) as problem+json on HTTP,
 and on a WebSocket raises WebSocketException 1008 before the handshake is accepted (the server then
-refuses the upgrade with HTTP 403). The token lookup is one indexed SQLite read on the event loop,
-so authentication never waits for the thread pool (E-stop must not queue behind other requests).
+refuses the upgrade with HTTP 403). The token is looked up in memory (app/store/api_db.py), so
+authentication never waits for the thread pool or the disk (E-stop must not queue behind other requests).
 
 A route that authenticates leaves its Principal in `scope[AUDIT_KEY]` for the audit log (app/api/audit.py).
 """
@@ -54,18 +58,15 @@ class Principal(NamedTuple):
         return f"token:{self.token_id}:{self.label}" if self.label else f"token:{self.token_id}"
 
 
-def token_from(connection: HTTPConnection, *, query_token: bool = False) -> str | None:
-    """The bearer token of a request or WebSocket handshake (module docstring), or None."""
+def token_from(connection: HTTPConnection) -> str | None:
+    """The bearer token of a request (its header) or WebSocket handshake (header or subprotocol), or None."""
     scheme, _, credentials = connection.headers.get("authorization", "").partition(" ")
     if scheme.lower() == "bearer" and credentials.strip():
         return credentials.strip()
-    websocket = connection.scope["type"] == "websocket"
-    if websocket:
+    if connection.scope["type"] == "websocket":
         for offered in connection.scope.get("subprotocols", ()):
             if offered.startswith(WS_TOKEN_PREFIX) and len(offered) > len(WS_TOKEN_PREFIX):
                 return offered[len(WS_TOKEN_PREFIX):]
-    if websocket or query_token:
-        return connection.query_params.get("token") or None
     return None
 
 
@@ -73,31 +74,70 @@ REVALIDATE_S = 0.5
 """How often a live stream re-checks that its token is still valid, s (a revoked token is cut within a second)."""
 
 
-def same_origin(connection: HTTPConnection) -> bool:
-    """False when the request carries an Origin whose host:port is not the Host it was sent to (a page of another
-    site, or a DNS-rebinding page, opening a WebSocket or EventSource); True without an Origin (not a browser)."""
+LOCAL_HOSTS = frozenset({"localhost", "127.0.0.1", "::1"})
+"""Host names a server always answers streams to (with its bind address: hmcl serve's default allow-list)."""
+ALLOWED_HOSTS_ENV = "HMCL_ALLOWED_HOSTS"
+"""Comma-separated host names (no ports) a server answers streams to, in place of the default (hmcl serve)."""
+
+
+def allowed_hosts(bind_host: str, environ=os.environ) -> frozenset[str]:
+    """The host names a server bound to bind_host answers streams to: HMCL_ALLOWED_HOSTS when set (read once, at
+    start), else bind_host (unless it is every interface: 0.0.0.0 or ::) with LOCAL_HOSTS. ValueError for a name
+    with a port, a scheme or a blank."""
+    text = environ.get(ALLOWED_HOSTS_ENV, "").strip()
+    if not text:
+        return LOCAL_HOSTS | ({host_name(bind_host)} - {"0.0.0.0", "::", ""})
+    names = [name.strip().lower() for name in text.split(",")]
+    bad = [name for name in names if not name or "/" in name or host_name(name) != name.strip("[]")]
+    if bad:
+        raise ValueError(f"{ALLOWED_HOSTS_ENV}: {', '.join(repr(b) for b in bad)} is not a host name (allowed: "
+                         "comma-separated names or addresses without port or scheme, e.g. 'localhost,rig-pc.lab')")
+    return frozenset(name.strip("[]") for name in names)
+
+
+def host_name(host: str) -> str:
+    """The name of a Host header's value, lower case, without its port or an IPv6 address's brackets."""
+    host = host.strip().lower()
+    if host.startswith("["):
+        return host[1:].partition("]")[0]
+    return host.rpartition(":")[0] if host.count(":") == 1 else host
+
+
+def stream_refusal(connection: HTTPConnection, allowed_hosts: frozenset[str]) -> tuple[int, str] | None:
+    """(status, detail) when a stream's handshake was sent to a Host not in allowed_hosts (421: a DNS-rebinding
+    page, whose name now resolves here) or carries an Origin that is not that Host (403: a page of another site);
+    None when both are right (no Origin: not a browser)."""
+    host = connection.headers.get("host", "")
+    if host_name(host) not in allowed_hosts:
+        return 421, (f"this server does not answer streams sent to host '{host_name(host)[:64]}' (allowed: "
+                     f"{', '.join(sorted(allowed_hosts))}; {ALLOWED_HOSTS_ENV} sets them)")
     origin = connection.headers.get("origin")
-    if origin is None:
-        return True
-    return origin.partition("://")[2].rstrip("/") == connection.headers.get("host", "")
+    if origin is not None and origin.partition("://")[2].rstrip("/") != host:
+        return 403, "the Origin of this page is not this server"
+    return None
 
 
 def _deny(connection: HTTPConnection, status: int, title: str, detail: str) -> Exception:
     if connection.scope["type"] == "websocket":
         return WebSocketException(code=1008, reason=detail[:120])
     headers = {"WWW-Authenticate": 'Bearer realm="hmcl"'} if status == 401 else None
-    return ApiProblem(status, "unauthorized" if status == 401 else "forbidden", title, detail, headers=headers)
+    slug = {401: "unauthorized", 421: "misdirected"}.get(status, "forbidden")
+    return ApiProblem(status, slug, title, detail, headers=headers)
 
 
-def require_role(minimum: str, *, query_token: bool = False) -> Callable:
-    """Dependency: the caller's Principal if its token holds `minimum` or a higher role; 401/403 otherwise."""
+def require_role(minimum: str, *, stream: bool = False) -> Callable:
+    """Dependency: the caller's Principal if its token holds `minimum` or a higher role; 401/403 otherwise.
+    stream (always on a WebSocket): first 421/403 for a Host or Origin that is not this server's (stream_refusal)."""
     if minimum not in ROLE_RANK:
         raise ValueError(f"role '{minimum}' is unknown (allowed: {', '.join(ROLES)})")
 
     async def dependency(connection: HTTPConnection) -> Principal:
-        if (connection.scope["type"] == "websocket" or query_token) and not same_origin(connection):
-            raise _deny(connection, 403, "Forbidden", "the Origin of this page is not this server")
-        token = token_from(connection, query_token=query_token)
+        if connection.scope["type"] == "websocket" or stream:
+            refusal = stream_refusal(connection, connection.app.state.context.allowed_hosts)
+            if refusal is not None:
+                raise _deny(connection, refusal[0], "Misdirected Request" if refusal[0] == 421 else "Forbidden",
+                            refusal[1])
+        token = token_from(connection)
         if token is None:
             raise _deny(connection, 401, "Unauthorized", "send a token: Authorization: Bearer <token>")
         info = connection.app.state.context.api.token_for(token)

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from app.api.audit import AuditWriter
+from app.api.auth import LOCAL_HOSTS
 from app.api.library import LoadReport, ProtocolLibrary
 from app.api.preflight import PreflightWorker
 from app.api.problems import MAX_BODY_BYTES
@@ -42,6 +43,8 @@ class AppContext:
     """The engine runtime's run manager (app/runtime), or None without an engine. GET /system calls its
     `system_state() -> dict` (JSON values; key `engine` is the engine's state in a word)."""
     max_body_bytes: int = MAX_BODY_BYTES
+    allowed_hosts: frozenset[str] = LOCAL_HOSTS
+    """Host names streams (WebSockets, SSE) answer to (app/api/auth.py stream_refusal; hmcl serve sets them)."""
     library_report: LoadReport | None = None
     """What loading the protocols directory did at start."""
     audit: AuditWriter = field(init=False)
@@ -55,7 +58,8 @@ class AppContext:
 
     @classmethod
     def open(cls, data_dir: str | Path, *, driver: str = "sim", protocols_dir: str | Path | None = None,
-             run_manager: Any = None, allowed_drivers: tuple[str, ...] = ()) -> "AppContext":
+             run_manager: Any = None, allowed_drivers: tuple[str, ...] = (),
+             allowed_hosts: frozenset[str] = LOCAL_HOSTS) -> "AppContext":
         """Open (creating if needed) the data directory's database and load the protocols directory.
 
         run_manager, when given, must work on the same data directory (its store is the context's).
@@ -69,7 +73,7 @@ class AppContext:
         library = ProtocolLibrary(api)
         report = library.load_directory(protocols_dir) if protocols_dir is not None else None
         return cls(data_dir=data_dir, runs=runs, api=api, library=library, driver=driver, run_manager=run_manager,
-                   library_report=report, allowed_drivers=tuple(allowed_drivers))
+                   library_report=report, allowed_drivers=tuple(allowed_drivers), allowed_hosts=allowed_hosts)
 
     @property
     def run_drivers(self) -> tuple[str, ...]:

@@ -102,7 +102,7 @@ def run(args) -> int:
     import uvicorn
 
     from app.api.app import create_app
-    from app.api.auth import ensure_admin_token
+    from app.api.auth import allowed_hosts, ensure_admin_token
     from app.api.context import AppContext
     from app.runtime.manager import RunManager
 
@@ -110,9 +110,13 @@ def run(args) -> int:
     # worker threads each kept tens of MB of an export's buffers (benchmarks/api_load.py, 300 MB budget).
     pa.set_memory_pool(pa.system_memory_pool())
     try:
+        hosts = allowed_hosts(args.host)
+    except ValueError as error:
+        raise CliError(str(error)) from None
+    try:
         manager = RunManager(args.data_dir, driver=driver)
         context = AppContext.open(args.data_dir, driver=driver, protocols_dir=protocols, run_manager=manager,
-                                  allowed_drivers=allowed)
+                                  allowed_drivers=allowed, allowed_hosts=hosts)
     except OSError as error:
         raise CliError(f"cannot open data directory '{args.data_dir}': {error.strerror}") from None
     try:
@@ -140,7 +144,9 @@ def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "serve", help="run the REST API server", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         description="Serve the hmcl REST API (/api/v1, OpenAPI at /api/v1/docs) with uvicorn, one worker.")
-    parser.add_argument("--host", default="127.0.0.1", help="address to listen on")
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="address to listen on; WebSockets and SSE answer only to it and the localhost names "
+                             "(HMCL_ALLOWED_HOSTS=name,name sets the names they answer to instead, e.g. for 0.0.0.0)")
     parser.add_argument("--port", type=int, default=8000, help="TCP port (1-65535)")
     parser.add_argument("--driver", default="sim", help="rig driver: sim | udp://HOST:PORT")
     parser.add_argument("--data-dir", default="data", help="database and recordings directory")

@@ -9,6 +9,12 @@ Tokens are stored as the SHA-256 of the token text only. A token is 32 random by
 nothing can be guessed from its hash and a plain hash is enough; slow password hashes (bcrypt,
 argon2) protect low-entropy secrets and would cost milliseconds on every request.
 
+`token_for` answers from memory: every unrevoked token's hash is read at open, and each token made,
+read or revoked through this store since is kept up to date, so authenticating a request touches no
+file (the E-stop is authenticated on the event loop, app/api/estop.py). Tokens are revoked through
+this store only (the API); one made by another process (`hmcl token create` beside a running server)
+is read from the file at its first use.
+
 Protocol revisions are immutable: triggers refuse any UPDATE or DELETE of a revision row.
 """
 
@@ -142,6 +148,10 @@ class ApiStore(SqliteFile):
         super().__init__(path)
         conn = self._conn()
         self._migrate(conn)
+        self._active: dict[str, TokenInfo] = {digest: TokenInfo(*row) for digest, *row in conn.execute(
+            "SELECT token_sha256, id, role, label, created_utc, created_by, revoked_utc FROM tokens "
+            "WHERE revoked_utc IS NULL")}
+        """token_sha256 -> every unrevoked token known to this store (module docstring)."""
 
     def _migrate(self, conn: sqlite3.Connection) -> None:
         """Apply the migrations the API tables lack, each in its own transaction."""
@@ -174,11 +184,12 @@ class ApiStore(SqliteFile):
         """Store a token (its hash) with a role; ValueError for an unknown role."""
         if role not in ROLES:
             raise ValueError(f"role '{role}' is unknown (allowed: {', '.join(ROLES)})")
-        now = utc_now()
+        now, digest = utc_now(), token_sha256(token)
         cursor = self._conn().execute(
             "INSERT INTO tokens (token_sha256, role, label, created_utc, created_by) VALUES (?, ?, ?, ?, ?)",
-            (token_sha256(token), role, label, now, created_by))
-        return TokenInfo(cursor.lastrowid, role, label, now, created_by, None)
+            (digest, role, label, now, created_by))
+        info = self._active[digest] = TokenInfo(cursor.lastrowid, role, label, now, created_by, None)
+        return info
 
     def create_token(self, role: str, *, label: str = "", created_by: str = "cli") -> tuple[str, TokenInfo]:
         """A new random token with this role: (its text, shown once; what is stored)."""
@@ -186,11 +197,20 @@ class ApiStore(SqliteFile):
         return token, self.add_token(token, role, label=label, created_by=created_by)
 
     def token_for(self, token: str) -> TokenInfo | None:
-        """The stored, unrevoked token with this text, or None."""
-        row = self._conn().execute(
-            "SELECT id, role, label, created_utc, created_by, revoked_utc FROM tokens "
-            "WHERE token_sha256=? AND revoked_utc IS NULL", (token_sha256(token),)).fetchone()
-        return None if row is None else TokenInfo(*row)
+        """The stored, unrevoked token with this text, or None (from memory when known, module docstring)."""
+        digest = token_sha256(token)
+        info = self._active.get(digest)
+        if info is None:
+            row = self._conn().execute(
+                "SELECT id, role, label, created_utc, created_by, revoked_utc FROM tokens "
+                "WHERE token_sha256=? AND revoked_utc IS NULL", (digest,)).fetchone()
+            if row is not None:
+                info = self._active[digest] = TokenInfo(*row)
+        return info
+
+    def known_token(self, token: str) -> TokenInfo | None:
+        """The unrevoked token with this text if this store knows it already, else None; never reads the file."""
+        return self._active.get(token_sha256(token))
 
     def token_active(self, token_id: int) -> bool:
         """True while the token with this id exists and is not revoked (live streams re-check it)."""
@@ -210,6 +230,8 @@ class ApiStore(SqliteFile):
 
     def revoke_token(self, token_id: int) -> TokenInfo:
         """Revoke a token by id (KeyError if there is none); revoking twice keeps the first time."""
+        for digest in [d for d, info in list(self._active.items()) if info.id == token_id]:
+            self._active.pop(digest, None)  # before the file: no request is let in between
         conn = self._conn()
         conn.execute("UPDATE tokens SET revoked_utc=COALESCE(revoked_utc, ?) WHERE id=?", (utc_now(), token_id))
         row = conn.execute("SELECT id, role, label, created_utc, created_by, revoked_utc FROM tokens WHERE id=?",

@@ -15,7 +15,7 @@ only requests carrying the live view's per-start secret, app/view/gate.py), so
 - `WebSocket /view` (the client derives it from the page URL) takes that cookie (or an
   `Authorization: Bearer` header, for non-browser clients). Without a valid one the handshake is
   refused before it is accepted: HTTP 401 (403 for a token without the viewer role, or an Origin that
-  is not the page's host) where the ASGI server supports denial responses, else close code 1008. An
+  is not the page's host; 421 for a Host the server does not answer to, DNS rebinding) where the ASGI server supports denial responses, else close code 1008. An
   accepted connection is relayed frame by frame to viser, presenting the live view's secret and
   offering only viser's own `viser-v<version>` subprotocol.
 
@@ -42,7 +42,7 @@ from fastapi.responses import FileResponse, PlainTextResponse, RedirectResponse
 from pydantic import BaseModel, Field
 from starlette.requests import HTTPConnection
 
-from app.api.auth import REVALIDATE_S, same_origin, token_from
+from app.api.auth import LOCAL_HOSTS, REVALIDATE_S, stream_refusal, token_from
 from app.view.gate import new_secret
 
 VIEW_PATH = "/view"
@@ -179,8 +179,10 @@ def _upstream_url(live_view) -> str:
     return f"ws://{host}:{live_view.port}"
 
 
-def mount_view(app: FastAPI, live_view, require_viewer, ticket_path: str = VIEW_PATH + "/ticket") -> None:
-    """Add the ticket, page and WebSocket routes of the live view to app (module docstring)."""
+def mount_view(app: FastAPI, live_view, require_viewer, ticket_path: str = VIEW_PATH + "/ticket",
+               allowed_hosts: frozenset[str] = LOCAL_HOSTS) -> None:
+    """Add the ticket, page and WebSocket routes of the live view to app (module docstring); its WebSocket answers
+    only handshakes sent to one of allowed_hosts from no Origin or that host's (app/api/auth.py stream_refusal)."""
     sessions = ViewSessions()
 
     @app.post(ticket_path, summary="A single-use ticket for one load of the live view's page (/view/?ticket=...)",
@@ -208,8 +210,9 @@ def mount_view(app: FastAPI, live_view, require_viewer, ticket_path: str = VIEW_
     @app.websocket(VIEW_PATH)
     async def view_socket(websocket: WebSocket):
         try:
-            if not same_origin(websocket):
-                raise _Refused(403, "the Origin is not this server")
+            refusal = stream_refusal(websocket, allowed_hosts)
+            if refusal is not None:
+                raise _Refused(*refusal)
             token = sessions.token(websocket.cookies.get(COOKIE))
             try:
                 await _authorise(require_viewer, websocket, token)

@@ -2,8 +2,9 @@
 
 One run at a time (409 while another is active, 409 while a fault is latched until an operator
 acknowledges it). The engine applies stop, abort and live changes at a step boundary; `POST /estop`
-sets the shared flag the engine reads at the start of every step, from a plain async handler that
-waits for nothing (no thread pool, no database write, no lock): every authenticated role may press it.
+sets the shared flag the engine reads at the start of every step before any other part of the app sees the
+request (app/api/estop.py), waiting for nothing (no thread pool, no database, no lock): every authenticated
+role may press it.
 Exports stream from the recording (app/store/export.py), never the whole run in memory; the browser's own
 download of one authenticates with the download cookie (app/api/routes/downloads.py).
 """
@@ -17,6 +18,7 @@ from fastapi.responses import StreamingResponse
 from starlette.concurrency import iterate_in_threadpool, run_in_threadpool
 
 from app.api.auth import Operator, Principal, Viewer
+from app.api.estop import PRESSED_KEY
 from app.api.models import FieldProblem
 from app.api.problems import ApiProblem, responses
 from app.api.routes.downloads import DownloadViewer
@@ -235,7 +237,8 @@ async def change_run(request: Request, run_id: str, body: RunPatch, principal: O
              responses=responses(401, s503="No engine"))
 async def estop(request: Request, principal: Viewer) -> EstopAccepted:
     manager = _manager(request)
-    manager.estop(principal.author)
+    if not request.scope.get(PRESSED_KEY):  # the E-stop's lane pressed it already for a token it knew
+        manager.estop(principal.author)
     return EstopAccepted(run_id=_active_id(manager))
 
 

@@ -1,6 +1,7 @@
 """Live streams: WebSocket `/stream` of decimated telemetry, SSE `/events` of run events, alarms and faults.
 
-WebSocket `/stream?signals=…&rate_hz=…&sample_hz=…` (viewer; token in the handshake, app/api/auth.py).
+WebSocket `/stream?signals=…&rate_hz=…&sample_hz=…` (viewer; token in the handshake's header or
+subprotocol, never the URL; Host and Origin this server's, app/api/auth.py).
 JSON text messages, each with `type`:
 
 - `meta` when a run's telemetry starts: `run_id`, `units` {column: clinical unit}, `sample_hz`;
@@ -13,7 +14,7 @@ JSON text messages, each with `type`:
 - `idle` once a second between runs;
 - `error` (then close 1008) for a bad query: `field` and `message`.
 
-SSE `/events` (viewer, `?token=` allowed): one event per run event of the run manager's feed
+SSE `/events` (viewer; the bearer header, never `?token=`; Host and Origin as the WebSocket's): one event per run event of the run manager's feed
 (app/runtime/feed.py): `event:` its kind (created, state, parameter, fault, alarm, rejected, operator,
 estop, acknowledged, report, finished, ...), `id:` its sequence number, `data:` the JSON event. The
 first event, `status`, is the manager's current status.
@@ -37,8 +38,8 @@ router = APIRouter(tags=["streams"])
 
 WsViewer = Annotated[Principal, Depends(require_role("viewer"))]
 """A viewer (or higher) authenticated in the WebSocket handshake."""
-SseViewer = Annotated[Principal, Depends(require_role("viewer", query_token=True))]
-"""A viewer (or higher) with the bearer header or `?token=` (an EventSource cannot set headers)."""
+SseViewer = Annotated[Principal, Depends(require_role("viewer", stream=True))]
+"""A viewer (or higher) with the bearer header, on a Host and from an Origin of this server (app/api/auth.py)."""
 
 DEFAULT_SIGNALS = ("sensor_p_lv_Pa", "sensor_p_ao_Pa", "sensor_h_ao_m", "sensor_q_pump_m3_s", "hr_bpm")
 """Telemetry columns streamed when the client names none."""
