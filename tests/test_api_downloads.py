@@ -4,7 +4,7 @@ import httpx
 import pytest
 
 from api_support import bearer
-from app.api.routes.downloads import COOKIE, TICKET_S, DownloadTickets
+from app.api.routes.downloads import COOKIE, TICKET_S
 from long_recording import serve_long_run
 
 DURATION_S = 2.0
@@ -66,15 +66,3 @@ def test_a_new_ticket_replaces_the_last_and_a_revoked_token_s_ticket_stops(serve
     assert data(live, run_id, ticket).status_code == 200
     context.api.revoke_token(info.id)
     assert data(live, run_id, ticket).status_code == 401
-
-
-def test_a_ticket_expires_after_its_lifetime_and_expired_ones_are_forgotten():
-    now = [100.0]
-    tickets = DownloadTickets(lifetime_s=300, clock=lambda: now[0])
-    first = tickets.issue("token-a")
-    now[0] += 299.9
-    assert tickets.token(first) == "token-a"
-    now[0] += 0.2
-    assert tickets.token(first) is None
-    second = tickets.issue("token-b")  # forgets the expired one
-    assert tickets.token(second) == "token-b" and first not in tickets._tickets

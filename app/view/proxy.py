@@ -19,7 +19,8 @@ only requests carrying the live view's per-start secret, app/view/gate.py), so
   accepted connection is relayed frame by frame to viser, presenting the live view's secret and
   offering only viser's own `viser-v<version>` subprotocol.
 
-A view session stands for the token that redeemed its ticket, in this process's memory only (at most
+Tickets and view sessions are app/api/tickets.py's, under the policies VIEW_TICKETS and VIEW_SESSIONS: a
+view session stands for the token that redeemed its ticket, in this process's memory only (at most
 MAX_SESSIONS, the oldest forgotten first; a server restart ends them all). `require_viewer(connection)`
 is the API's auth (for example `app.api.auth.require_role("viewer")`): called with a starlette
 HTTPConnection of an http scope (for the WebSocket, its handshake request) that carries the token as an
@@ -31,8 +32,6 @@ is open: a revoked token's view is cut (1008).
 
 import asyncio
 import inspect
-import time
-from collections import OrderedDict
 from pathlib import Path
 
 import viser
@@ -43,7 +42,7 @@ from pydantic import BaseModel, Field
 from starlette.requests import HTTPConnection
 
 from app.api.auth import LOCAL_HOSTS, REVALIDATE_S, stream_refusal, token_from
-from app.view.gate import new_secret
+from app.api.tickets import TicketPolicy, Tickets
 
 VIEW_PATH = "/view"
 """Where the page (VIEW_PATH + "/") and its WebSocket (VIEW_PATH) live."""
@@ -55,6 +54,10 @@ MAX_TICKETS = 1024
 """Tickets waiting at most (the oldest is dropped first)."""
 MAX_SESSIONS = 256
 """View sessions kept at most (the oldest is forgotten first: its page must sign in again)."""
+VIEW_TICKETS = TicketPolicy(lifetime_s=TICKET_TTL_S, single_use=True, one_per_token=False, max_live=MAX_TICKETS)
+"""A page load's ticket: once, within TICKET_TTL_S."""
+VIEW_SESSIONS = TicketPolicy(lifetime_s=None, single_use=False, one_per_token=False, max_live=MAX_SESSIONS)
+"""A view session (the cookie a redeemed ticket opens): until forgotten or the server restarts."""
 CLIENT_INDEX = Path(viser.__file__).parent / "client" / "build" / "index.html"
 """viser's whole browser client in one file."""
 _PAGE_HEADERS = {"Cache-Control": "no-store", "X-Frame-Options": "SAMEORIGIN", "Referrer-Policy": "no-referrer",
@@ -67,39 +70,6 @@ class ViewTicket(BaseModel):
 
     ticket: str = Field(description="load /view/?ticket=<ticket> with it, once")
     expires_in_s: float = Field(description="seconds left to use it")
-
-
-class ViewSessions:
-    """Tickets and the view sessions they open (module docstring), in memory; used from the event loop only."""
-
-    def __init__(self, clock=time.monotonic) -> None:
-        self._clock = clock
-        self._tickets: OrderedDict[str, tuple[str, float]] = OrderedDict()
-        self._sessions: OrderedDict[str, str] = OrderedDict()
-
-    def ticket(self, token: str) -> str:
-        """A new ticket standing for token, good once within TICKET_TTL_S."""
-        now = self._clock()
-        while self._tickets and (len(self._tickets) >= MAX_TICKETS or next(iter(self._tickets.values()))[1] <= now):
-            self._tickets.popitem(last=False)
-        ticket = new_secret()
-        self._tickets[ticket] = (token, now + TICKET_TTL_S)
-        return ticket
-
-    def redeem(self, ticket: str) -> str | None:
-        """A new session id for an unused, unexpired ticket (which is used up), else None."""
-        token, expires = self._tickets.pop(ticket, (None, 0.0))
-        if token is None or expires <= self._clock():
-            return None
-        session = new_secret()
-        self._sessions[session] = token
-        while len(self._sessions) > MAX_SESSIONS:
-            self._sessions.popitem(last=False)
-        return session
-
-    def token(self, session: str | None) -> str | None:
-        """The token a session stands for, or None."""
-        return None if session is None else self._sessions.get(session)
 
 
 class _Refused(Exception):
@@ -183,28 +153,29 @@ def mount_view(app: FastAPI, live_view, require_viewer, ticket_path: str = VIEW_
                allowed_hosts: frozenset[str] = LOCAL_HOSTS) -> None:
     """Add the ticket, page and WebSocket routes of the live view to app (module docstring); its WebSocket answers
     only handshakes sent to one of allowed_hosts from no Origin or that host's (app/api/auth.py stream_refusal)."""
-    sessions = ViewSessions()
+    tickets, sessions = Tickets(VIEW_TICKETS), Tickets(VIEW_SESSIONS)
 
     @app.post(ticket_path, summary="A single-use ticket for one load of the live view's page (/view/?ticket=...)",
               tags=["view"])
     async def view_ticket(request: Request) -> ViewTicket:
         token = token_from(request)
         await _authorise(require_viewer, request, token)
-        return ViewTicket(ticket=sessions.ticket(token), expires_in_s=TICKET_TTL_S)
+        return ViewTicket(ticket=tickets.issue(token), expires_in_s=VIEW_TICKETS.lifetime_s)
 
     @app.get(VIEW_PATH + "/", include_in_schema=False)
     async def view_page(request: Request):
         ticket = request.query_params.get("ticket")
         if ticket is not None:
-            session = sessions.redeem(ticket)
-            if session is None:
+            token = tickets.redeem(ticket)
+            if token is None:
                 raise HTTPException(401, "the ticket is unknown, used or expired: ask for a new one")
-            await _authorise(require_viewer, request, sessions.token(session))
+            await _authorise(require_viewer, request, token)
+            session = sessions.issue(token)
             response = RedirectResponse(VIEW_PATH + "/", status_code=303, headers=_PAGE_HEADERS)
             response.set_cookie(COOKIE, session, httponly=True, samesite="strict", path=VIEW_PATH,
                                 secure=request.url.scheme == "https")
             return response
-        await _authorise(require_viewer, request, sessions.token(request.cookies.get(COOKIE)))
+        await _authorise(require_viewer, request, sessions.redeem(request.cookies.get(COOKIE)))
         return FileResponse(CLIENT_INDEX, media_type="text/html", headers=_PAGE_HEADERS)
 
     @app.websocket(VIEW_PATH)
@@ -213,7 +184,7 @@ def mount_view(app: FastAPI, live_view, require_viewer, ticket_path: str = VIEW_
             refusal = stream_refusal(websocket, allowed_hosts)
             if refusal is not None:
                 raise _Refused(*refusal)
-            token = sessions.token(websocket.cookies.get(COOKIE))
+            token = sessions.redeem(websocket.cookies.get(COOKIE))
             try:
                 await _authorise(require_viewer, websocket, token)
             except Exception as denied:

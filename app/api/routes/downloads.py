@@ -4,15 +4,13 @@ A link (`<a href download>`) cannot send an Authorization header, and a token in
 history and the access log. So the dashboard, signed in with its token, asks `POST /downloads/session` just before
 a download and is answered with the cookie `hmcl_download` (HttpOnly: no script reads it; SameSite=Strict: no page
 of another site sends it; Path: the API's runs/, of which only the data export reads it; Max-Age TICKET_S; Secure over https). The cookie holds a random
-ticket, never the token: the server keeps ticket -> (token, expiry) in memory, one ticket per token (a new one
-replaces the last). `DownloadViewer`, the dependency of `GET /runs/{id}/data`, takes the header first; without
+ticket, never the token: app/api/tickets.py keeps ticket -> token in memory under DOWNLOAD_TICKETS, one ticket per
+token (a new one replaces the last). `DownloadViewer`, the dependency of `GET /runs/{id}/data`, takes the header first; without
 it, an unexpired ticket stands for its token, which is then checked like a header token (a revoked token's
 ticket is refused at once). A request that says it comes from another site (Sec-Fetch-Site: cross-site or
 same-site) is never authorised by the cookie.
 """
 
-import secrets
-import time
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Request, Response
@@ -20,6 +18,7 @@ from starlette.requests import HTTPConnection
 
 from app.api.auth import Principal, Viewer, require_role
 from app.api.problems import responses
+from app.api.tickets import TicketPolicy, Tickets
 
 router = APIRouter(tags=["runs"])
 
@@ -31,37 +30,15 @@ _BROWSER_OWN = frozenset({"same-origin", "none"})
 """Sec-Fetch-Site values of a page of this server, or of the user's own navigation (typed, bookmarked)."""
 
 
-class DownloadTickets:
-    """Ticket -> (token, expiry on the monotonic clock), one live ticket per token."""
-
-    def __init__(self, lifetime_s: float = TICKET_S, clock=time.monotonic) -> None:
-        self.lifetime_s, self._clock = lifetime_s, clock
-        self._tickets: dict[str, tuple[str, float]] = {}
-        self._by_token: dict[str, str] = {}
-
-    def issue(self, token: str) -> str:
-        """A new ticket for token (its last one, and every expired one, forgotten)."""
-        now = self._clock()
-        for ticket, (owner, expiry) in list(self._tickets.items()):
-            if expiry <= now:
-                del self._tickets[ticket], self._by_token[owner]
-        self._tickets.pop(self._by_token.get(token, ""), None)
-        ticket = secrets.token_urlsafe(32)
-        self._tickets[ticket] = (token, now + self.lifetime_s)
-        self._by_token[token] = ticket
-        return ticket
-
-    def token(self, ticket: str) -> str | None:
-        """The token a ticket stands for, or None when it is unknown or expired."""
-        token, expiry = self._tickets.get(ticket, (None, 0.0))
-        return token if expiry > self._clock() else None
+DOWNLOAD_TICKETS = TicketPolicy(lifetime_s=TICKET_S, single_use=False, one_per_token=True, max_live=1024)
+"""A download cookie's ticket: any number of requests within TICKET_S, one per token (a new one replaces the last)."""
 
 
-def tickets_of(connection: HTTPConnection) -> DownloadTickets:
+def tickets_of(connection: HTTPConnection) -> Tickets:
     """The app's download tickets (made at the first use)."""
     state = connection.app.state
     if not hasattr(state, "download_tickets"):
-        state.download_tickets = DownloadTickets()
+        state.download_tickets = Tickets(DOWNLOAD_TICKETS)
     return state.download_tickets
 
 
@@ -72,7 +49,7 @@ async def _viewer_by_header_or_cookie(request: Request) -> Principal:
     ticket = request.cookies.get(COOKIE)
     own_site = request.headers.get("sec-fetch-site", "none") in _BROWSER_OWN
     if "authorization" not in request.headers and ticket and own_site:
-        token = tickets_of(request).token(ticket)
+        token = tickets_of(request).redeem(ticket)
         if token is not None and token.isascii() and token.isprintable():
             headers = [*request.scope["headers"], (b"authorization", f"Bearer {token}".encode("latin-1"))]
             return await _require_viewer(HTTPConnection(dict(request.scope, headers=headers)))
