@@ -11,8 +11,10 @@ Starts `hmcl serve` (sim driver, loopback, a temporary data directory), records 
 - meanwhile this process sends POST /estop (viewer token) then POST /faults/acknowledge (operator) at
   `--estop-hz` on its own connection and times each answer.
 
-Prints the E-stop's and the acknowledge's p50/p99/max latency, the background request rate by kind,
-and the count of background errors (any status other than 200). All on 127.0.0.1.
+Before the load starts, the same presses for `--quiet-seconds` s with no background request: the machine's
+noise floor (the other work of a shared machine shows there too). Prints the E-stop's and the acknowledge's
+p50/p99/max latency in both phases, the load average, the background request rate by kind, and the count of
+background errors (any status other than 200). All on 127.0.0.1.
 
     python3 benchmarks/estop_load.py [--seconds 30] [--procs 2] [--clients 16] [--estop-hz 5]
 """
@@ -20,6 +22,7 @@ and the count of background errors (any status other than 200). All on 127.0.0.1
 import argparse
 import asyncio
 import multiprocessing as mp
+import os
 import subprocess
 import sys
 import tempfile
@@ -110,6 +113,7 @@ def figures(label: str, latencies: np.ndarray) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=30.0, help="length of the saturated phase, s")
+    parser.add_argument("--quiet-seconds", type=float, default=10.0, help="length of the unloaded phase before, s")
     parser.add_argument("--procs", type=int, default=2, help="load processes")
     parser.add_argument("--clients", type=int, default=16, help="concurrent connections per load process")
     parser.add_argument("--heavy-every", type=int, default=10, help="one heavy request per this many of a connection")
@@ -127,6 +131,8 @@ def main() -> int:
             run_id = start(http, "estop-load", paced=False)
             wait_finished(http, run_id, args.record_s * 5 + 120)
             port = http.base_url.port
+            quiet_estops, quiet_acks = press(http, tokens, args.estop_hz, time.time() + args.quiet_seconds)
+            quiet_load = os.getloadavg()[0]
 
             context = mp.get_context("spawn")
             counts, until = context.Queue(), time.time() + 2.0 + args.seconds
@@ -145,6 +151,10 @@ def main() -> int:
                 worker.join()
         print(f"hmcl serve (log level {args.log_level}); load: {args.procs} processes x {args.clients} connections, "
               f"one heavy request in {args.heavy_every}; {seconds:.1f} s; recording of {args.record_s:g} s")
+        print(f"no background load (load average {quiet_load:.1f}):")
+        print(figures("POST /estop", quiet_estops))
+        print(figures("POST /faults/acknowledge", quiet_acks))
+        print(f"saturated (load average {os.getloadavg()[0]:.1f} at the end):")
         print(figures("POST /estop", estops))
         print(figures("POST /faults/acknowledge", acks))
         rates = ", ".join(f"{kind} {n / (seconds + 2.0):.1f}/s" for kind, n in sorted(done.items()))
