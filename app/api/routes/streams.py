@@ -155,7 +155,9 @@ async def stream(websocket: WebSocket, principal: WsViewer, signals: str | None 
 # whole stream (OpenAPI 3.2), so the 200 answer gives only an example.
 @router.get("/events", response_class=EventSourceResponse,
             summary="Server-sent events: run state changes, parameter changes, alarms, faults (text/event-stream)",
-            responses={**responses(401, s503="No engine"), 200: {
+            responses={**responses(401, s403="An Origin that is not this server",
+                                   s421="A Host this server does not answer streams to (HMCL_ALLOWED_HOSTS)",
+                                   s503="No engine"), 200: {
                 "description": "An endless text/event-stream, one event per run event",
                 "content": {"text/event-stream": {
                     "example": 'event: state\nid: 7\ndata: {"kind": "state", "run_id": "20261213T151504Z-3fa2c1", '
