@@ -176,7 +176,7 @@ def test_paced_run_conflict_live_changes_stream_and_estop(server, clients):
     sse_events: list = []
     listener = threading.Thread(target=read_sse, args=(live, tokens["viewer"], "finished", sse_events), daemon=True)
     listener.start()
-    time.sleep(0.3)
+    wait_for(lambda: sse_events, timeout_s=30, what="the SSE stream's first event")  # subscribed: sees "created"
     run_id = operator.start_run(LONG).run_id
     with pytest.raises(ApiError) as second:
         operator.start_run(SHORT, paced=False)
