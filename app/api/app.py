@@ -2,8 +2,9 @@
 
 Routers live one per module in app/api/routes (ROUTE_MODULES, each exposing `router`), so the run
 and stream endpoints plug in as further modules. Middleware, outermost first: the E-stop's lane (it
-presses the E-stop before anything else, app/api/estop.py), the audit log of writes (app/api/audit.py), then the body guard (413 over 1 MiB, 422 for invalid or non-finite
-JSON; app/api/problems.py). Every error is problem+json. The OpenAPI document
+presses the E-stop before anything else, app/api/estop.py), the audit log of writes
+(app/api/audit.py), then the body guard (413 over 1 MiB, 422 for invalid or non-finite JSON;
+app/api/problems.py). Every error is problem+json. The OpenAPI document
 (/api/v1/openapi.json, browsable at /api/v1/docs) marks each route's bearer security and the
 role it needs, and gives every 4xx/5xx response as application/problem+json. Shutting the app down
 aborts a run still active and closes the run manager (app/runtime/manager.py).

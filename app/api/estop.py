@@ -6,8 +6,9 @@ role, calls `RunManager.estop(author)` at once, whose first statement sets the s
 reads every step. Only then does the request go on through the audit log, the body guard and the
 route, which answers (and, for a token this process had not yet seen, presses the E-stop itself
 after its own look-up). So the flag never waits for the audit insert, the body read, FastAPI's
-dependency solving or the response; what it can wait for is the event loop reaching the request,
-which the other lanes bound (the thread pool's size and the switch interval, app/cli/serve.py).
+dependency solving or the response. What it still waits for is the event loop reaching the request:
+on a saturated 2-core machine that wait, not the app's own work, is the E-stop's latency
+(benchmarks/estop_load.py; its noise-floor phase shows the same presses without the load).
 
 An E-stop with no token or an unknown or revoked one sets nothing and is answered 401 like any
 request: the E-stop on the network is the lab's second button, not the mushroom on the rig (the
