@@ -165,6 +165,8 @@ def dashboard_load(base_url: str, token: str, run_id: str, rate_hz: float, clien
 
 
 def latency_line(label: str, latencies: np.ndarray, seconds: float) -> str:
+    if len(latencies) == 0:
+        return f"{label:<26} no request completed in {seconds:.1f} s"
     return (f"{label:<26} n={len(latencies):6d} ({len(latencies) / seconds:5.1f}/s)  p50 "
             f"{np.percentile(latencies, 50):6.2f} ms  p99 {np.percentile(latencies, 99):6.2f} ms  p99.9 "
             f"{np.percentile(latencies, 99.9):7.2f} ms  max {latencies.max():7.2f} ms")
@@ -174,7 +176,7 @@ def timing_line(label: str, run: dict) -> str:
     timing = run["report"]["timing"]
     late = timing["lateness"]
     fault = f" ({run['fault_cause']})" if run.get("fault_cause") else ""
-    return (f"{label:<26} {run['state']}{fault}; steps {timing['steps']:7d}  missed {timing['missed_deadlines']:4d} "
+    return (f"{label:<26} {run['state']}{fault}; steps {timing['steps']:7d} ({timing['steps'] * 0.0005:.0f} s)  missed {timing['missed_deadlines']:4d} "
             f"({timing['missed_fraction'] * 100:.4f} %)  late p99 {late['p99_us']:6.1f} us p99.9 {late['p99_9_us']:6.1f}"
             f" us max {late['max_us']:8.1f} us")
 
@@ -187,7 +189,7 @@ def verdict(quiet: dict, busy: dict, api_ms: np.ndarray) -> str:
         checks.append(f"{label}: fault {'no' if run['state'] == 'stopped' else 'YES'}, missed < 0.01 % "
                       f"{'yes' if timing['missed_fraction'] < 1e-4 else 'NO'}, p99.9 lateness < 0.5 ms "
                       f"{'yes' if timing['lateness']['p99_9_us'] < 500 else 'NO'}")
-    checks.append(f"API p99 < 20 ms {'yes' if np.percentile(api_ms, 99) < 20 else 'NO'}")
+    checks.append(f"API p99 < 20 ms {'yes' if len(api_ms) and np.percentile(api_ms, 99) < 20 else 'NO'}")
     return "targets: " + "; ".join(checks)
 
 
