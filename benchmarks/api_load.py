@@ -37,6 +37,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 
+from app.engine.limits import ENGINE_STEP_S
+
 ROOT = Path(__file__).resolve().parent.parent
 TOKEN = "api-load-benchmark-admin-token-0123456789"
 PROTOCOL = """name: {name}
@@ -176,7 +178,7 @@ def timing_line(label: str, run: dict) -> str:
     timing = run["report"]["timing"]
     late = timing["lateness"]
     fault = f" ({run['fault_cause']})" if run.get("fault_cause") else ""
-    return (f"{label:<26} {run['state']}{fault}; steps {timing['steps']:7d} ({timing['steps'] * 0.0005:.0f} s)  missed {timing['missed_deadlines']:4d} "
+    return (f"{label:<26} {run['state']}{fault}; steps {timing['steps']:7d} ({timing['steps'] * ENGINE_STEP_S:.0f} s)  missed {timing['missed_deadlines']:4d} "
             f"({timing['missed_fraction'] * 100:.4f} %)  late p99 {late['p99_us']:6.1f} us p99.9 {late['p99_9_us']:6.1f}"
             f" us max {late['max_us']:8.1f} us")
 
