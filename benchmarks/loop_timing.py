@@ -74,7 +74,7 @@ def run_in_process(manager: RunManager, text: str, paced: bool = True) -> tuple[
     """The engine in its own process through the run manager; returns (run id, its report)."""
     run_id = manager.start(text, source="<benchmark>", paced=paced)
     manager.wait(run_id)
-    return run_id, manager.status()["report"]
+    return run_id, manager.reader(run_id).status()["report"]
 
 
 def with_load(loaded: bool, work):
@@ -109,15 +109,16 @@ def rss_mb(pid: int) -> float:
 def soak(manager: RunManager, seconds: float) -> None:
     """Unpaced soak in the engine process: resident memory at start and end, recording size per minute."""
     run_id = manager.start(PROTOCOL_TEMPLATE.format(seconds=seconds), source="<soak>", paced=False)
-    run = manager.active
+    reader = manager.reader(run_id)
     samples = []
-    while not manager.wait(run_id, 1.0):
-        if run.process.is_alive() and run.t_s > 0.0:
-            samples.append((run.t_s, rss_mb(run.process.pid)))
+    while not reader.wait(1.0):
+        t_s = reader.status()["t_s"]
+        if reader.active and t_s > 0.0:
+            samples.append((t_s, rss_mb(reader.engine_pid)))
     size_mb = sum(f.stat().st_size for f in manager.recording_dir(run_id).iterdir()) / 1e6
     samples = [(t, rss) for t, rss in samples if rss == rss]  # NaN once the process has ended
     first, last = samples[0], samples[-1]
-    print(f"soak: {seconds:g} s simulated unpaced, {manager.status()['state']}")
+    print(f"soak: {seconds:g} s simulated unpaced, {reader.status()['state']}")
     print(f"  engine process RSS at t = {first[0]:.0f} s: {first[1]:.1f} MB; at t = {last[0]:.0f} s: {last[1]:.1f} MB "
           f"(growth {last[1] - first[1]:+.1f} MB)")
     print(f"  recording: {size_mb:.1f} MB for {seconds / 60:.1f} min = {size_mb / (seconds / 60):.1f} MB per minute")

@@ -31,6 +31,7 @@ import uvicorn
 import websockets
 from fastapi import FastAPI, HTTPException
 
+from app.engine.execution.run_state import RunState
 from app.engine.execution.timing import OverrunPolicy
 from app.runtime.manager import RunManager
 from app.view.live import LiveView
@@ -147,17 +148,18 @@ def measure(manager: RunManager, view: LiveView, port: int, protocol: str, count
         child.start()
         ready.wait(120)
     run_id = manager.start(protocol, source="<view-load>", paced=True)
-    while manager.active.telemetry.count == 0 and not manager.wait(run_id, 0.01):
+    reader = manager.reader(run_id)
+    while not len(getattr(reader.telemetry_since(0, max_rows=1), "rows", ())) and not reader.wait(0.01):
         pass  # the engine process starts (some seconds): measure from its first telemetry row on
     frames0, cpu0, times0, wall0 = view.frames_sent, view.cpu_seconds, os.times(), time.monotonic()
-    while not manager.active.state.terminal and not manager.wait(run_id, 0.01):
+    while not RunState(reader.status()["state"]).terminal and not reader.wait(0.01):
         pass  # streaming until the run ends
     wall1 = time.monotonic()
     frames1, cpu1, times1 = view.frames_sent, view.cpu_seconds, os.times()
     manager.wait(run_id)
     wall = wall1 - wall0
     window[0], window[1] = wall0, wall1
-    report = manager.status()["report"]
+    report = reader.status()["report"]
     stop.set()
     viewers = [results.get(timeout=60) for _ in range(count)]
     if child is not None:
@@ -177,12 +179,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as data_dir:
         manager = RunManager(data_dir, policy=TOLERANT)
 
-        def active_telemetry():
-            run = manager.active
-            return None if run is None or run.finished.is_set() else run.telemetry
-
         app = FastAPI()
-        with LiveView(active_telemetry) as view:
+        with LiveView(lambda: manager.reader().ring()) as view:
             mount_view(app, view, require_token)
             with ApiThread(app) as port:
                 rows = [(count, measure(manager, view, port, protocol, count, args.viewers)) for count in args.counts]

@@ -88,15 +88,15 @@ class Served:
     def settle(self) -> None:
         """After a call: abort a run it started (and wait for the first RUNS_WAITED), acknowledge a latched fault."""
         manager = self.context.run_manager
-        run = manager.active
-        if run is not None and not run.finished.is_set():
+        run = manager.reader()
+        if run.active:
             try:
                 manager.abort("schemathesis")
             except LookupError:  # it ended meanwhile
                 pass
             if self.runs_waited < RUNS_WAITED:
                 self.runs_waited += 1
-                assert manager.wait(run.run_id, RUN_END_TIMEOUT_S), f"run {run.run_id} did not end"
+                assert run.wait(RUN_END_TIMEOUT_S), f"run {run.run_id} did not end"
         if manager.latched_fault is not None or manager.system_state()["estop"]:
             manager.acknowledge("schemathesis")
 

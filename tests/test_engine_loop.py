@@ -79,7 +79,7 @@ def make_engine(driver, program, policy=OverrunPolicy(), inbox=None):
     events = []
     buffer = TelemetryBuffer(telemetry_signals(PROGRAM_SIGNALS), capacity=8192)
     engine = Engine(driver, program, SafetySupervisor(), buffer, DT_S, policy,
-                    emit=lambda kind, **fields: events.append((kind, fields)), inbox=inbox)
+                    emit=lambda document: events.append((document.kind, document.to_json())), inbox=inbox)
     return engine, buffer, events
 
 
@@ -135,11 +135,13 @@ def test_watchdog_trips_when_frames_stop():
 def test_commands_are_applied_at_step_boundaries_and_logged():
     driver, program = ScriptedDriver(), protocol_program(0.05)
     engine, buffer, events = make_engine(driver, program)
-    engine.submit(Command("change", "api:alice", "hr_bpm", 120.0))
-    engine.submit(Command("change", "api:alice", "hr_bpm", 500.0))
+    engine.submit(Command("change", "api:alice", "hr_bpm", 120.0, "id-120"))
+    engine.submit(Command("change", "api:alice", "hr_bpm", 500.0, "id-500"))
     engine.run(paced=False)
-    assert ("parameter", {"t_s": 0.0, "source": "api:alice", "name": "hr_bpm", "old": 91.0, "new": 120.0}) in events
-    assert any(kind == "rejected" and "500" in f["message"] for kind, f in events)
+    assert ("parameter", {"kind": "parameter", "run_id": None, "t_s": 0.0, "source": "api:alice", "name": "hr_bpm",
+                          "old": 91.0, "new": 120.0, "command_id": "id-120"}) in events
+    assert any(kind == "rejected" and "500" in f["message"] and f["command_id"] == "id-500" and f["value"] == 500.0
+               for kind, f in events)
     hr = buffer.latest(100)[:, PROGRAM_COLUMN0 + P_HR]
     assert hr[0] == 91.0 < hr[-1] <= 120.0 and np.all(np.diff(hr) >= 0.0)  # ramped at its live rate
 
@@ -251,7 +253,7 @@ def test_an_acknowledge_without_a_latched_trip_resets_nothing():
     engine, _, events = make_engine(driver, program)
     report = engine.run(paced=False)
     assert report.state is RunState.FAULTED and report.steps == 23 and report.trip.cause == "watchdog"
-    assert sum(1 for kind, f in events if kind == "operator" and f["message"] == "nothing to acknowledge") >= 20
+    assert sum(1 for kind, f in events if kind == "acknowledged" and f["cause"] is None) >= 20
 
 
 def test_an_overrun_fault_is_the_next_steps_only_write_and_is_recorded():

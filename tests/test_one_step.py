@@ -102,7 +102,7 @@ def test_the_engine_process_records_the_rows_of_the_fast_run(tmp_path):
         assert manager.wait(run_id, 120)
         names = [name for name, _ in fast_signals()]
         recorded = np.concatenate(list(open_recording(manager.recording_dir(run_id)).iter_chunks(names)))
-        windows = manager.segment_metrics(run_id)
+        windows = manager.reader(run_id).metrics()
         state = manager.store.run(run_id).state.value
     finally:
         manager.close()

@@ -42,8 +42,8 @@ def recorded(manager, run_id, *signals):
 
 def wait_for_state(manager, states, timeout_s=60.0):
     deadline = time.monotonic() + timeout_s
-    while manager.status()["state"] not in states:
-        assert time.monotonic() < deadline, f"run never reached {states}: {manager.status()}"
+    while manager.reader().status()["state"] not in states:
+        assert time.monotonic() < deadline, f"run never reached {states}: {manager.reader().status()}"
         time.sleep(0.02)
 
 
@@ -57,13 +57,13 @@ def test_unpaced_run_completes_with_its_record_events_recording_and_metrics(mana
     assert states == ["running", "stopping", "stopped"]
     t = recorded(manager, run_id, "t_s")[:, 0]
     assert len(t) == 6000 and np.allclose(np.diff(t), 0.5e-3)
-    windows = manager.segment_metrics(run_id)
+    windows = manager.reader(run_id).metrics()
     assert [w["name"] for w in windows] == ["steady"]
     assert windows[0]["metrics"]["p_lv"]["e_star_rmse_mmHg"] < 10.0
-    live = [e.data for e in manager.store.events(run_id, kind="recording") if e.message.startswith("metrics")]
+    live = [e.document.window for e in manager.store.events(run_id, kind="metrics")]
     assert live[0]["metrics"]["p_lv"]["e_rmse_mmHg"] == pytest.approx(windows[0]["metrics"]["p_lv"]["e_rmse_mmHg"])
-    assert manager.status()["latest_beat"]["metrics"]["q_pump"]["mean_L_min"] > 1.0
-    beats = manager.beat_metrics(run_id)
+    assert manager.reader().status()["latest_beat"]["metrics"]["q_pump"]["mean_L_min"] > 1.0
+    beats = manager.reader(run_id).beats()
     assert len(beats) == int(3.0 * 91 / 60) - 1  # complete beats after the first beat start (91 bpm, 3 s)
     assert [b["beat"] for b in beats] == list(range(1, len(beats) + 1))
     assert all(0.62 < b["metrics"]["duration_s"] < 0.7 for b in beats)  # 60/91 s each
@@ -118,15 +118,18 @@ def test_estop_during_a_paced_run_reaches_the_safe_state_in_the_next_step(manage
     rows = recorded(manager, run_id, "tripped", "command_safe_state", "command_x_pv_ao")
     first_trip = np.flatnonzero(rows[:, 0] == 1.0)[0]
     assert rows[first_trip, 1] == 1.0 and rows[first_trip, 2] == 0.0
-    assert any("carol" in e.source for e in manager.store.events(run_id, kind="operator"))
+    estops = manager.store.events(run_id, kind="estop")
+    assert any("carol" in e.source for e in estops)
+    fault = manager.store.events(run_id, kind="fault")[0]
+    assert fault.command_id == estops[0].command_id and len(fault.command_id) == 32  # the press's id, echoed
 
 
 def test_engine_killed_mid_run_faults_latches_its_cause_and_keeps_its_data_to_within_a_second(manager):
     run_id = manager.start(protocol(60), paced=True)
     wait_for_state(manager, {"running"})
     time.sleep(2.5)
-    t_killed = manager.status()["t_s"]
-    os.kill(manager.active.process.pid, signal.SIGKILL)
+    t_killed = manager.reader().status()["t_s"]
+    os.kill(manager.reader().engine_pid, signal.SIGKILL)
     assert manager.wait(run_id, 60)
     record = manager.store.run(run_id)
     ended = manager.store.events(run_id, kind="state")[-1]
@@ -147,9 +150,9 @@ from app.runtime.manager import RunManager
 if __name__ == "__main__":
     manager = RunManager(sys.argv[1], policy=OverrunPolicy(max_missed_cycles=10**6))
     run_id = manager.start(open(sys.argv[2]).read(), paced=True)
-    while manager.status()["t_s"] < 2.0:
+    while manager.reader().status()["t_s"] < 2.0:
         time.sleep(0.02)
-    print(run_id, manager.active.process.pid, manager.status()["t_s"], flush=True)
+    print(run_id, manager.reader().engine_pid, manager.reader().status()["t_s"], flush=True)
     time.sleep(60)
 """
 
@@ -224,7 +227,7 @@ def test_estop_while_a_run_is_being_created_trips_its_first_step(manager, monkey
     assert manager.wait(run_id, 120)
     record = manager.store.run(run_id)
     assert record.state is RunState.FAULTED and record.fault_cause.startswith("E-stop")
-    assert any("viewer fay" in e.message for e in manager.store.events(run_id, kind="operator"))
+    assert any("viewer fay" in e.message for e in manager.store.events(run_id, kind="estop"))
     t_tripped = recorded(manager, run_id, "t_s", "tripped")
     assert t_tripped[0, 1] == 1.0  # the first step already in the safe state
     with pytest.raises(FaultLatched):
@@ -316,8 +319,8 @@ def test_a_finished_runs_metrics_are_computed_once(manager, monkeypatch):
     opened = []
     real_open = manager_module.open_recording
     monkeypatch.setattr(manager_module, "open_recording", lambda path: opened.append(path) or real_open(path))
-    first = manager.segment_metrics(run_id)
-    assert manager.segment_metrics(run_id) == first and len(first) == 1
-    beats = manager.beat_metrics(run_id, 50)
-    assert manager.beat_metrics(run_id, 50) == beats and len(beats) > 0
+    first = manager.reader(run_id).metrics()
+    assert manager.reader(run_id).metrics() == first and len(first) == 1
+    beats = manager.reader(run_id).beats(50)
+    assert manager.reader(run_id).beats(50) == beats and len(beats) > 0
     assert len(opened) == 2  # once for the windows, once for the beats

@@ -2,6 +2,8 @@
 the engine goes safe, E-stop, abort and acknowledge keep working, the next run starts once space is back
 (issue 15, item 2)."""
 
+import os
+import signal
 import sqlite3
 import subprocess
 
@@ -29,7 +31,7 @@ def test_a_store_that_refuses_writes_mid_run_faults_it_and_nothing_wedges(tmp_pa
         full.setattr(manager.store, "create_run", refuse)
         manager.estop("viewer jo")  # its note cannot be written: the monitor must live on
         assert manager.wait(run_id, 60), "the run never ended"
-        assert manager.status()["state"] == "faulted"
+        assert manager.reader().status()["state"] == "faulted"
         assert FULL in manager.latched_fault["cause"] or "E-stop" in manager.latched_fault["cause"]
         assert manager.system_state()["storage"]["unwritten_events"] > 0
         manager.acknowledge("operator kim")
@@ -40,7 +42,7 @@ def test_a_store_that_refuses_writes_mid_run_faults_it_and_nothing_wedges(tmp_pa
     assert manager.wait(run_2, 120) and manager.store.run(run_2).state is RunState.STOPPED
     record = manager.store.run(run_id)
     assert record.state is RunState.FAULTED and record.fault_cause
-    assert any("viewer jo" in e.message for e in manager.store.events(run_id, kind="operator"))
+    assert any("viewer jo" in e.message for e in manager.store.events(run_id, kind="estop"))
     manager.close()
 
 
@@ -50,7 +52,7 @@ def test_the_latched_cause_survives_a_restart(tmp_path, monkeypatch):
     wait_for_state(manager, {"running"})
     monkeypatch.setattr(manager.store, "log_event", refuse)
     monkeypatch.setattr(manager.store, "set_state", refuse)
-    manager.active.process.kill()  # the engine dies while nothing can be written
+    os.kill(manager.reader().engine_pid, signal.SIGKILL)  # the engine dies while nothing can be written
     assert manager.wait(run_id, 60)
     cause = manager.latched_fault["cause"]
     assert "killed by SIGKILL" in cause

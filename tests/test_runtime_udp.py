@@ -84,7 +84,7 @@ def fault_context(manager, run_id, counters) -> str:
 
 
 def steady_metrics(manager, run_id):
-    (window,) = manager.segment_metrics(run_id)
+    (window,) = manager.reader(run_id).metrics()
     return window["metrics"]
 
 
@@ -118,7 +118,7 @@ def test_udp_run_against_the_emulator_agrees_with_the_sim_driver_within_ten_perc
     assert manager.wait(udp_id, 120)
     counters = stop_emulator(process)
     assert manager.store.run(udp_id).state is RunState.STOPPED, fault_context(manager, udp_id, counters)
-    engine_scheduling = manager.status()["report"]["scheduling"]
+    engine_scheduling = manager.reader().status()["report"]["scheduling"]
     if engine_scheduling.startswith("SCHED_FIFO"):  # both on the real-time CPU, the target above the engine
         assert emulator_scheduling == f"SCHED_FIFO {REALTIME_PRIORITY + 1} on CPU {realtime_cpu()}"
         assert engine_scheduling == f"SCHED_FIFO {REALTIME_PRIORITY} on CPU {realtime_cpu()}"
@@ -137,7 +137,7 @@ def test_five_percent_loss_is_counted_and_the_run_continues_without_a_trip(manag
     assert manager.wait(run_id, 120)
     counters = stop_emulator(process)
     assert manager.store.run(run_id).state is RunState.STOPPED, fault_context(manager, run_id, counters)
-    link = manager.status()["report"]["link"]["sensor"]
+    link = manager.reader().status()["report"]["link"]["sensor"]
     assert link["duplicate"] > 0.8 * link["received"]
     assert counters["dropped"] > 0.05 * link["received"]
 
@@ -146,8 +146,8 @@ def test_emulator_killed_mid_run_faults_within_three_periods_and_keeps_the_data(
     process, port, _ = emulators()
     run_id = manager.start(PROTOCOL, driver=f"udp://127.0.0.1:{port}?insecure-loopback", paced=True)
     deadline = time.monotonic() + 120
-    while manager.status()["t_s"] < 3.0:
-        assert time.monotonic() < deadline and manager.status()["state"] in ("idle", "running")
+    while manager.reader().status()["t_s"] < 3.0:
+        assert time.monotonic() < deadline and manager.reader().status()["state"] in ("idle", "running")
         time.sleep(0.05)
     os.kill(process.pid, signal.SIGKILL)
     process.communicate()

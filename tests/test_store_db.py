@@ -14,6 +14,7 @@ import pytest
 
 from app import __version__
 from app.engine.execution.run_state import IllegalTransition, RunState
+from app.engine.documents import EngineWarning, Parameter
 from app.store.db import SCHEMA_VERSION, RunStore
 
 PROTOCOL = "name: partial-support\nsegments:\n  - {duration_s: 20, hr_bpm: 91, speed_rpm: 5200}\n"
@@ -62,8 +63,8 @@ def test_state_changes_follow_the_state_machine_and_are_logged(tmp_path):
     with RunStore(tmp_path / "runs.sqlite") as store:
         run_id = _create(store)
         store.set_state(run_id, RunState.RUNNING, source="engine", t_s=0.0)
-        store.log_event(run_id, "parameter", source="api:ada", t_s=4.5, old=91.0, new=120.0,
-                        message="heart rate", data={"unit": "bpm"})
+        store.log_event(run_id, Parameter(source="api:ada", t_s=4.5, name="hr_bpm", old=91.0, new=120.0,
+                                          command_id="c0ffee"))
         store.set_state(run_id, "stopping", source="operator", t_s=10.0)
         store.set_state(run_id, RunState.STOPPED, source="engine", t_s=10.2)
         with pytest.raises(IllegalTransition):
@@ -76,7 +77,9 @@ def test_state_changes_follow_the_state_machine_and_are_logged(tmp_path):
     assert [(e.kind, e.old, e.new, e.t_s) for e in events] == [
         ("state", "idle", "running", 0.0), ("parameter", 91.0, 120.0, 4.5),
         ("state", "running", "stopping", 10.0), ("state", "stopping", "stopped", 10.2)]
-    assert events[1].data == {"unit": "bpm"} and events[1].source == "api:ada"
+    assert events[1].document == Parameter(run_id=run_id, source="api:ada", t_s=4.5, name="hr_bpm", old=91.0,
+                                           new=120.0, command_id="c0ffee")
+    assert events[1].source == "api:ada" and events[1].message == "hr_bpm" and events[1].command_id == "c0ffee"
 
 
 def test_a_fault_keeps_its_cause_and_bad_events_are_refused(tmp_path):
@@ -84,12 +87,12 @@ def test_a_fault_keeps_its_cause_and_bad_events_are_refused(tmp_path):
         run_id = _create(store)
         store.set_state(run_id, RunState.RUNNING, source="engine")
         store.set_state(run_id, RunState.FAULTED, source="safety", t_s=3.25, fault_cause="p_lv_Pa is NaN")
-        with pytest.raises(ValueError, match="kind"):
-            store.log_event(run_id, "gossip", source="x")
+        with pytest.raises(ValueError, match="run document"):
+            store.log_event(run_id, {"kind": "gossip", "source": "x"})
         with pytest.raises(KeyError):
             store.set_state("no-such-run", RunState.RUNNING, source="engine")
         run = store.run(run_id)
-        assert store.events(run_id, kind="state")[-1].data == {"fault_cause": "p_lv_Pa is NaN"}
+        assert store.events(run_id, kind="state")[-1].document.fault_cause == "p_lv_Pa is NaN"
     assert run.state is RunState.FAULTED and run.fault_cause == "p_lv_Pa is NaN" and run.ended_utc
 
 
@@ -145,13 +148,13 @@ def test_one_writer_thread_and_reader_threads_share_the_store(tmp_path):
 
         def writer():
             for k in range(n_events):
-                store.log_event(run_id, "alarm", source="safety", t_s=k * 0.5e-3, message=f"#{k}")
+                store.log_event(run_id, EngineWarning(source="safety", t_s=k * 0.5e-3, message=f"#{k}"))
 
         def reader():
             try:
                 last = 0
                 while last < n_events:
-                    count = len(store.events(run_id, kind="alarm"))
+                    count = len(store.events(run_id, kind="warning"))
                     assert count >= last
                     last = count
                 seen.append(last)

@@ -181,7 +181,7 @@ def test_runs_page_filters_opens_the_run_and_downloads_every_format(browser, ser
     assert len(events) == 2 and "Heart rate changed" in events[0]
     assert "91 bpm → 130 bpm" in events[0] and "130 bpm → 140 bpm" in events[1]
     assert re.match(r"\d+\.\d{3} s\tparameter\ttoken:\d+:web operator", events[0])
-    assert page.locator("#rn-events tbody tr.rn-operator").count() == 0  # no rejection either
+    assert page.locator("#rn-events tbody tr.rn-rejected").count() == 0  # no rejection either
 
     # plots of the recorded signals with data (uPlot: the series' data of each chart)
     assert "the minimum and maximum of every" in wait_text(page, "#rn-plot-status", "per signal")

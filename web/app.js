@@ -452,17 +452,16 @@ function askToConfirm(text) {
   }, { once: true }));
 }
 
-// After a 202: the engine's parameter event (or its rejection) for this change, in words when it comes.
-async function showOutcome(name, run, afterId) {
+// After a 202: the engine's parameter event (or its rejection) echoing the PATCH's command id, in words when it comes.
+async function showOutcome(name, run, commandId) {
   const p = LIVE_PARAMETERS[name];
   const deadline = Date.now() + OUTCOME_WAIT_MS;
   while (Date.now() < deadline) {
     await new Promise((resolve) => setTimeout(resolve, 500));
     const events = await api("GET", `/runs/${run}/events`).catch(() => []);
-    const outcome = events.find((e) => e.id > afterId && ((e.kind === "parameter" && e.message === name)
-                                                         || (e.kind === "operator" && e.message.includes(name))));
+    const outcome = events.find((e) => e.command_id === commandId && (e.kind === "parameter" || e.kind === "rejected"));
     if (!outcome) continue;
-    if (outcome.kind === "operator") {
+    if (outcome.kind === "rejected") {
       say(`${p.label} not changed: the engine refused it (${outcome.message}).`);
     } else {
       say(`${p.label} ${showParameter(name, outcome.old)} → ${showParameter(name, outcome.new)} applied at `
@@ -505,15 +504,16 @@ async function requestChange(name) {
     say(`${p.label} change cancelled: still ${showParameter(name, old)}.`, true);
     return;
   }
+  let sent;
   try {
-    await api("PATCH", `/runs/${run}`, { [name]: value });
+    sent = await api("PATCH", `/runs/${run}`, { [name]: value });
   } catch (error) {
     const problem = (error.errors || [])[0];
     say(`${p.label} not changed: ${problem ? problem.message : error.message}.`);
     return;
   }
   say(`${p.label} change to ${showParameter(name, value)} sent; waiting for the engine to apply it.`, true);
-  showOutcome(name, run, Math.max(0, ...events.map((e) => e.id)));
+  showOutcome(name, run, sent.command_id);
 }
 
 async function action(what, done, method, path, body) {

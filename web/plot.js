@@ -7,8 +7,8 @@
 (() => {
 const COLOURS = ["#2e86c1", "#c0392b", "#1e8449", "#8e44ad", "#d68910", "#17202a"];
 const MARKS = {  // event kind -> colour and legend words of its marker line
-  fault: ["#c0392b", "fault"], alarm: ["#d68910", "warning"], parameter: ["#1a5490", "parameter change"],
-  operator: ["#8e44ad", "operator action"], state: ["#7f8c8d", "state change"],
+  fault: ["#c0392b", "fault"], warning: ["#d68910", "warning"], parameter: ["#1a5490", "parameter change"],
+  estop: ["#8e44ad", "E-stop"], rejected: ["#8e44ad", "change refused"], state: ["#7f8c8d", "state change"],
 };
 const BAND_FILL = "rgba(39, 174, 96, 0.12)";
 const HEIGHT = 230;  // plot height in CSS pixels, axes included

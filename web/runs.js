@@ -26,7 +26,7 @@ const PLOTS = [            // recorded signals by their clinical column names (a
   { title: "Flows", unit: "L/min", series: [["sensor_q_pump_L_min", "pump flow Q_p"],
                                             ["sensor_q_back_L_min", "backflow"]] },
 ];
-const MARKED = new Set(["fault", "alarm", "parameter", "operator", "state"]);  // event kinds drawn on the plots
+const MARKED = new Set(["fault", "warning", "parameter", "rejected", "estop", "state"]);  // event kinds drawn on the plots
 const LOOP = { volume: "v_lv_mL", patient: "w_lv_mmHg", rig: "sensor_p_lv_mmHg" };
 const TREND = [  // per-beat metrics (app/engine/execution/metrics.py finish), each [label, value of a beat]
   { title: "Tracking error e* RMSE per beat", unit: "mmHg", series: [
@@ -372,7 +372,7 @@ async function showBeats(id) {
   $("rn-trend-status").textContent = beats.length < 2 ? "Fewer than two complete beats are recorded."
     : `${beats.length} complete beats; beats in which the LV sucked are marked.`;
   const t = beats.map((b) => b.start_s);
-  const markers = beats.filter((b) => b.suction).map((b) => ({ t: b.start_s, kind: "alarm" }));
+  const markers = beats.filter((b) => b.suction).map((b) => ({ t: b.start_s, kind: "warning" }));
   replaceCharts($("rn-trend"), ...(beats.length < 2 ? [] : TREND.map((p) => timeChart({
     title: p.title, unit: p.unit, t, markers, group: "run", digits: p.digits, xLabel: "beat start, run time (s)",
     series: p.series.map(([label, value]) => ({ label, values: beats.map(value) })) }))));

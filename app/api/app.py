@@ -84,11 +84,7 @@ def _live_view(run_manager):
     if run_manager is None:
         raise ValueError("the live view needs a run manager")
 
-    def active_telemetry():
-        run = run_manager.active
-        return run.telemetry if run is not None and not run.finished.is_set() else None
-
-    return LiveView(active_telemetry)
+    return LiveView(lambda: run_manager.reader().ring())
 
 
 SWAGGER_UI = "/vendor/swagger-ui"

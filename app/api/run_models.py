@@ -10,11 +10,13 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.api.models import ApiModel, ControllerKind, Design
+from app.engine.documents import EventKind
 from app.engine.limits import CONDITION_RAMP_S, LIVE_PARAMETERS
 
 RUN_STATES = ("idle", "running", "stopping", "stopped", "aborted", "faulted")
 RunStateName = Literal[RUN_STATES]
 Condition = Literal["partial", "full"]
+EventKindName = Literal[tuple(kind.value for kind in EventKind)]
 
 
 def finite(value):
@@ -122,6 +124,16 @@ class RunDetail(RunSummary):
     """Metrics of the last complete beat (clinical units), active run only."""
     report: dict | None
     """The engine's final report (steps, timing, trip, link), once the run has ended in this server."""
+    start: dict | None = None
+    """The run's start document (app/engine/documents.py Start): protocol, revision, design, controller, realism,
+    condition, segments, dt_s, seed and the telemetry schema [[column, unit], ...]."""
+
+
+class RunCommand(RunSummary):
+    """A stop or abort sent to the engine; its state event echoes command_id."""
+
+    command_id: str
+    """32 hex digits (uuid4), unique across server restarts."""
 
 
 def _live_field(name: str):
@@ -159,31 +171,50 @@ class RunPatch(ApiModel):
 
 
 class RunChanges(BaseModel):
-    """Changes sent to the engine; it logs each as a parameter event (or a rejection) at a step boundary."""
+    """Changes sent to the engine as one command; it answers each with a parameter event (or a rejected one) at a
+    step boundary, echoing command_id."""
 
     model_config = ConfigDict(json_schema_extra={"examples": [{"run_id": "20261213T151504Z-3fa2c1",
-                                                               "requested": {"hr_bpm": 120.0}}]})
+                                                               "requested": {"hr_bpm": 120.0},
+                                                               "command_id": "5f0c6e1d2b3a4c59a8e7d6c5b4a39281"}]})
 
     run_id: str
     requested: dict
+    command_id: str
+    """32 hex digits (uuid4), unique across server restarts."""
 
 
 class EventOut(BaseModel):
-    """One entry of a run's log."""
+    """One entry of a run's log: its columns and its typed document (app/engine/documents.py)."""
 
     model_config = ConfigDict(json_schema_extra={"examples": [{
         "id": 12, "t_s": 4.0005, "wall_utc": "2026-12-13T15:15:09.010+00:00", "kind": "parameter",
-        "source": "token:2:bench", "old": 91.0, "new": 120.0, "message": "hr_bpm", "data": None}]})
+        "source": "token:2:bench", "old": 91.0, "new": 120.0, "message": "hr_bpm",
+        "command_id": "5f0c6e1d2b3a4c59a8e7d6c5b4a39281",
+        "document": {"kind": "parameter", "run_id": "20261213T151504Z-3fa2c1", "t_s": 4.0005,
+                     "source": "token:2:bench", "name": "hr_bpm", "old": 91.0, "new": 120.0,
+                     "command_id": "5f0c6e1d2b3a4c59a8e7d6c5b4a39281"}}]})
 
     id: int
     t_s: float | None
     wall_utc: str
-    kind: str
+    kind: EventKindName
     source: str
     old: object = None
     new: object = None
     message: str
-    data: object = None
+    """In words (for a parameter event, the parameter's name)."""
+    command_id: str | None = None
+    """The command this event answers (PATCH, stop, abort, E-stop), if any."""
+    document: dict
+    """The typed document in its JSON form."""
+
+
+def event_out(event) -> dict:
+    """The EventOut fields of a stored event (app.store.db.Event)."""
+    return {"id": event.id, "t_s": event.t_s, "wall_utc": event.wall_utc, "kind": event.kind, "source": event.source,
+            "old": event.old, "new": event.new, "message": event.message, "command_id": event.command_id,
+            "document": event.document.to_json()}
 
 
 class SegmentMetrics(BaseModel):
@@ -213,8 +244,13 @@ class Acknowledged(BaseModel):
 
 
 class EstopAccepted(BaseModel):
-    """The E-stop flag is set; the engine reads it at the start of its next step."""
+    """The E-stop flag is set; the engine reads it at the start of its next step, and its fault echoes command_id."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "estop": True, "run_id": "20261213T151504Z-3fa2c1", "command_id": "5f0c6e1d2b3a4c59a8e7d6c5b4a39281"}]})
 
     estop: Literal[True] = True
     run_id: str | None
     """The run that was active, if any."""
+    command_id: str
+    """32 hex digits (uuid4): the engine's fault for this press echoes it (as does the latch between runs)."""

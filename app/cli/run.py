@@ -103,9 +103,10 @@ def _engine_run(args, protocol) -> dict:
                 raise CliError(f"{args.data_dir}: {error}") from None
         manager.wait(run_id)
         record = manager.store.run(run_id)
-        report = manager.status()["report"] or {}
+        reader = manager.reader(run_id)
+        report = reader.status()["report"] or {}
         segments = [{"name": w["name"], "start_s": w["start_s"], "end_s": w["end_s"],
-                     "metrics": segment_schema(w["metrics"])} for w in manager.segment_metrics(run_id)]
+                     "metrics": segment_schema(w["metrics"])} for w in reader.metrics()]
     finally:
         manager.close()
     return {"run_id": run_id, "state": record.state.value, "fault_cause": record.fault_cause,

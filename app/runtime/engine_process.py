@@ -8,8 +8,10 @@ share only:
 
 - the telemetry ring buffer, in shared memory (the engine writes, the parent reads, nobody blocks);
 - a command queue parent -> engine, polled by the loop itself every few steps (`CommandInbox`);
-- an E-stop flag in shared memory, read by the loop at the start of every step (never queued);
-- an event queue engine -> parent (state changes, parameter changes, faults, the final report).
+- an E-stop flag in shared memory, read by the loop at the start of every step (never queued), with who
+  pressed it and the press's command id beside it;
+- an event queue engine -> parent of typed run documents (app/engine/documents.py: state changes, parameter
+  changes and refusals, faults, the final report).
 
 The inbox also watches the parent: if the parent process disappears, the run is aborted and the rig driven
 to its safe state. There is no relay thread: one at normal priority, holding the GIL while the scheduler
@@ -23,6 +25,7 @@ import queue
 from dataclasses import dataclass, field
 
 from app.engine import frames as F
+from app.engine.documents import EngineError, Report
 from app.engine.limits import ENGINE_STEP_S
 from app.engine.execution.loop import Command, Engine
 from app.engine.execution.program import ProtocolProgram
@@ -54,10 +57,11 @@ class RunSpec:
 
 
 class _EstopFlag:
-    """Adapts a shared multiprocessing.Value to the engine's per-step E-stop check; `source` is who pressed it."""
+    """Adapts a shared multiprocessing.Value to the engine's per-step E-stop check; `source` is who pressed it,
+    `command_id` that press's id (shared arrays the manager writes before it sets the flag)."""
 
-    def __init__(self, shared, who) -> None:
-        self._shared, self._who = shared, who
+    def __init__(self, shared, who, command_id) -> None:
+        self._shared, self._who, self._command_id = shared, who, command_id
 
     def __bool__(self) -> bool:
         return bool(self._shared.value)
@@ -65,6 +69,10 @@ class _EstopFlag:
     @property
     def source(self) -> str:
         return estop_source(self._who)
+
+    @property
+    def command_id(self) -> str | None:
+        return self._command_id.value.decode("ascii", "replace") or None
 
 
 def estop_source(who) -> str:
@@ -135,10 +143,9 @@ def _make_driver(spec: RunSpec, program: ProtocolProgram):
     return driver
 
 
-def engine_main(spec: RunSpec, commands, events, estop_flag, estop_who, parent_pid: int) -> None:
-    """Entry point of the engine process: build the run, run it, report how it ended."""
-    def emit(kind: str, **fields) -> None:
-        events.put_nowait((kind, fields))
+def engine_main(spec: RunSpec, commands, events, estop_flag, estop_who, estop_id, parent_pid: int) -> None:
+    """Entry point of the engine process: build the run, run it, report how it ended (run documents on `events`)."""
+    emit = events.put_nowait
 
     try:
         protocol = parse_protocol(spec.protocol_text, spec.protocol_source)
@@ -146,12 +153,12 @@ def engine_main(spec: RunSpec, commands, events, estop_flag, estop_who, parent_p
         driver = _make_driver(spec, program)
         telemetry = TelemetryBuffer.attach(spec.telemetry_name)
     except Exception as error:
-        emit("setup_failed", message=f"{type(error).__name__}: {error}")
+        emit(EngineError(source="engine", message=f"{type(error).__name__}: {error}", phase="setup"))
         return
     supervisor = SafetySupervisor(spec.safety, required_signals=(F.S_P_LV, F.S_P_AO, F.S_H_LV, F.S_H_AO,
                                                                   F.S_Q_PUMP))
     engine = Engine(driver, program, supervisor, telemetry, ENGINE_STEP_S, spec.policy, emit,
-                    estop_flag=_EstopFlag(estop_flag, estop_who), inbox=CommandInbox(commands, parent_pid))
+                    estop_flag=_EstopFlag(estop_flag, estop_who, estop_id), inbox=CommandInbox(commands, parent_pid))
     engine.warm_up()
     supervisor.warm_up()
     gc.collect()
@@ -161,16 +168,17 @@ def engine_main(spec: RunSpec, commands, events, estop_flag, estop_who, parent_p
         driver.open()
     except Exception as error:
         telemetry.close()
-        emit("setup_failed", message=f"{type(error).__name__}: {error}")
+        emit(EngineError(source="engine", message=f"{type(error).__name__}: {error}", phase="setup"))
         return
     try:
         report = engine.run(paced=spec.paced)
-        emit("report", state=report.state.value, steps=report.steps, t_s=report.t_s, timing=report.timing,
-             trip=None if report.trip is None else {"t_s": report.trip.t_s, "cause": report.trip.cause,
-                                                    "signal": report.trip.signal, "detail": report.trip.detail},
-             link=driver.stats(), scheduling=scheduling)
+        emit(Report(source="engine", state=report.state.value, steps=report.steps, t_s=report.t_s,
+                    timing=report.timing, link=driver.stats(), scheduling=scheduling,
+                    trip=None if report.trip is None else {"t_s": report.trip.t_s, "cause": report.trip.cause,
+                                                           "signal": report.trip.signal,
+                                                           "detail": report.trip.detail}))
     except Exception as error:
-        emit("engine_error", message=f"{type(error).__name__}: {error}")
+        emit(EngineError(source="engine", message=f"{type(error).__name__}: {error}", phase="run"))
     finally:
         driver.close()
         telemetry.close()

@@ -6,10 +6,16 @@ monitor thread that writes the engine's events to the store and notices when the
 dies. One run at a time: a second start while a run is active raises `RunActive`. A latched fault
 (trip) outlives its run: no run starts until an operator acknowledges it.
 
-Listeners (the API's SSE stream) `subscribe()` to the run events as they arrive from the engine
-(app/runtime/feed.py: bounded queues, the oldest dropped when a listener falls behind).
-`telemetry_since(seq)` reads the active run's ring buffer for live views, safe against the run
-ending under the reader.
+Everything a run says is a typed run document (app/engine/documents.py): its `start` document (stored in the
+run record, published first, and in the telemetry ring's header), the engine's documents as they arrive, the
+manager's own (E-stop, acknowledgement, metrics, `stop`). Every command gets an id (documents.new_command_id)
+that the engine's answer echoes; `stop`, `abort`, `change` and `estop` return it.
+
+Listeners (the API's SSE stream) `subscribe()` to the run documents as they arrive (app/runtime/feed.py:
+bounded queues, the oldest dropped when a listener falls behind). Everything else reads a run through
+`reader(run_id)` (app/runtime/reader.py): its start document, status, telemetry, beats, events and metrics,
+always of that one run, safe against the run ending under the reader. Nothing outside this module holds
+the active run itself.
 
 A write that fails (disk full, I/O error) never stops the manager: a failed store write waits in
 memory, in order, and is retried each monitor poll and before the next start; its first failure
@@ -34,6 +40,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from app.drivers.base import check_driver_spec
+from app.engine.documents import (
+    Acknowledged, Alarm, Estop, EventKind, Metrics, Recording, RunEvent, Start, Stop, new_command_id,
+)
 from app.engine.limits import ENGINE_STEP_S
 from app.engine.execution.loop import Command
 from app.engine.execution.step import telemetry_signals
@@ -47,6 +56,7 @@ from app.engine.execution.timing import OverrunPolicy
 from app.runtime.engine_process import RunSpec, engine_main, estop_source
 from app.runtime.fault_latch import FaultLatch
 from app.runtime.feed import EventFeed, Subscription
+from app.runtime.reader import RunReader, start_document
 from app.engine.execution.run_metrics import RunMetrics
 from app.store.db import RunStore
 from app.store.recording import Recorder, open_recording
@@ -57,12 +67,12 @@ MONITOR_POLL_S = 0.05
 """How often the monitor thread looks at the engine process while no event arrives, s."""
 ESTOP_WHO_BYTES = 96
 """Room for who pressed the E-stop, bytes of UTF-8 in shared memory (a token's name and label)."""
+COMMAND_ID_BYTES = 33
+"""Room for the E-stop's command id in shared memory: 32 hex digits and the terminating NUL."""
 RECORDING_FLOAT32 = ("exec_s", "late_s")
 """Signals recorded in single precision (timing figures need no more)."""
 RECORDINGS_DIR = "runs"
 """Subdirectory of the data directory holding one recording directory per run id."""
-LIVE_TIMING_S = 1.0
-"""Window of the newest telemetry rows the live timing health is computed over, s."""
 FREE_SPACE_POLL_S = 1.0
 """How often the monitor looks at the data directory's free space during a run, s."""
 MAX_UNWRITTEN = 10_000
@@ -113,7 +123,7 @@ class ActiveRun:
     """Everything the parent holds for the run in progress."""
 
     run_id: str
-    design: str
+    start: Start
     process: mp.Process
     commands: object
     events: object
@@ -161,8 +171,11 @@ class RunManager:
         self._estop_who = self._context.Array("c", ESTOP_WHO_BYTES, lock=False)
         """Who pressed the E-stop last, UTF-8 in shared memory: the engine names them in its trip, the manager in
         a fault it latches itself."""
+        self._estop_id = self._context.Array("c", COMMAND_ID_BYTES, lock=False)
+        """The last E-stop's command id, ASCII in shared memory: the engine's fault echoes it."""
         self._lock = threading.Lock()
-        self.active: ActiveRun | None = None
+        self._active: ActiveRun | None = None
+        """The run started last (until the next starts); read through `reader()` only."""
         self._starting = False
         """A start is between its checks and its engine: an E-stop now is the new run's, taken by its first step."""
         self.latched_fault: dict | None = kept
@@ -184,8 +197,7 @@ class RunManager:
             t_last_s = None
         message = ("no recorded rows" if t_last_s is None
                    else f"recording kept up to {t_last_s:.3f} s of run time, read on recovery")
-        self._write("recovered extent", "log_event", run_id, "recording", source="store", t_s=t_last_s,
-                    message=message)
+        self._write("recovered extent", "log_event", run_id, Recording(t_s=t_last_s, source="store", message=message))
 
     # -- the store and the latch, whatever the disk does ------------------------------------------------
 
@@ -247,7 +259,7 @@ class RunManager:
 
     def _store_failed(self, what: str, error: Exception) -> None:
         """The store refused a write during a run: latch the cause and drive the run safe (once per run)."""
-        run = self.active
+        run = self._active
         if run is None or run.finished.is_set():  # between runs the next start says so (StorageFull)
             return
         cause = f"the run database cannot be written ({what}: {error}); events are kept in memory until it can"
@@ -258,7 +270,7 @@ class RunManager:
         """Fault the run in the engine for a cause found outside it (once per cause): the rig goes safe."""
         if cause not in run.faults_sent:
             run.faults_sent.add(cause)
-            run.commands.put(Command("fault", source, cause, detail))
+            run.commands.put(Command("fault", source, cause, detail, new_command_id()))
 
     def free_bytes(self) -> int:
         """Free space in the data directory, bytes (for an unprivileged writer)."""
@@ -281,8 +293,19 @@ class RunManager:
         return self.data_dir / RECORDINGS_DIR / run_id
 
     def subscribe(self, maxsize: int = 1000) -> Subscription:
-        """A queue of the run events from now on: dicts {kind, run_id, ...fields} (app/runtime/feed.py)."""
+        """A queue of the run documents from now on, each in its JSON form with `seq` (app/runtime/feed.py)."""
         return self._feed.subscribe(maxsize)
+
+    def reader(self, run_id: str | None = None) -> RunReader:
+        """The one read interface of a run (app/runtime/reader.py): run_id's, or without one the run started last
+        (none before the first). It answers for that run only, whichever run starts later."""
+        run = self._active
+        if run_id is None:
+            return RunReader(self, None if run is None else run.run_id, run)
+        return RunReader(self, run_id, run if run is not None and run.run_id == run_id else None)
+
+    def _publish(self, document: RunEvent) -> None:
+        self._feed.publish(document.to_json())
 
     def unsubscribe(self, subscription: Subscription) -> None:
         """Stop delivering events to a subscription."""
@@ -299,8 +322,8 @@ class RunManager:
         seed = protocol.realism.seed if seed is None else seed
         driver = check_driver_spec(driver or self.driver)
         with self._lock:
-            if self.active is not None and not self.active.finished.is_set():
-                raise RunActive(f"run {self.active.run_id} is {self.active.state.value}")
+            if self._active is not None and not self._active.finished.is_set():
+                raise RunActive(f"run {self._active.run_id} is {self._active.state.value}")
             if self.latched_fault is None and self._estop.value:
                 self._latch_estop()
             if self.latched_fault is not None:
@@ -311,8 +334,6 @@ class RunManager:
                                             controller, seed, driver, operator, notes, paced, faults)
             finally:
                 self._starting = False
-        self._feed.publish({"kind": "created", "run_id": run_id, "protocol": protocol_name or protocol.name,
-                            "revision": revision, "operator": operator})
         return run_id
 
     def _start_locked(self, protocol, protocol_text, protocol_name, revision, source, design, controller, seed,
@@ -330,37 +351,41 @@ class RunManager:
                     "safety_limits": self.safety.__dict__, "overrun_policy": self.policy.__dict__,
                     "controller_settings": protocol.controller.model_dump(mode="json"),
                     "realism": protocol.realism.model_dump(mode="json")}
+        signals = telemetry_signals(PROGRAM_SIGNALS)
+        start = start_document(self.store.new_run_id(), protocol, protocol_name or protocol.name, revision, design,
+                               controller, seed, driver, paced, signals)
         try:
-            run_id = self.store.create_run(protocol_name=protocol_name or protocol.name,
-                                           protocol_revision=revision, protocol_text=protocol_text,
-                                           settings=settings, rig_design=design, driver=driver, operator=operator)
+            run_id = self.store.create_run(protocol_name=start.protocol, protocol_revision=revision,
+                                           protocol_text=protocol_text, settings=settings, rig_design=design,
+                                           driver=driver, operator=operator, start=start)
         except (sqlite3.Error, OSError) as error:
             raise StorageFull(f"the run cannot be recorded: {error}") from None
         capacity = int(TELEMETRY_SECONDS / ENGINE_STEP_S)
-        telemetry = TelemetryBuffer(telemetry_signals(PROGRAM_SIGNALS), capacity, shared=True)
+        telemetry = TelemetryBuffer(signals, capacity, shared=True, start=start.to_json())
         recorder = Recorder(telemetry, self.recording_dir(run_id), sample_period_s=ENGINE_STEP_S,
                             float32_signals=RECORDING_FLOAT32,
-                            metadata={"run_id": run_id, "design": design, "controller": controller})
+                            metadata={"run_id": run_id, "design": design, "controller": controller,
+                                      "start": start.to_json()})
         spec = RunSpec(run_id, protocol_text, source, design, controller, seed, driver, paced, telemetry.name,
                        self.safety, self.policy, tuple(faults))
         commands, events = self._context.Queue(), self._context.Queue()
         process = self._context.Process(target=engine_main, name=f"hmcl-engine-{run_id}",
-                                        args=(spec, commands, events, self._estop, self._estop_who, os.getpid()),
-                                        daemon=True)
+                                        args=(spec, commands, events, self._estop, self._estop_who, self._estop_id,
+                                              os.getpid()), daemon=True)
         segment_names = [segment.name for segment in protocol.segments]
-        active = ActiveRun(run_id, design, process, commands, events, telemetry, recorder,
+        active = ActiveRun(run_id, start, process, commands, events, telemetry, recorder,
                            RunMetrics(design, ENGINE_STEP_S, segment_names, NOMINAL_RIG.level_target_m),
                            tuple(segment_names))
+        self._publish(start)  # first on the feed: before the engine exists, so before any telemetry row
         try:
             recorder.start()
             process.start()
         except BaseException as error:  # no engine: undo the recorder and the buffer, end the run's record
             self._undo_start(run_id, recorder, telemetry, error)
             raise
-        self.active = active
+        self._active = active
         if self._estop.value:  # pressed while the run was being created: its first step trips on it
-            active.notes.put(("operator", {"source": self._estop_source,
-                                           "message": f"E-stop pressed by {self._estop_source}"}))
+            active.notes.put(Estop(source=self._estop_source, command_id=self._estop_command_id))
         active.follower = threading.Thread(target=self._follow_metrics, args=(active,), name="hmcl-metrics",
                                            daemon=True)
         active.follower.start()
@@ -378,51 +403,71 @@ class RunManager:
         cause = f"the engine process could not start: {type(error).__name__}: {error}"
         self._write("run faulted", "set_state", run_id, RunState.FAULTED, source="manager", message=cause,
                     fault_cause=cause)
+        self._publish(Stop(run_id=run_id, source="manager", state=RunState.FAULTED.value, fault_cause=cause))
 
     # -- requests -------------------------------------------------------------------------------------------
 
-    def estop(self, source: str) -> None:
-        """E-stop: set the shared flag the engine reads every step; who asked is logged by the monitor.
+    def estop(self, source: str) -> str:
+        """E-stop: set the shared flag the engine reads every step; who asked is logged by the monitor. Returns the
+        press's command id, which the engine's fault echoes (and the latch, pressed between runs).
 
         Never blocks: no lock, no database write and no fsync in the caller's thread (a latch between runs is
         written to its file by a thread of its own).
         """
+        command_id = new_command_id()
         self._estop_who.value = source.encode("utf-8", "replace")[:ESTOP_WHO_BYTES - 1]
+        self._estop_id.value = command_id.encode("ascii")
         self._estop.value = 1  # stays set until acknowledged: an engine starting later still reads it
-        run = self.active
+        run = self._active
+        pressed = Estop(run_id=None if run is None else run.run_id, source=source, command_id=command_id)
         if run is not None and not run.finished.is_set():
-            run.notes.put(("operator", {"source": source, "message": f"E-stop pressed by {source}"}))
+            run.notes.put(pressed)
         elif self.latched_fault is None and not self._starting:  # between runs: no run starts until acknowledged
             self._latch_estop(wait_for_disk=False)
-        self._feed.publish({"kind": "estop", "run_id": None if run is None else run.run_id, "source": source})
+        self._publish(pressed)
+        return command_id
 
     @property
     def _estop_source(self) -> str:
         """Who pressed the E-stop last ("an operator" before anyone did)."""
         return estop_source(self._estop_who)
 
+    @property
+    def _estop_command_id(self) -> str | None:
+        """The last E-stop's command id (None before any)."""
+        return self._estop_id.value.decode("ascii", "replace") or None
+
     def _latch_estop(self, *, wait_for_disk: bool = True) -> None:
         """Latch an E-stop that no engine took (pressed between runs, or as a run ended)."""
         self._latch({"run_id": None, "t_s": 0.0, "cause": f"E-stop pressed by {self._estop_source} "
-                     "while no run was active", "signal": None}, wait_for_disk=wait_for_disk)
+                     "while no run was active", "signal": None, "command_id": self._estop_command_id},
+                    wait_for_disk=wait_for_disk)
 
-    def _send(self, kind: str, source: str, name: str | None = None, value=None) -> None:
-        run = self.active
+    def _send(self, kind: str, source: str, name: str | None = None, value=None,
+              command_id: str | None = None) -> str:
+        """Queue a command for the active run's engine; return its command id (command_id, or a new one)."""
+        run = self._active
         if run is None or run.finished.is_set():
             raise LookupError("no run is active")
-        run.commands.put(Command(kind, source, name, value))
+        command_id = command_id or new_command_id()
+        run.commands.put(Command(kind, source, name, value, command_id))
+        return command_id
 
-    def stop(self, source: str) -> None:
-        """Ask the active run to stop at the next step boundary."""
-        self._send("stop", source)
+    def stop(self, source: str) -> str:
+        """Ask the active run to stop at the next step boundary; return the command id its state event echoes."""
+        return self._send("stop", source)
 
-    def abort(self, source: str) -> None:
-        """Abort the active run at once (safe state)."""
-        self._send("abort", source)
+    def abort(self, source: str) -> str:
+        """Abort the active run at once (safe state); return the command id its state event echoes."""
+        return self._send("abort", source)
 
-    def change(self, name: str, value, source: str) -> None:
-        """Live change (validated and ramped by the program; a rejection is logged as an event)."""
-        self._send("change", source, name, value)
+    def change(self, changes: dict, source: str) -> str:
+        """Live changes {name: value} as one command (validated and ramped by the program): each is answered by a
+        parameter or a rejected document echoing the returned command id."""
+        command_id = new_command_id()
+        for name, value in changes.items():
+            self._send("change", source, name, value, command_id)
+        return command_id
 
     def acknowledge(self, source: str) -> dict | None:
         """Clear the latched fault and the E-stop flag; returns the fault that was cleared.
@@ -437,129 +482,66 @@ class RunManager:
             self._latch_file.store(None)
             self.latched_fault = None
             self._estop.value = 0
-        run = self.active
+        command_id = new_command_id()
+        run = self._active
         if run is not None and not run.finished.is_set():
-            run.commands.put(Command("ack", source))
+            run.commands.put(Command("ack", source, command_id=command_id))
+        acknowledged = Acknowledged(run_id=cleared["run_id"], source=source, cause=cleared["cause"],
+                                    command_id=command_id)
         if run is not None:
-            self._write("acknowledge", "log_event", run.run_id, "operator", source=source,
-                        message=f"fault acknowledged: {cleared['cause']}")
-        self._feed.publish({"kind": "acknowledged", "run_id": None if cleared is None else cleared["run_id"],
-                            "source": source, "cause": None if cleared is None else cleared["cause"]})
+            self._write("acknowledge", "log_event", run.run_id, acknowledged)
+        self._publish(acknowledged)
         return cleared
 
     def wait(self, run_id: str, timeout: float | None = None) -> bool:
         """Block until the run has ended and its recording is closed; True if it has."""
-        run = self.active
-        if run is None or run.run_id != run_id:
-            return True
-        return run.finished.wait(timeout)
-
-    def status(self) -> dict:
-        """State of the active (or last) run, its latest beat metrics, and the latched fault."""
-        run = self.active
-        if run is None:
-            return {"run_id": None, "state": RunState.IDLE.value, "latched_fault": self.latched_fault}
-        return {"run_id": run.run_id, "state": run.state.value, "t_s": run.t_s,
-                "latest_beat": run.metrics.latest_beat, "latched_fault": self.latched_fault,
-                "report": run.report}
-
-    def telemetry_since(self, seq: int | None, max_rows: int | None = None):
-        """(run id, signals, rows, next_seq, missed) of the active run's telemetry from seq on (None: from now on).
-
-        None when no run is active or its telemetry is closed; a seq beyond the buffer's count starts
-        from now on (a new run restarted the numbering).
-        """
-        run = self.active
-        if run is None or run.finished.is_set():
-            return None
-        with run.telemetry_lock:
-            telemetry = run.telemetry
-            if telemetry.header is None:
-                return None
-            count = telemetry.count
-            start = count if seq is None or seq > count else seq
-            rows, next_seq, missed = telemetry.read_since(start, max_rows)
-            return run.run_id, telemetry.signals, rows, next_seq, missed
-
-    def live_state(self) -> dict | None:
-        """The active run's segment, timing health and safety state from its newest telemetry, or None."""
-        run = self.active
-        if run is None or run.finished.is_set():
-            return None
-        with run.telemetry_lock:
-            if run.telemetry.header is None:
-                return None
-            signals, rows = run.telemetry.signals, run.telemetry.latest(int(LIVE_TIMING_S / ENGINE_STEP_S))
-        if not len(rows):
-            return None
-        names = [name for name, _ in signals]
-        last = rows[-1]
-        segment = int(last[names.index("segment_index")])
-        late = rows[:, names.index("late_s")]
-        execution = rows[:, names.index("exec_s")]
-        return {"segment_index": segment,
-                "segment": run.segments[segment] if 0 <= segment < len(run.segments) else None,
-                "timing": {"window_s": len(rows) * ENGINE_STEP_S, "exec_mean_us": float(execution.mean() * 1e6),
-                           "exec_max_us": float(execution.max() * 1e6), "late_max_us": float(late.max() * 1e6),
-                           "late_steps": int((late > ENGINE_STEP_S).sum())},
-                "safety": {"tripped": bool(last[names.index("tripped")]),
-                           "warn_mask": int(last[names.index("warn_mask")])}}
+        return self.reader(run_id).wait(timeout)
 
     def system_state(self) -> dict:
         """Engine, driver, active run, its live timing health, and the latched fault (JSON values)."""
-        run = self.active
+        run = self._active
         active = run is not None and not run.finished.is_set()
         engine = ("starting" if run.state is RunState.IDLE else run.state.value) if active else (
             "faulted" if self.latched_fault else "idle")
         return {"engine": engine,
                 "driver": self.driver, "run_id": run.run_id if active else None,
-                "live": self.live_state() if active else None, "latched_fault": self.latched_fault,
-                "estop": bool(self._estop.value),
+                "live": RunReader(self, run.run_id, run).live_state() if active else None,
+                "latched_fault": self.latched_fault, "estop": bool(self._estop.value),
                 "storage": {"free_mib": round(self.free_bytes() / MIB, 1),
                             "start_needs_mib": round(self.free_space.start_bytes / MIB, 1),
                             "unwritten_events": len(self._unwritten), "dropped_events": self.unwritten_dropped}}
 
     # -- threads --------------------------------------------------------------------------------------------
 
-    def _on_event(self, run: ActiveRun, kind: str, fields: dict) -> None:
-        self._record_event(run, kind, fields)
-        self._feed.publish({**fields, "kind": kind, "run_id": run.run_id})
+    def _on_event(self, run: ActiveRun, document: RunEvent) -> None:
+        """One of the engine's documents: named for its run, acted on and stored, then published."""
+        document = document.for_run(run.run_id)
+        self._record_event(run, document)
+        self._publish(document)
 
-    def _record_event(self, run: ActiveRun, kind: str, fields: dict) -> None:
-        run_id = run.run_id
-        if kind == "state":
-            run.state = RunState(fields["new"])
-            self._write("state", "set_state", run_id, run.state, source=fields["source"], t_s=fields["t_s"],
-                        message=fields.get("message", ""),
-                        fault_cause=fields.get("message") if run.state is RunState.FAULTED else None)
-        elif kind == "parameter":
-            self._write("parameter", "log_event", run_id, "parameter", source=fields["source"], t_s=fields["t_s"],
-                        old=fields["old"], new=fields["new"], message=fields["name"])
-        elif kind == "fault":
-            self._latch({"run_id": run_id, "t_s": fields["t_s"], "cause": fields["message"],
-                         "signal": fields.get("signal")})
-            self._write("fault", "log_event", run_id, "fault", source=fields["source"], t_s=fields["t_s"],
-                        message=fields["message"], data={"signal": fields.get("signal")})
-        elif kind in ("rejected", "operator"):
-            self._write(kind, "log_event", run_id, "operator", source=fields["source"], t_s=fields["t_s"],
-                        message=fields["message"])
-        elif kind == "warning":
-            self._write(kind, "log_event", run_id, "alarm", source=fields["source"], t_s=fields["t_s"],
-                        message=fields["message"])
-        elif kind == "report":
-            run.report = fields
-            self._write("report", "log_event", run_id, "timing", source="engine", t_s=fields["t_s"],
-                        data=fields["timing"], message=f"{fields['steps']} steps")
-        elif kind in ("setup_failed", "engine_error"):
-            self._latch({"run_id": run_id, "t_s": 0.0, "cause": fields["message"], "signal": None})
-            self._write(kind, "log_event", run_id, "fault", source="engine", message=fields["message"])
-            if not run.state.terminal:
-                run.state = RunState.FAULTED
-                self._write(kind, "set_state", run_id, RunState.FAULTED, source="engine",
-                            message=fields["message"], fault_cause=fields["message"])
+    def _record_event(self, run: ActiveRun, document: RunEvent) -> None:
+        run_id, kind = run.run_id, document.kind
+        if kind is EventKind.STATE:
+            run.state = RunState(document.new)
+            self._write("state", "set_state", run_id, run.state, source=document.source, t_s=document.t_s,
+                        message=document.message, command_id=document.command_id,
+                        fault_cause=document.message if run.state is RunState.FAULTED else None)
+            return
+        if kind is EventKind.FAULT:
+            self._latch({"run_id": run_id, "t_s": document.t_s, "cause": document.message,
+                         "signal": document.signal, "command_id": document.command_id})
+        elif kind is EventKind.REPORT:
+            run.report = document.to_json()
+        elif kind is EventKind.ENGINE_ERROR:
+            self._latch({"run_id": run_id, "t_s": 0.0, "cause": document.message, "signal": None})
+        self._write(kind.value, "log_event", run_id, document)
+        if kind is EventKind.ENGINE_ERROR and not run.state.terminal:
+            run.state = RunState.FAULTED
+            self._write(kind.value, "set_state", run_id, RunState.FAULTED, source="engine",
+                        message=document.message, fault_cause=document.message)
 
     def _monitor(self, run: ActiveRun) -> None:
-        """Write the engine's events to the store until the process ends; then close the run's books."""
+        """Write the engine's documents to the store until the process ends; then close the run's books."""
         while True:
             self._log_notes(run)
             self._flush_writes()
@@ -567,19 +549,19 @@ class RunManager:
             if run.recorder.error is not None:  # data that cannot be kept ends the run in the safe state
                 self._tell_engine(run, "recorder", "recording failed", str(run.recorder.error))
             try:
-                kind, fields = run.events.get(timeout=MONITOR_POLL_S)
+                document = run.events.get(timeout=MONITOR_POLL_S)
             except queue.Empty:
                 if not run.process.is_alive():
                     break
                 continue
-            self._on_event(run, kind, fields)
+            self._on_event(run, document)
         self._log_notes(run)
-        while True:  # events still in the pipe after the process ended
+        while True:  # documents still in the pipe after the process ended
             try:
-                kind, fields = run.events.get(timeout=MONITOR_POLL_S)
+                document = run.events.get(timeout=MONITOR_POLL_S)
             except queue.Empty:
                 break
-            self._on_event(run, kind, fields)
+            self._on_event(run, document)
         run.process.join()
         if not run.state.terminal:  # the engine died without ending the run: a fault, latched with its cause
             message = f"the engine process ended with {_exit_cause(run.process.exitcode)} during the run"
@@ -595,10 +577,10 @@ class RunManager:
             with run.telemetry_lock:
                 run.telemetry.close()
             run.finished.set()
-            self._feed.publish({"kind": "finished", "run_id": run.run_id, "state": run.state.value})
+            self._publish(self._stop_document(run))
 
     def _close_books(self, run: ActiveRun) -> None:
-        """After the engine process ended: last rows, recording closed, metrics and recorder counts logged."""
+        """After the engine process ended: last rows, recording closed, metrics and the stop document logged."""
         run.follower.join()  # it takes the last rows, then ends
         try:
             run.recorder.stop()
@@ -607,22 +589,25 @@ class RunManager:
                          "cause": f"recording failed: {run.recorder.error}"})
         run.metrics.close()
         for window in run.metrics.windows:
-            self._write("metrics", "log_event", run.run_id, "recording", source="metrics", t_s=run.t_s,
-                        message=f"metrics {window['name']}", data=window)
-        recorder = run.recorder
-        self._write("recorder counts", "log_event", run.run_id, "recording", source="recorder", t_s=run.t_s,
-                    message=f"{recorder.rows_written} rows written, {recorder.rows_missed} missed",
-                    data={"rows_written": recorder.rows_written, "rows_missed": recorder.rows_missed,
-                          "error": None if recorder.error is None else str(recorder.error)})
+            self._write("metrics", "log_event", run.run_id, Metrics(t_s=run.t_s, source="metrics", window=window))
+        self._write("stop", "log_event", run.run_id, self._stop_document(run))
+
+    def _stop_document(self, run: ActiveRun) -> Stop:
+        """How the run ended: its state, its fault's cause (if the latch holds it), the recorder's counts."""
+        recorder, latched = run.recorder, self.latched_fault
+        return Stop(run_id=run.run_id, t_s=run.t_s, source="manager", state=run.state.value,
+                    fault_cause=latched["cause"] if latched and latched.get("run_id") == run.run_id else None,
+                    rows_written=recorder.rows_written, rows_missed=recorder.rows_missed,
+                    recording_error=None if recorder.error is None else str(recorder.error))
 
     def _log_notes(self, run: ActiveRun) -> None:
-        """Write the events callers queued on the run (ActiveRun.notes)."""
+        """Write the documents callers queued on the run (ActiveRun.notes)."""
         while True:
             try:
-                kind, fields = run.notes.get_nowait()
+                document = run.notes.get_nowait()
             except queue.Empty:
                 return
-            self._write(kind, "log_event", run.run_id, kind, **fields)
+            self._write(document.kind.value, "log_event", run.run_id, document)
 
     def _follow_metrics(self, run: ActiveRun) -> None:
         """Feed the live per-beat and per-window metrics from the ring buffer while the run lasts."""
@@ -634,15 +619,14 @@ class RunManager:
             run.metrics.feed(rows)
             if len(rows):
                 run.t_s = float(rows[-1, 0])
-                if int(rows[-1, warn_column]) != warn_mask:  # at most one alarm event per poll
+                if int(rows[-1, warn_column]) != warn_mask:  # at most one alarm document per poll
                     warn_mask = int(rows[-1, warn_column])
-                    self._feed.publish({"kind": "alarm", "run_id": run.run_id, "t_s": run.t_s,
-                                        "warn_mask": warn_mask})
+                    self._publish(Alarm(run_id=run.run_id, t_s=run.t_s, source="safety", warn_mask=warn_mask))
             elif ended:
                 return
             time.sleep(MONITOR_POLL_S)
 
-    def _metrics_from_recording(self, run_id: str, max_beats_kept: int) -> RunMetrics:
+    def metrics_from_recording(self, run_id: str, max_beats_kept: int) -> RunMetrics:
         """A finished run's metrics recomputed from its recording (streamed chunk by chunk); computed once per
         (run, max_beats_kept) for a run whose record is terminal, and kept for the next METRICS_CACHED asks."""
         key = (run_id, max_beats_kept)
@@ -664,32 +648,11 @@ class RunManager:
                     self._metrics_cache.popitem(last=False)
             return tracker
 
-    def _live_metrics(self, run_id: str) -> RunMetrics | None:
-        """The active run's own accumulator (the metrics so far), if run_id is the active run."""
-        run = self.active
-        return run.metrics if run is not None and run.run_id == run_id and not run.finished.is_set() else None
-
-    def segment_metrics(self, run_id: str) -> list[dict]:
-        """Per-segment (analysis window) metrics: the active run's so far, or a finished run's (see
-        `_metrics_from_recording`)."""
-        live = self._live_metrics(run_id)
-        if live is not None:
-            return list(live.windows)
-        return self._metrics_from_recording(run_id, max_beats_kept=1).windows
-
-    def beat_metrics(self, run_id: str, last: int = 100_000) -> list[dict]:
-        """Per-beat metrics, the last `last`, oldest first: the active run's accumulator keeps its last 600; a
-        finished run's come from its recording."""
-        live = self._live_metrics(run_id)
-        if live is not None:
-            return list(live.beats)[-last:]
-        return self._metrics_from_recording(run_id, max_beats_kept=last).beats
-
     def close(self) -> None:
         """Abort a run still active, wait for it, close the store (again after a second call)."""
-        run = self.active
+        run = self._active
         if run is not None and not run.finished.is_set():
-            run.commands.put(Command("abort", "shutdown"))
+            run.commands.put(Command("abort", "shutdown", command_id=new_command_id()))
             run.finished.wait(10.0)
         if self._latch_writer.is_alive():  # a latch still pending is written first
             if self._latch_pending.is_set():

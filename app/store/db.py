@@ -2,8 +2,10 @@
 
 A run row holds everything needed to reproduce the run: the protocol (name, revision, full text and
 its SHA-256), every setting as JSON, rig design, driver, software version (`app.__version__`),
-operator, created/started/ended times (UTC, ISO 8601) and the fault cause. Events are the run's log:
-run time t_s, wall time, kind, source, old -> new (JSON values), message, data (JSON).
+operator, created/started/ended times (UTC, ISO 8601), the fault cause and the run's start document. Events are
+the run's log, one typed document each (app/engine/documents.py): run time t_s, wall time, kind, source,
+old -> new (JSON values), a message for people, and the document's JSON (format 2). Rows written before
+the documents (format 1, kinds renamed by migration 2) are read back through `documents.from_legacy`.
 
 The schema is versioned with `PRAGMA user_version`; opening a file migrates it step by step and
 refuses one written by a newer version. Opening also recovers from crashes: a run left idle,
@@ -28,10 +30,11 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from app import __version__
+from app.engine.documents import EventKind, RunEvent, Start, State, from_json, from_legacy
 from app.store.sqlite import SqliteFile
 from app.engine.execution.run_state import TERMINAL_STATES, RunState, transition
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 """Version this code writes; `PRAGMA user_version` of an up-to-date file."""
 
 _MIGRATIONS = (
@@ -70,15 +73,30 @@ _MIGRATIONS = (
     );
     CREATE INDEX events_by_run ON events(run_id, id);
     """,
+    # 2: typed run documents (app/engine/documents.py). One name for one thing: the engine's refusals, the E-stop
+    # and acknowledgements were all "operator", its final report "timing", its warnings "alarm".
+    """
+    ALTER TABLE runs ADD COLUMN start_json TEXT;
+    ALTER TABLE events ADD COLUMN format INTEGER NOT NULL DEFAULT 1;
+    UPDATE events SET kind='report' WHERE kind='timing';
+    UPDATE events SET kind='warning' WHERE kind='alarm';
+    UPDATE events SET kind='estop' WHERE kind='operator' AND message LIKE 'E-stop pressed by%';
+    UPDATE events SET kind='acknowledged' WHERE kind='operator'
+        AND (message LIKE 'fault acknowledged%' OR message='nothing to acknowledge');
+    UPDATE events SET kind='rejected' WHERE kind='operator';
+    UPDATE events SET kind='metrics' WHERE kind='recording' AND message LIKE 'metrics %';
+    """,
 )
 """_MIGRATIONS[i] takes a file from user_version i to i + 1."""
 
-EVENT_KINDS = frozenset({"state", "parameter", "alarm", "fault", "operator", "timing", "recording"})
-"""Kinds of event a run's log accepts."""
+EVENT_KINDS = frozenset(kind.value for kind in EventKind)
+"""Kinds of event a run's log accepts (documents.EventKind)."""
+DOCUMENT_FORMAT = 2
+"""events.format of a row whose data_json is its document's JSON (1: written before the documents)."""
 
 _RUN_COLUMNS = ("id", "state", "protocol_name", "protocol_revision", "protocol_sha256", "protocol_text",
                 "settings_json", "rig_design", "driver", "software_version", "operator", "created_utc",
-                "started_utc", "ended_utc", "fault_cause")
+                "started_utc", "ended_utc", "fault_cause", "start_json")
 
 
 @dataclass(frozen=True)
@@ -100,11 +118,13 @@ class RunRecord:
     started_utc: str | None
     ended_utc: str | None
     fault_cause: str | None
+    start: Start | None
+    """The run's start document (None for a run recorded before them: see `start_document`)."""
 
 
 @dataclass(frozen=True)
 class Event:
-    """One entry of a run's log; old, new and data are the JSON values given when it was logged."""
+    """One entry of a run's log: its row (old, new and data as JSON values) and its typed document."""
 
     id: int
     run_id: str
@@ -116,6 +136,12 @@ class Event:
     new: object
     message: str
     data: object
+    document: RunEvent
+
+    @property
+    def command_id(self) -> str | None:
+        """The command this event answers (parameter, rejected, fault, state, estop), if any."""
+        return getattr(self.document, "command_id", None)
 
 
 def utc_now() -> str:
@@ -209,9 +235,9 @@ class RunStore(SqliteFile):
                                  else (RunState.ABORTED, ended))
                 conn.execute("UPDATE runs SET state=?, ended_utc=?, fault_cause=? WHERE id=?",
                              (target.value, utc_now(), cause, run_id))
-                self._insert_event(conn, run_id, "state", "store", None, state, target.value,
-                                   f"marked {target.value} on reopening the store: {cause}"
-                                   + (f" ({ended})" if target is RunState.FAULTED else ""), None)
+                self._insert_event(conn, run_id, State(source="store", old=state, new=target.value,
+                                                       message=f"marked {target.value} on reopening the store: {cause}"
+                                                       + (f" ({ended})" if target is RunState.FAULTED else "")))
                 recovered.append(run_id)
             conn.execute("COMMIT")
         except BaseException:
@@ -220,34 +246,42 @@ class RunStore(SqliteFile):
         return tuple(recovered)
 
     @staticmethod
-    def _insert_event(conn, run_id, kind, source, t_s, old, new, message, data) -> int:
-        if kind not in EVENT_KINDS:
-            raise ValueError(f"event kind {kind!r} is not one of {', '.join(sorted(EVENT_KINDS))}")
+    def _insert_event(conn, run_id: str, event: RunEvent) -> int:
+        if not isinstance(event, RunEvent) or event.kind is EventKind.START:
+            raise ValueError(f"an event is a run document other than start (documents.py), not {event!r}")
+        old, new = getattr(event, "old", None), getattr(event, "new", getattr(event, "value", None))
         cursor = conn.execute(
-            "INSERT INTO events (run_id, t_s, wall_utc, kind, source, old_json, new_json, message, data_json)"
-            " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            (run_id, t_s, utc_now(), kind, source, None if old is None else json.dumps(old),
-             None if new is None else json.dumps(new), message, None if data is None else json.dumps(data)))
+            "INSERT INTO events (run_id, t_s, wall_utc, kind, source, old_json, new_json, message, data_json, format)"
+            " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (run_id, event.t_s, utc_now(), event.kind.value, event.source, None if old is None else json.dumps(old),
+             None if new is None else json.dumps(new), event.text, json.dumps(event.for_run(run_id).to_json()),
+             DOCUMENT_FORMAT))
         return cursor.lastrowid
 
+    @staticmethod
+    def new_run_id() -> str:
+        """A run id: UTC time + random suffix (20261213T151504Z-3fa2c1)."""
+        return f"{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}-{secrets.token_hex(3)}"
+
     def create_run(self, *, protocol_name: str, protocol_revision: str, protocol_text: str, settings: dict,
-                   rig_design: str, driver: str, operator: str) -> str:
-        """Record a new run in state idle, owned by this process; return its id (UTC time + random suffix).
+                   rig_design: str, driver: str, operator: str, start: Start | None = None) -> str:
+        """Record a new run in state idle, owned by this process; return its id (start.run_id if given, else new).
 
         settings must be JSON-serialisable (a pydantic model's `model_dump(mode="json")`).
         """
         now = datetime.now(timezone.utc)
-        run_id = f"{now:%Y%m%dT%H%M%SZ}-{secrets.token_hex(3)}"
+        run_id = start.run_id if start is not None and start.run_id else self.new_run_id()
         values = (run_id, RunState.IDLE.value, protocol_name, protocol_revision,
                   hashlib.sha256(protocol_text.encode()).hexdigest(), protocol_text,
                   json.dumps(settings, sort_keys=True), rig_design, driver, __version__, operator,
-                  _utc_text(now), None, None, None, *_this_process())
+                  _utc_text(now), None, None, None,
+                  None if start is None else json.dumps(start.for_run(run_id).to_json()), *_this_process())
         self._conn().execute(f"INSERT INTO runs ({', '.join(_RUN_COLUMNS)}, owner_pid, owner_token) VALUES "
                              f"({', '.join('?' * len(values))})", values)
         return run_id
 
     def set_state(self, run_id: str, state: RunState | str, *, source: str, t_s: float | None = None,
-                  message: str = "", fault_cause: str | None = None) -> None:
+                  message: str = "", fault_cause: str | None = None, command_id: str | None = None) -> None:
         """Move a run to `state` (IllegalTransition if the state machine forbids it) and log a state event.
 
         Entering running stamps started_utc and makes this process the owner; a terminal state stamps
@@ -270,17 +304,16 @@ class RunStore(SqliteFile):
                 (target.value, now if target is RunState.RUNNING else None,
                  now if target in TERMINAL_STATES else None, fault_cause,
                  *(_this_process() if target is RunState.RUNNING else (None, None)), run_id))
-            self._insert_event(conn, run_id, "state", source, t_s, current.value, target.value, message,
-                               None if fault_cause is None else {"fault_cause": fault_cause})
+            self._insert_event(conn, run_id, State(t_s=t_s, source=source, old=current.value, new=target.value,
+                                                   message=message, command_id=command_id, fault_cause=fault_cause))
             conn.execute("COMMIT")
         except BaseException:
             conn.execute("ROLLBACK")
             raise
 
-    def log_event(self, run_id: str, kind: str, *, source: str, t_s: float | None = None, old=None, new=None,
-                  message: str = "", data=None) -> int:
-        """Append an event (kind in EVENT_KINDS; old, new, data JSON-serialisable); return its id."""
-        return self._insert_event(self._conn(), run_id, kind, source, t_s, old, new, message, data)
+    def log_event(self, run_id: str, event: RunEvent) -> int:
+        """Append a run document (any kind but start, JSON-serialisable fields); return its id."""
+        return self._insert_event(self._conn(), run_id, event)
 
     def run(self, run_id: str) -> RunRecord:
         """The run with this id (KeyError if none)."""
@@ -307,14 +340,13 @@ class RunStore(SqliteFile):
                                     "ORDER BY created_utc DESC, id DESC LIMIT ?", (*args, limit))
         return [_run_record(row) for row in rows.fetchall()]
 
-    def events(self, run_id: str, *, kind: str | None = None) -> list[Event]:
-        """A run's events in the order they were logged, optionally of one kind."""
+    def events(self, run_id: str, *, kind: str | None = None, after_id: int = 0) -> list[Event]:
+        """A run's events in the order they were logged (those with id > after_id), optionally of one kind."""
         where, args = ("AND kind=?", (kind,)) if kind is not None else ("", ())
         rows = self._conn().execute(
-            "SELECT id, run_id, t_s, wall_utc, kind, source, old_json, new_json, message, data_json FROM events "
-            f"WHERE run_id=? {where} ORDER BY id", (run_id, *args))
-        return [Event(*row[:6], *(None if v is None else json.loads(v) for v in row[6:8]), row[8],
-                      None if row[9] is None else json.loads(row[9])) for row in rows.fetchall()]
+            "SELECT id, run_id, t_s, wall_utc, kind, source, old_json, new_json, message, data_json, format FROM events"
+            f" WHERE run_id=? AND id>? {where} ORDER BY id", (run_id, after_id, *args))
+        return [_event(row) for row in rows.fetchall()]
 
     def __enter__(self) -> "RunStore":
         return self
@@ -323,8 +355,22 @@ class RunStore(SqliteFile):
         self.close()
 
 
+def _event(row) -> Event:
+    """An events row (the columns events() selects) as an Event with its document."""
+    event_id, run_id, t_s, wall_utc, kind, source = row[:6]
+    old, new, data = (None if v is None else json.loads(v) for v in (row[6], row[7], row[9]))
+    message, row_format = row[8], row[10]
+    if row_format >= DOCUMENT_FORMAT:
+        document = from_json(data)
+    else:
+        document = from_legacy(kind, source, t_s, old, new, message, data).for_run(run_id)
+    return Event(event_id, run_id, t_s, wall_utc, kind, source, old, new, message, data, document)
+
+
 def _run_record(row) -> RunRecord:
     values = dict(zip(_RUN_COLUMNS, row))
     values["state"] = RunState(values["state"])
     values["settings"] = json.loads(values.pop("settings_json"))
+    start = values.pop("start_json")
+    values["start"] = None if start is None else from_json(json.loads(start))
     return RunRecord(**values)

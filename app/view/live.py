@@ -38,6 +38,8 @@ SAMPLE_ROWS = 10
 """Telemetry rows per sample of the pressure-volume loop (5 ms at 2 kHz)."""
 FRAME_TIMEOUT_S = 1.0
 """Longest wait for viser's loop to apply one frame, s."""
+DEFAULT_DESIGN = "atraumatic"
+"""The rig design drawn for a ring without a start document (a bare TelemetryBuffer; a run's ring always has one)."""
 COLUMNS = ("t_s",) + tuple(dict.fromkeys(PANEL_COLUMNS + SCENE_COLUMNS))
 """Telemetry columns the view reads, time first."""
 _log = logging.getLogger(__name__)
@@ -202,8 +204,9 @@ class LiveView:
         self._status.content = "No run active"
 
     def _send(self, window: LiveWindow, dt_s: float) -> None:
-        """One batched frame: panels, twin, status line."""
+        """One batched frame: panels, twin (on the design the ring's start document names), status line."""
+        start = getattr(self._buffer, "start", None) or {}
         with self.server.atomic():
             self._panels.update(window)
-            self._twin.update(window, dt_s)
+            self._twin.update(window, dt_s, start.get("design", DEFAULT_DESIGN))
             self._status.content = f"Run time **{window.latest[0]:.1f} s** since start"

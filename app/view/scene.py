@@ -8,8 +8,8 @@ an arrow whose length and direction follow Q_p; under it the backflow line AO ->
 valve (atraumatic design; its slide closes the tube as x_hv goes from the open to the closed slide)
 or the gear pump (state-of-the-art design; blue at 0 V .. red at U_gp's 3.3 V limit, Table 3.1), with an arrow following the backflow.
 
-Which backflow actuator is shown follows the telemetry: the gear pump while the window holds any
-non-zero gear-pump voltage command (the atraumatic design never sets it), else the pinch valve.
+Which backflow actuator is shown is the run's design, from its start document (in the telemetry ring's
+header, app/engine/documents.py): the gear pump for sota, the pinch valve for atraumatic.
 """
 
 import math
@@ -146,8 +146,9 @@ class RigTwin:
         self._rotor_angle = 0.0
         self._props = _Props()
 
-    def update(self, window, dt_s: float) -> None:
-        """Show the window's newest row; dt_s is the time since the previous frame (turns the rotor)."""
+    def update(self, window, dt_s: float, design: str) -> None:
+        """Show the window's newest row on the rig of `design` (sota | atraumatic); dt_s is the time since the
+        previous frame (turns the rotor)."""
         props, row = self._props, window.latest
         v = {name: float(row[window.col(name)]) for name in SCENE_COLUMNS}
         self.reservoirs["lv"].update(props, v["sensor_p_lv_Pa"], v["sensor_h_lv_m"])
@@ -161,8 +162,7 @@ class RigTwin:
                   f"HeartMate 3  {hz_to_rpm(speed_Hz):.0f} rpm · Q_p {m3s_to_lmin(q_p):.2f} L/min")
         props.set(self.pump_arrow, "points", _rounded(arrow_points(_PUMP_ARROW_M, (1, 0, 0), q_p)))
         props.set(self.back_arrow, "points", _rounded(arrow_points(_BACK_ARROW_M, (-1, 0, 0), q_back)))
-        u_gp = window.envelope[:, window.col("command_u_gp_V")] if len(window.envelope) else np.zeros(1)
-        gear_pump = bool(np.any(np.nan_to_num(u_gp) != 0.0))
+        gear_pump = design == "sota"
         props.set(self.gear, "visible", gear_pump)
         props.set(self.pinch, "visible", not gear_pump)
         if gear_pump:

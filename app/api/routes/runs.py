@@ -22,13 +22,14 @@ from app.api.problems import ApiProblem, responses
 from app.api.routes.downloads import DownloadViewer
 from app.api.routes.protocols import not_found, off_loop
 from app.api.run_models import (
-    Acknowledged, EstopAccepted, EventOut, RunAccepted, RunChanges, RunCreate, RunDetail, RunPatch, RunStateName,
-    BeatMetrics, RunSummary, SegmentMetrics, finite,
+    Acknowledged, EstopAccepted, EventOut, RunAccepted, RunChanges, RunCommand, RunCreate, RunDetail, RunPatch,
+    RunStateName, BeatMetrics, RunSummary, SegmentMetrics, event_out, finite,
 )
 from app.drivers.base import check_driver_spec
 from app.engine.limits import LIVE_PARAMETERS
 from app.engine.protocols.protocol import ProtocolError
 from app.runtime.manager import FaultLatched, RunActive, StorageFull
+from app.runtime.reader import recorded_start
 from app.store.clinical import clinical_column
 from app.store.db import EVENT_KINDS, RunRecord
 from app.store.export import FORMATS, REDUCTIONS, ExportError, prepare_export
@@ -72,8 +73,8 @@ def _conflict(slug: str, detail: str) -> ApiProblem:
 
 
 def _active_id(manager) -> str | None:
-    run = manager.active
-    return run.run_id if run is not None and not run.finished.is_set() else None
+    reader = manager.reader()
+    return reader.run_id if reader.active else None
 
 
 @router.post("/runs", status_code=202, summary="Start a run of a stored protocol revision (202 + Location)",
@@ -159,19 +160,22 @@ async def get_run(request: Request, run_id: str, _: Viewer) -> RunDetail:
               "timing": None, "latest_beat": None, "report": None,
               "safety": {"tripped": None, "warn_mask": None,
                          "latched_fault": None if manager is None else manager.latched_fault}}
-    run = None if manager is None else manager.active
-    if run is not None and run.run_id == run_id:
-        status = manager.status()
-        detail.update(active=not run.finished.is_set(), elapsed_s=status["t_s"], latest_beat=status["latest_beat"],
+    reader = None if manager is None else manager.reader(run_id)
+    if reader is not None and reader.held:  # this run's own numbers, never a neighbour's (app/runtime/reader.py)
+        status = reader.status()
+        detail.update(active=reader.active, elapsed_s=status["t_s"], latest_beat=status["latest_beat"],
                       report=status["report"], state=status["state"] if not record.state.terminal
                       else record.state.value)
-        live = manager.live_state()
+        live = reader.live_state()
         if live is not None:
             detail.update(segment=live["segment"], segment_index=live["segment_index"], timing=live["timing"])
             detail["safety"].update(live["safety"])
     if detail["timing"] is None and record.state.terminal:  # the engine's final timing report, as logged
-        timing = await run_in_threadpool(request.app.state.context.runs.events, run_id, kind="timing")
-        detail["timing"] = timing[-1].data if timing else None
+        reports = await run_in_threadpool(request.app.state.context.runs.events, run_id, kind="report")
+        detail["timing"] = reports[-1].document.timing if reports else None
+    detail["start"] = (record.start or await run_in_threadpool(recorded_start, record,
+                                                               request.app.state.context.recording_dir(run_id))
+                       ).to_json()
     return RunDetail.model_validate(finite(detail))
 
 
@@ -183,31 +187,34 @@ def _running(manager, run_id: str) -> None:
                         + (f" (the active run is {active})" if active else " (no run is active)"))
 
 
-async def _command(request: Request, run_id: str, action: str, principal: Principal) -> RunSummary:
+async def _command(request: Request, run_id: str, action: str, principal: Principal) -> RunCommand:
     manager = _manager(request)
     record = await run_in_threadpool(_record, request, run_id)
     _running(manager, run_id)
     try:
-        getattr(manager, action)(principal.author)
+        command_id = getattr(manager, action)(principal.author)
     except LookupError as error:
         raise _conflict("run-not-active", str(error)) from None
-    return RunSummary.model_validate(_summary(record))
+    return RunCommand.model_validate({**_summary(record), "command_id": command_id})
 
 
-@router.post("/runs/{run_id}/stop", status_code=202, summary="Stop the active run at the next step boundary",
+@router.post("/runs/{run_id}/stop", status_code=202, summary="Stop the active run at the next step boundary "
+                                                             "(its state event echoes the command id)",
              responses=responses(401, 403, s404="No such run", s409="The run is not active", s503="No engine"))
-async def stop_run(request: Request, run_id: str, principal: Operator) -> RunSummary:
+async def stop_run(request: Request, run_id: str, principal: Operator) -> RunCommand:
     return await _command(request, run_id, "stop", principal)
 
 
-@router.post("/runs/{run_id}/abort", status_code=202, summary="Abort the active run at once (rig to its safe state)",
+@router.post("/runs/{run_id}/abort", status_code=202, summary="Abort the active run at once (rig to its safe state; "
+                                                              "its state event echoes the command id)",
              responses=responses(401, 403, s404="No such run", s409="The run is not active", s503="No engine"))
-async def abort_run(request: Request, run_id: str, principal: Operator) -> RunSummary:
+async def abort_run(request: Request, run_id: str, principal: Operator) -> RunCommand:
     return await _command(request, run_id, "abort", principal)
 
 
-@router.patch("/runs/{run_id}", status_code=202, summary="Change live parameters of the active run "
-                                                         "(validated here, ramped and logged by the engine)",
+@router.patch("/runs/{run_id}", status_code=202, summary="Change live parameters of the active run (validated "
+                                                         "here, ramped by the engine; its parameter or rejected "
+                                                         "events echo the command id)",
               responses=responses(401, 403, 413, 422, s404="No such run", s409="The run is not active",
                                   s503="No engine"))
 async def change_run(request: Request, run_id: str, body: RunPatch, principal: Operator) -> RunChanges:
@@ -224,19 +231,18 @@ async def change_run(request: Request, run_id: str, body: RunPatch, principal: O
     await run_in_threadpool(_record, request, run_id)
     _running(manager, run_id)
     try:
-        for name, value in changes.items():
-            manager.change(name, value, principal.author)
+        command_id = manager.change(changes, principal.author)
     except LookupError as error:
         raise _conflict("run-not-active", str(error)) from None
-    return RunChanges(run_id=run_id, requested=changes)
+    return RunChanges(run_id=run_id, requested=changes, command_id=command_id)
 
 
 @router.post("/estop", summary="E-stop: the engine goes to its safe state at its next step (every role)",
              responses=responses(401, s503="No engine"))
 async def estop(request: Request, principal: Viewer) -> EstopAccepted:
     manager = _manager(request)
-    manager.estop(principal.author)
-    return EstopAccepted(run_id=_active_id(manager))
+    command_id = manager.estop(principal.author)
+    return EstopAccepted(run_id=_active_id(manager), command_id=command_id)
 
 
 @router.post("/faults/acknowledge", summary="Acknowledge the latched fault (and clear the E-stop) so runs may "
@@ -253,7 +259,7 @@ async def run_metrics(request: Request, run_id: str, _: Viewer) -> list[SegmentM
     manager = _manager(request)
     await run_in_threadpool(_record, request, run_id)
     try:
-        windows = await run_in_threadpool(manager.segment_metrics, run_id)
+        windows = await run_in_threadpool(manager.reader(run_id).metrics)
     except FileNotFoundError as error:
         raise ApiProblem(404, "not-found", "Not Found", str(error)) from None
     return [SegmentMetrics.model_validate(finite(window)) for window in windows]
@@ -266,20 +272,23 @@ async def run_beats(request: Request, run_id: str, _: Viewer,
     manager = _manager(request)
     await run_in_threadpool(_record, request, run_id)
     try:
-        beats = await run_in_threadpool(manager.beat_metrics, run_id, last)
+        beats = await run_in_threadpool(manager.reader(run_id).beats, last)
     except FileNotFoundError as error:
         raise ApiProblem(404, "not-found", "Not Found", str(error)) from None
     return [BeatMetrics.model_validate(finite(beat)) for beat in beats]
 
 
-@router.get("/runs/{run_id}/events", summary="The run's log: state changes, parameter changes, faults, operator "
-                                             "actions, timing", responses=responses(401, 422, s404="No such run"))
+@router.get("/runs/{run_id}/events", summary="The run's log, one typed document each (app/engine/documents.py): "
+                                             "state and parameter changes, refusals, faults, E-stops, reports",
+            responses=responses(401, 422, s404="No such run"))
 async def run_events(request: Request, run_id: str, _: Viewer,
-                     kind: Literal[tuple(sorted(EVENT_KINDS))] | None = None) -> list[EventOut]:
+                     kind: Literal[tuple(sorted(EVENT_KINDS))] | None = None,
+                     after_id: Annotated[int, Query(ge=0, le=2**62, description="only events with a larger id")] = 0,
+                     ) -> list[EventOut]:
     context = request.app.state.context
     await run_in_threadpool(_record, request, run_id)
-    events = await run_in_threadpool(context.runs.events, run_id, kind=kind)
-    return [EventOut.model_validate(finite(event.__dict__)) for event in events]
+    events = await run_in_threadpool(context.runs.events, run_id, kind=kind, after_id=after_id)
+    return [EventOut.model_validate(finite(event_out(event))) for event in events]
 
 
 EXPORT_STREAMS = 2

@@ -3,7 +3,9 @@
 WebSocket `/stream?signals=…&rate_hz=…&sample_hz=…` (viewer; token in the handshake, app/api/auth.py).
 JSON text messages, each with `type`:
 
-- `meta` when a run's telemetry starts: `run_id`, `units` {column: clinical unit}, `sample_hz`;
+- `start` when a run's telemetry starts: `run_id` and `document`, the run's start document
+  (app/engine/documents.py: protocol, design, controller, ..., the ring's schema [[column, SI unit], ...]);
+- `meta` right after it: `run_id`, `units` {column: clinical unit} of the streamed columns, `sample_hz`;
 - `data` every 1/rate_hz s while a run is active: `run_id`, `seq` (telemetry sequence number of the
   first engine step the message covers), `next_seq` (of the next message: equal to the next
   message's `seq`, so a client sees a gap), `missed` (steps overwritten before they could be sent),
@@ -13,10 +15,12 @@ JSON text messages, each with `type`:
 - `idle` once a second between runs;
 - `error` (then close 1008) for a bad query: `field` and `message`.
 
-SSE `/events` (viewer, `?token=` allowed): one event per run event of the run manager's feed
-(app/runtime/feed.py): `event:` its kind (created, state, parameter, fault, alarm, rejected, operator,
-estop, acknowledged, report, finished, ...), `id:` its sequence number, `data:` the JSON event. The
-first event, `status`, is the manager's current status.
+SSE `/events` (viewer, `?token=` allowed): one event per run document of the run manager's feed
+(app/runtime/feed.py, app/engine/documents.py): `event:` its kind (start, state, parameter, rejected,
+fault, engine_error, warning, alarm, estop, acknowledged, report, metrics, recording, stop), `id:` its
+sequence number, `data:` the document's JSON with `seq`. The first event, `status`, is the current run's
+status; while a run is active its `start` document follows at once (without an id: it was published
+before this stream began), so a late listener learns the run before its events.
 """
 
 import asyncio
@@ -111,9 +115,10 @@ async def stream(websocket: WebSocket, principal: WsViewer, signals: str | None 
                     await _send_error(websocket, "token", "the token was revoked")
                     return
                 next_check = loop.time() + REVALIDATE_S
-            view = manager.telemetry_since(seq)
-            if view is not None and view[0] != run_id:  # a new run: describe its columns, start from now
-                run_id, recorded = view[0], dict(view[1])
+            reader = manager.reader()
+            view = reader.telemetry_since(seq if reader.run_id == run_id else None)
+            if view is not None and view.run_id != run_id:  # a new run: its start document, its columns, from now
+                run_id, recorded = view.run_id, dict(view.signals)
                 by_name = {clinical_column(s, u).name: s for s, u in recorded.items()}
                 names = [by_name.get(s, s) for s in wanted]
                 unknown = [s for s in names if s not in recorded]
@@ -121,13 +126,14 @@ async def stream(websocket: WebSocket, principal: WsViewer, signals: str | None 
                     await _send_error(websocket, "query.signals", f"{', '.join(unknown)} not in the telemetry "
                                       f"(allowed: {', '.join(recorded)})")
                     return
-                columns = [(clinical_column(s, recorded[s]), [n for n, _ in view[1]].index(s)) for s in names]
-                time_index = [n for n, _ in view[1]].index("t_s")
-                seq = view[3]
+                columns = [(clinical_column(s, recorded[s]), [n for n, _ in view.signals].index(s)) for s in names]
+                time_index = [n for n, _ in view.signals].index("t_s")
+                seq = view.next_seq
+                await websocket.send_json({"type": "start", "run_id": run_id, "document": reader.start.to_json()})
                 await websocket.send_json({"type": "meta", "run_id": run_id, "sample_hz": 1.0 / (ENGINE_STEP_S * stride),
                                            "units": {c.name: c.unit for c, _ in columns}})
             elif view is not None:
-                _, _, rows, next_seq, missed = view
+                rows, next_seq, missed = view.rows, view.next_seq, view.missed
                 first = next_seq - len(rows)
                 keep = rows[(-first) % stride::stride]
                 await websocket.send_json({
@@ -138,7 +144,7 @@ async def stream(websocket: WebSocket, principal: WsViewer, signals: str | None 
             else:
                 run_id, seq = None, None
                 if loop.time() >= next_idle:
-                    await websocket.send_json({"type": "idle", "status": finite(manager.status())})
+                    await websocket.send_json({"type": "idle", "status": finite(reader.status())})
                     next_idle = loop.time() + IDLE_PERIOD_S
             try:
                 await asyncio.wait_for(gone.wait(), 1.0 / rate_hz)
@@ -164,7 +170,10 @@ async def events(request: Request, principal: SseViewer, manager=Depends(run_man
     api, loop = request.app.state.context.api, asyncio.get_running_loop()
     next_check = loop.time() + REVALIDATE_S
     try:
-        yield ServerSentEvent(data={"kind": "status", **finite(manager.status())}, event="status")
+        reader = manager.reader()
+        yield ServerSentEvent(data={"kind": "status", **finite(reader.status())}, event="status")
+        if reader.active:
+            yield ServerSentEvent(data=finite(reader.start.to_json()), event="start")
         while True:
             for event in subscription.drain():
                 yield ServerSentEvent(data=finite(event), event=event["kind"], id=str(event["seq"]))

@@ -35,7 +35,7 @@ class RunResult(NamedTuple):
     windows: list
     """{name, start_s, end_s, metrics} of every analysis window (RunMetrics.windows)."""
     events: list
-    """(kind, fields) of every event the engine emitted (state, fault, warning)."""
+    """Every run document the engine emitted (documents.State, Fault, EngineWarning, ...)."""
     signals: tuple
     """(name, unit) of the telemetry columns (step.telemetry_signals)."""
     rows: np.ndarray | None
@@ -111,7 +111,7 @@ def run_fast(protocol, design: str | None = None, controller: str | None = None,
     sink = _RowSink(metrics, keep_rows, program.total_steps, len(signals))
     events: list = []
     engine = Engine(rig, program, SafetySupervisor(limits), sink, dt_s,
-                    emit=lambda kind, **fields: events.append((kind, fields)), chunked=True)
+                    emit=events.append, chunked=True)
     sink.schedule(engine, changes)
     report = engine.run(paced=paced)
     metrics.close()

@@ -12,8 +12,9 @@ Other threads talk to the engine only through its command queue, applied at step
 `MAX_COMMANDS_PER_STEP` per step, never waiting), and through `estop()`, which sets a flag that the next
 step reads before anything else: an E-stop never queues behind other requests. Another process's commands
 come through an `inbox` the loop itself polls every `INBOX_POLL_STEPS` steps (no thread of the engine
-competes with the step for the GIL); its E-stop is a shared flag read every step. Everything the engine reports goes out through `emit(kind, **fields)`, a non-blocking
-callback (a queue's put_nowait), and the telemetry ring buffer.
+competes with the step for the GIL); its E-stop is a shared flag read every step. Everything the engine reports
+goes out through `emit(document)` (a typed run document, app/engine/documents.py), a non-blocking callback (a
+queue's put_nowait), and the telemetry ring buffer. A document that answers a command echoes its `command_id`.
 
 Overruns: a step that starts one or more periods late has missed cycles; the loop counts them
 (timing.LoopTiming) and re-aligns to the next deadline instead of catching up. With a hardware driver the
@@ -36,6 +37,7 @@ import numpy as np
 
 from app.engine import frames as F
 from app.engine.compiled import entry_point
+from app.engine.documents import Acknowledged, EngineWarning, Fault, Parameter, Rejected, State
 from app.engine.execution.run_state import RunState, transition
 from app.engine.execution.safety import SafetySupervisor
 from app.engine.execution.program import P_SUCTION
@@ -100,12 +102,13 @@ class Driver(Protocol):
 @dataclass(frozen=True)
 class Command:
     """A request to the engine: kind is stop | abort | ack | change | fault (name: its cause, value: the detail);
-    source names who asked."""
+    source names who asked; command_id is echoed by the document that answers it (documents.new_command_id)."""
 
     kind: str
     source: str
     name: str | None = None
     value: Any = None
+    command_id: str | None = None
 
 
 @dataclass
@@ -124,10 +127,11 @@ class Engine:
 
     def __init__(self, driver: Driver, program: StepProgram, supervisor: SafetySupervisor, telemetry,
                  dt_s: float, policy: OverrunPolicy = OverrunPolicy(),
-                 emit: Callable[..., None] | None = None, estop_flag=None, chunked: bool = False,
+                 emit: Callable[[Any], None] | None = None, estop_flag=None, chunked: bool = False,
                  inbox: Callable[[], list] | None = None) -> None:
         """estop_flag: optional object whose truth value is read every step (a flag in shared memory set
-        by another process), its `source` (if it has one) naming who pressed it; while true the supervisor
+        by another process), its `source` and `command_id` (if it has them) naming who pressed it and the press; while
+        true the supervisor
         holds an E-stop. chunked: run unpaced on the simulated rig in compiled chunks (module docstring); the
         telemetry sink then needs `write_block(rows)`. inbox: optional callable returning, without waiting,
         the Commands that arrived from another process since its last call (polled every INBOX_POLL_STEPS
@@ -136,9 +140,11 @@ class Engine:
         self.dt_s = dt_s
         self.timing = LoopTiming(dt_s, policy)
         self.commands: queue.SimpleQueue = queue.SimpleQueue()
-        self._emit = emit or (lambda kind, **fields: None)
+        self._emit = emit or (lambda document: None)
         self.state = RunState.IDLE
         self._estop_source: str | None = None
+        self._trip_command_id: str | None = None
+        """The command whose E-stop or fault latched the trip (echoed by the fault document)."""
         self._estop_flag = estop_flag
         self._inbox = inbox
         self._steps_to_poll = 0
@@ -187,10 +193,12 @@ class Engine:
         """Queue a command for the next step boundary (never blocks)."""
         self.commands.put_nowait(command)
 
-    def _set_state(self, target: RunState, t_s: float, source: str, reason: str = "") -> None:
+    def _set_state(self, target: RunState, t_s: float, source: str, reason: str = "",
+                   command_id: str | None = None) -> None:
         old = self.state
         self.state = transition(old, target)
-        self._emit("state", t_s=t_s, source=source, old=old.value, new=target.value, message=reason)
+        self._emit(State(t_s=t_s, source=source, old=old.value, new=target.value, message=reason,
+                         command_id=command_id))
 
     def _poll_inbox(self) -> None:
         """Queue what the inbox holds, every INBOX_POLL_STEPS calls (each step, or each chunk)."""
@@ -212,22 +220,26 @@ class Engine:
             except queue.Empty:
                 return
             if command.kind == "stop" and self.state is RunState.RUNNING:
-                self._set_state(RunState.STOPPING, t_s, command.source, "stop requested")
+                self._set_state(RunState.STOPPING, t_s, command.source, "stop requested", command.command_id)
             elif command.kind == "abort" and not self.state.terminal:
-                self._set_state(RunState.ABORTED, t_s, command.source, "abort requested")
+                self._set_state(RunState.ABORTED, t_s, command.source, "abort requested", command.command_id)
             elif command.kind == "ack":
                 cleared = self.supervisor.acknowledge()  # None, and nothing reset, while no trip is latched
-                self._emit("operator", t_s=t_s, source=command.source,
-                           message=f"fault acknowledged: {cleared.cause}" if cleared else "nothing to acknowledge")
+                self._emit(Acknowledged(t_s=t_s, source=command.source, cause=cleared.cause if cleared else None,
+                                        command_id=command.command_id))
             elif command.kind == "fault":  # a fault found outside the engine (the recorder failed): latched now
+                if not self.supervisor.tripped:
+                    self._trip_command_id = command.command_id
                 self.supervisor.trip_external(t_s, command.name, f"{command.value} (from {command.source})")
             elif command.kind == "change":
                 try:
                     old, new = self.program.change(command.name, command.value)
                 except ValueError as error:
-                    self._emit("rejected", t_s=t_s, source=command.source, message=str(error))
+                    self._emit(Rejected(t_s=t_s, source=command.source, name=command.name, value=command.value,
+                                        message=str(error), command_id=command.command_id))
                 else:
-                    self._emit("parameter", t_s=t_s, source=command.source, name=command.name, old=old, new=new)
+                    self._emit(Parameter(t_s=t_s, source=command.source, name=command.name, old=old, new=new,
+                                         command_id=command.command_id))
 
     def _before_step(self, t_s: float) -> bool:
         """What precedes a step or a chunk in Python: the E-stop flags, a pending overrun fault, commands, the
@@ -238,6 +250,7 @@ class Engine:
             supervisor.estop(self._estop_source)
             self._estop_source = None
         if self._estop_flag is not None and self._estop_flag and not supervisor.tripped:
+            self._trip_command_id = getattr(self._estop_flag, "command_id", None)
             supervisor.estop(getattr(self._estop_flag, "source", "an operator"))
         if self._overrun_detail is not None:
             supervisor.trip_external(t_s, "overrun policy", self._overrun_detail)
@@ -250,9 +263,10 @@ class Engine:
         """An onset of LV suction (the patient's inlet obstruction) at t_s: warned at most every SUCTION_WARNING_S."""
         self._suction_onsets += 1
         if t_s - self._suction_warned_s >= SUCTION_WARNING_S:
-            self._emit("warning", t_s=t_s, source="patient",
-                       message=f"LV suction: the pump inlet is obstructed at t = {t_s:.2f} s ({self._suction_onsets} "
-                               "onset(s) since the last warning); lower the pump speed or give volume")
+            self._emit(EngineWarning(
+                t_s=t_s, source="patient",
+                message=f"LV suction: the pump inlet is obstructed at t = {t_s:.2f} s ({self._suction_onsets} "
+                        "onset(s) since the last warning); lower the pump speed or give volume"))
             self._suction_warned_s, self._suction_onsets = t_s, 0
 
     def _watch_suction(self, t_s: np.ndarray, suction_r: np.ndarray) -> None:
@@ -268,8 +282,9 @@ class Engine:
             self._set_state(RunState.STOPPING, t_s, "engine", "protocol complete")
         trip = self.supervisor.trip if not tripped_before else None
         if trip is not None:
-            self._emit("fault", t_s=trip.t_s, source="safety", message=f"{trip.cause}: {trip.detail}",
-                       signal=trip.signal)
+            self._emit(Fault(t_s=trip.t_s, source="safety", message=f"{trip.cause}: {trip.detail}",
+                             signal=trip.signal, command_id=self._trip_command_id))
+            self._trip_command_id = None
             if not self.state.terminal:
                 self._set_state(RunState.FAULTED, trip.t_s, "safety", f"{trip.cause}: {trip.detail}")
 
@@ -319,7 +334,7 @@ class Engine:
         self.supervisor.trip_external(t_s, cause, detail)
         self.supervisor.apply(t_s, self._command)
         self.driver.write(self._command)
-        self._emit("fault", t_s=t_s, source="engine", message=f"{cause}: {detail}", signal=None)
+        self._emit(Fault(t_s=t_s, source="engine", message=f"{cause}: {detail}"))
         self._set_state(RunState.FAULTED, t_s, "engine", f"{cause}: {detail}")
 
     def _missed_deadlines(self) -> None:
@@ -331,8 +346,8 @@ class Engine:
             self._overrun_detail = f"{detail}; close other programs, then acknowledge and start again"
         elif not self._overrun_warned:
             self._overrun_warned = True
-            self._emit("warning", t_s=self.timing.last_overrun_t_s, source="engine",
-                       message=f"{detail}; the simulated rig waits for the engine, so the run goes on")
+            self._emit(EngineWarning(t_s=self.timing.last_overrun_t_s, source="engine",
+                                     message=f"{detail}; the simulated rig waits for the engine, so the run goes on"))
 
     def run(self, paced: bool = True, max_steps: int | None = None) -> EngineReport:
         """Run until the program completes (stopping -> stopped), an abort, a fault, or max_steps."""

@@ -5,7 +5,9 @@ column each, names carrying their unit (`t_s`, `p_lv_Pa`). Memory is one block a
 
     header  int64[8]                    magic, layout version, capacity, signal count, schema length,
                                         write count (rows ever written)
-    schema  UTF-8 JSON, padded to 64 B  [[name, unit], ...] so another process can attach by name
+    schema  UTF-8 JSON, padded to 64 B  {"signals": [[name, unit], ...], "start": the run's start document
+                                        (app/engine/documents.py) or null}, so another process can attach
+                                        by name and a reader knows the run (its design, protocol) without asking
     data    float64[capacity, signals]  row k lives in slot k % capacity
 
 Writer (`write`, or the compiled `ring_write` from inside a numba kernel): release fence, store the
@@ -37,7 +39,8 @@ from numba.extending import intrinsic
 
 _MAGIC = int.from_bytes(b"HMCLTEL1", "little")
 """Header word 0 of a telemetry block."""
-_LAYOUT_VERSION = 1
+_LAYOUT_VERSION = 2
+"""2: the schema block holds the start document beside the signals (1: the signals alone)."""
 _H_MAGIC, _H_VERSION, _H_CAPACITY, _H_SIGNALS, _H_SCHEMA_BYTES, _H_COUNT = range(6)
 _HEADER_WORDS = 8
 _ALIGN = 64
@@ -137,12 +140,15 @@ class TelemetryBuffer:
     """Ring buffer of `capacity` rows of the given signals (see the module docstring)."""
 
     def __init__(self, signals: Sequence[tuple[str, str]], capacity: int, *, shared: bool = False,
-                 name: str | None = None) -> None:
-        """Allocate the block: private memory, or a new shared-memory block (named `name` if given)."""
+                 name: str | None = None, start: dict | None = None) -> None:
+        """Allocate the block: private memory, or a new shared-memory block (named `name` if given); start: the
+        run's start document as JSON (documents.Start.to_json), kept in the header."""
         self.signals = _validate_signals(signals)
+        self.start = start
+        """The run's start document (JSON form), None if the writer gave none."""
         if capacity < 2:
             raise ValueError(f"telemetry capacity {capacity} rows is below the minimum of 2")
-        schema_json = json.dumps([list(s) for s in self.signals]).encode()
+        schema_json = json.dumps({"signals": [list(s) for s in self.signals], "start": start}).encode()
         header_bytes = _HEADER_WORDS * 8
         schema_bytes = _padded(len(schema_json))
         total = header_bytes + schema_bytes + capacity * len(self.signals) * 8
@@ -172,8 +178,8 @@ class TelemetryBuffer:
         del header
         self = cls.__new__(cls)
         self._shm, self._name, self._release = None, name, release
-        schema_json = bytes(memory[_HEADER_WORDS * 8:_HEADER_WORDS * 8 + n_schema])
-        self.signals = _validate_signals(json.loads(schema_json))
+        schema = json.loads(bytes(memory[_HEADER_WORDS * 8:_HEADER_WORDS * 8 + n_schema]))
+        self.signals, self.start = _validate_signals(schema["signals"]), schema["start"]
         self._map(memory, capacity, n_signals, _padded(n_schema))
         return self
 
