@@ -34,7 +34,8 @@ from app.api.models import (
     ValidationResult, Version, Whoami,
 )
 from app.api.run_models import (
-    Acknowledged, BeatMetrics, EstopAccepted, EventOut, RunAccepted, RunChanges, RunDetail, RunSummary, SegmentMetrics,
+    Acknowledged, BeatMetrics, EstopAccepted, EventOut, RunAccepted, RunChanges, RunCommand, RunDetail, RunSummary,
+    SegmentMetrics,
 )
 from app.engine.execution.run_state import TERMINAL_STATES
 
@@ -190,11 +191,11 @@ class HmclClient:
         return [RunSummary.model_validate(r) for r in self._request(
             "GET", "/runs", params={k: v for k, v in params.items() if v is not None})]
 
-    def stop(self, run_id: str) -> RunSummary:
-        return RunSummary.model_validate(self._request("POST", f"/runs/{run_id}/stop"))
+    def stop(self, run_id: str) -> RunCommand:
+        return RunCommand.model_validate(self._request("POST", f"/runs/{run_id}/stop"))
 
-    def abort(self, run_id: str) -> RunSummary:
-        return RunSummary.model_validate(self._request("POST", f"/runs/{run_id}/abort"))
+    def abort(self, run_id: str) -> RunCommand:
+        return RunCommand.model_validate(self._request("POST", f"/runs/{run_id}/abort"))
 
     def estop(self) -> EstopAccepted:
         """E-stop (any role): the engine goes to its safe state at its next step."""
@@ -216,8 +217,11 @@ class HmclClient:
         return [BeatMetrics.model_validate(b) for b in self._request("GET", f"/runs/{run_id}/beats",
                                                                      params={"last": last})]
 
-    def events(self, run_id: str, kind: str | None = None) -> list[EventOut]:
+    def events(self, run_id: str, kind: str | None = None, after_id: int = 0) -> list[EventOut]:
+        """The run's events (with id > after_id), optionally of one kind."""
         params = {"kind": kind} if kind else {}
+        if after_id:
+            params["after_id"] = after_id
         return [EventOut.model_validate(e) for e in self._request("GET", f"/runs/{run_id}/events", params=params)]
 
     def export(self, run_id: str, fmt: str = "parquet", *, signals: Sequence[str] | None = None,

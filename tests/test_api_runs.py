@@ -172,7 +172,7 @@ def test_paced_run_conflict_live_changes_stream_and_estop(server, clients):
     live, context, tokens = server
     operator, viewer = clients["operator"], clients["viewer"]
     sse_events: list = []
-    listener = threading.Thread(target=read_sse, args=(live, tokens["viewer"], "finished", sse_events), daemon=True)
+    listener = threading.Thread(target=read_sse, args=(live, tokens["viewer"], "stop", sse_events), daemon=True)
     listener.start()
     time.sleep(0.3)
     run_id = operator.start_run(LONG).run_id
@@ -194,16 +194,24 @@ def test_paced_run_conflict_live_changes_stream_and_estop(server, clients):
         assert response.status_code == 422, (body, response.text)
         problem = response.json()
         assert problem["errors"][0]["field"] == field and words in problem["errors"][0]["message"], problem
-    assert operator.change(run_id, hr_bpm=100).requested == {"hr_bpm": 100.0}
-    assert operator.change(run_id, contractility=1.2).requested == {"contractility": 1.2}
+    hr = operator.change(run_id, hr_bpm=100)
+    assert hr.requested == {"hr_bpm": 100.0} and len(hr.command_id) == 32
+    contractility = operator.change(run_id, contractility=1.2)
+    assert contractility.requested == {"contractility": 1.2} and contractility.command_id != hr.command_id
+    # a change the API passes on and the engine refuses (no PATCH field of this protocol is one): the manager's path
+    refused = context.run_manager.change({"pressure_learning": "maybe"}, "test")
 
     messages = []
     for message in viewer.stream(signals=["sensor_p_lv_mmHg", "sensor_h_ao_m"], rate_hz=20, sample_hz=100):
         messages.append(message)
         if sum(len(m["t_s"]) for m in messages if m["type"] == "data") >= 50:  # 0.5 s of run time
             break
-    assert messages[0]["type"] == "meta" and messages[0]["run_id"] == run_id
-    assert messages[0]["units"] == {"sensor_p_lv_mmHg": "mmHg", "sensor_h_ao_mm": "mm"}
+    start, meta = messages[0], messages[1]
+    assert start["type"] == "start" and start["run_id"] == run_id == start["document"]["run_id"]
+    assert start["document"]["design"] == "atraumatic" and start["document"]["protocol"] == LONG
+    assert ["sensor_p_lv_Pa", "Pa"] in start["document"]["signals"] and ["t_s", "s"] in start["document"]["signals"]
+    assert meta["type"] == "meta" and meta["run_id"] == run_id
+    assert meta["units"] == {"sensor_p_lv_mmHg": "mmHg", "sensor_h_ao_mm": "mm"}
     data = [m for m in messages if m["type"] == "data"]
     for before, after in zip(data, data[1:]):
         assert after["seq"] == before["next_seq"]
@@ -215,7 +223,8 @@ def test_paced_run_conflict_live_changes_stream_and_estop(server, clients):
     assert detail.active and detail.segment == "steady" and detail.elapsed_s > 0
     assert detail.timing["window_s"] > 0 and detail.safety.tripped is False
 
-    assert viewer.estop().run_id == run_id
+    estop = viewer.estop()
+    assert estop.run_id == run_id and len(estop.command_id) == 32
     final = viewer.wait_for_run(run_id, timeout_s=60)
     assert final.state == "faulted" and "E-stop" in final.fault_cause
     with pytest.raises(ApiError) as latched:
@@ -225,13 +234,25 @@ def test_paced_run_conflict_live_changes_stream_and_estop(server, clients):
     assert cleared["run_id"] == run_id and "E-stop" in cleared["cause"]
 
     events = viewer.events(run_id)
-    changes = [e for e in events if e.kind == "parameter"]
-    assert changes and changes[0].message == "hr_bpm" and changes[0].new == 100.0
-    assert any("E-stop" in e.message and "viewer" in e.source for e in events if e.kind == "operator")
+    by_id = {e.command_id: e for e in events if e.kind in ("parameter", "rejected")}
+    assert (by_id[hr.command_id].kind, by_id[hr.command_id].message, by_id[hr.command_id].new) == \
+        ("parameter", "hr_bpm", 100.0)
+    assert by_id[contractility.command_id].document["new"] == 1.2
+    assert by_id[refused].kind == "rejected" and "not true or false" in by_id[refused].message
+    assert any("E-stop" in e.message and "viewer" in e.source for e in events if e.kind == "estop")
+    (fault,) = [e for e in events if e.kind == "fault"]
+    assert fault.command_id == estop.command_id and "E-stop" in fault.message
+    assert [e.kind for e in viewer.events(run_id, after_id=fault.id)] == [e.kind for e in events if e.id > fault.id]
     listener.join(20)
     kinds = [e["kind"] for e in sse_events]
-    assert "created" in kinds and "estop" in kinds and "finished" in kinds
+    assert kinds.index("start") < kinds.index("state") and "estop" in kinds and kinds[-1] == "stop"
+    started = sse_events[kinds.index("start")]
+    assert started["run_id"] == run_id and ["sensor_h_ao_m", "m"] in started["signals"]
+    sse_by_id = {e.get("command_id"): e for e in sse_events if e["kind"] in ("parameter", "rejected", "fault")}
+    assert sse_by_id[hr.command_id]["kind"] == "parameter" and sse_by_id[refused]["kind"] == "rejected"
+    assert sse_by_id[estop.command_id]["kind"] == "fault"
     assert [e["new"] for e in sse_events if e["kind"] == "state"][-1] == "faulted"
+    assert sse_events[-1]["state"] == "faulted" and sse_events[-1]["rows_written"] > 0
     seqs = [e["seq"] for e in sse_events if "seq" in e]
     assert seqs == sorted(seqs)
 
