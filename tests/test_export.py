@@ -11,6 +11,7 @@ import pytest
 import scipy.io
 
 from app.engine.execution.telemetry import TelemetryBuffer
+from app.engine.documents import EngineWarning, Parameter, State
 from app.store.db import Event
 from app.store.export import BLOCK_ROWS, ExportError, envelope_chunks, prepare_export
 from app.store.recording import Recorder, open_recording
@@ -22,10 +23,13 @@ SIGNALS = (("t_s", "s"), ("p_lv_Pa", "Pa"), ("h_ao_m", "m"), ("q_pump_m3_s", "m3
 CLINICAL = ("t_s", "p_lv_mmHg", "h_ao_mm", "q_pump_L_min", "pump_speed_rpm", "x_hv_steps", "sat_lv")
 UNITS = dict(zip(CLINICAL, ("s", "mmHg", "mm", "L/min", "rpm", "steps", "1")))
 N_ROWS = 130_000  # 65 s: two 40 s segment files, several export blocks
-EVENTS = [Event(1, "r1", None, "2026-12-13T14:00:00.000+00:00", "state", "api", "idle", "running", "start", None),
+EVENTS = [Event(1, "r1", None, "2026-12-13T14:00:00.000+00:00", "state", "api", "idle", "running", "start", None,
+                State(run_id="r1", source="api", old="idle", new="running", message="start")),
           Event(2, "r1", 12.5, "2026-12-13T14:00:12.500+00:00", "parameter", "token:3:bench", 60, 90, "hr_bpm 60 -> 90",
-                {"name": "hr_bpm"}),
-          Event(3, "r1", 20.0, "2026-12-13T14:00:20.000+00:00", "alarm", "safety", None, "warn", "h_ao ≥ 45 mm", None)]
+                {"name": "hr_bpm"}, Parameter(run_id="r1", t_s=12.5, source="token:3:bench", name="hr_bpm", old=60,
+                                              new=90)),
+          Event(3, "r1", 20.0, "2026-12-13T14:00:20.000+00:00", "warning", "safety", None, "warn", "h_ao ≥ 45 mm", None,
+                EngineWarning(run_id="r1", t_s=20.0, source="safety", message="h_ao ≥ 45 mm"))]
 
 
 def _rows(first: int, n: int) -> np.ndarray:
@@ -84,7 +88,7 @@ def test_csv_round_trip_with_metadata_and_events(recording):
     events = [json.loads(c[8:]) for c in comments if c.startswith("# event ")]
     assert units == UNITS and metadata["recording"] == {"run_id": "r1"} and metadata["sample_period_s"] == DT
     assert [(e["kind"], e["t_s"], json.loads(e["new_json"])) for e in events] == [
-        ("state", None, "running"), ("parameter", 12.5, 90), ("alarm", 20.0, "warn")]
+        ("state", None, "running"), ("parameter", 12.5, 90), ("warning", 20.0, "warn")]
     table = pa.csv.read_csv(io.BytesIO("\n".join(l for l in text.splitlines() if not l.startswith("#")).encode()))
     assert table.column_names == list(CLINICAL)
     np.testing.assert_array_equal(np.column_stack([table[c].to_numpy() for c in CLINICAL]), _expected(recording))
@@ -115,7 +119,7 @@ def test_mat_round_trip(recording):
     assert "h_ao_mm" not in mat
     assert mat["units"]["p_lv_mmHg"][0, 0][0] == "mmHg" and mat["units"]["t_s"][0, 0][0] == "s"
     events = mat["events"][0, 0]
-    assert [k[0] for k in events["kind"][:, 0]] == ["state", "parameter", "alarm"]
+    assert [k[0] for k in events["kind"][:, 0]] == ["state", "parameter", "warning"]
     np.testing.assert_array_equal(events["t_s"][:, 0], [np.nan, 12.5, 20.0])
     assert [m[0] for m in mat["parameters"][0, 0]["message"][:, 0]] == ["hr_bpm 60 -> 90"]
     assert json.loads(mat["hmcl"][0, 0]["metadata_json"][0])["t1_s"] == 30.0
@@ -128,7 +132,7 @@ def test_hdf5_round_trip(recording):
         assert {name: h5["signals"][name].attrs["unit"] for name in CLINICAL} == UNITS
         got = np.column_stack([h5["signals"][name][:] for name in CLINICAL])
         np.testing.assert_array_equal(got, _expected(recording, 10.0))
-        assert [k.decode() for k in h5["events/kind"][:]] == ["state", "parameter", "alarm"]
+        assert [k.decode() for k in h5["events/kind"][:]] == ["state", "parameter", "warning"]
         assert [m.decode() for m in h5["events/message"][:]][2] == "h_ao ≥ 45 mm"
         assert [m.decode() for m in h5["parameters/message"][:]] == ["hr_bpm 60 -> 90"]
         assert json.loads(h5.attrs["metadata"])["t0_s"] == 10.0 and json.loads(h5.attrs["units"]) == UNITS

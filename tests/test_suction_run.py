@@ -43,7 +43,7 @@ def test_suction_beats_are_counted_per_window_as_the_rows_show(sucking):
 
 
 def test_suction_is_warned_with_its_time_and_not_every_beat(sucking):
-    warnings = [fields for kind, fields in sucking.events if kind == "warning" and "suction" in fields["message"]]
+    warnings = [e.to_json() for e in sucking.events if e.kind == "warning" and "suction" in e.message]
     onsets = np.flatnonzero(np.diff((sucking.column("suction_r_Pa_s_m3") > 0).astype(int)) == 1) + 1
     first = sucking.column("t_s")[onsets[0]]
     assert warnings[0]["t_s"] == pytest.approx(first) and f"{first:.2f} s" in warnings[0]["message"]

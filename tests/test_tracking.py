@@ -105,10 +105,10 @@ def test_learning_switched_off_mid_run(design):
     switched = run_fast(base, design, "mimo-ff", 0, changes=[(15.0, "pressure_learning", False)])
     never = run_fast(protocol("partial-91", learning=False, duration_s=30.0), design, "mimo-ff", 0)
     assert switched.state == never.state == "stopped"
-    assert any(kind == "parameter" and fields["name"] == "pressure_learning" for kind, fields in switched.events)
+    assert any(e.kind == "parameter" and e.name == "pressure_learning" for e in switched.events)
     t, ours = beat_rmse_mmHg(switched)
     t_never, theirs = beat_rmse_mmHg(never)
-    off_s = next(f["t_s"] for kind, f in switched.events if kind == "parameter")
+    off_s = next(e.t_s for e in switched.events if e.kind == "parameter")
     assert np.all(ours[(t > 5.0) & (t < off_s - 1.0)] <= TRACKING_TARGETS["partial-91"].lv_e_rmse_mmHg)
     after = t > off_s + 2.0 * 60.0 / 91.0
     n = min(np.count_nonzero(after), np.count_nonzero(t_never > off_s + 2.0 * 60.0 / 91.0))

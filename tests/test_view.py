@@ -287,10 +287,7 @@ def test_scene_labels_show_clinical_units():
     for row in synthetic_rows(t, buffer.names):
         buffer.write(row)
     with LiveView(lambda: buffer) as view, Viewer(view):
-        deadline = time.monotonic() + 5
-        while view.frames_sent == 0:
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
+        wait_for_frames(view, 1)
         twin = view._twin
         phase = 2 * np.pi * t[-1] * HR_BPM / 60.0
         p_lv = 8.0 + 100.0 * max(math.sin(phase), 0.0) ** 2
@@ -301,19 +298,35 @@ def test_scene_labels_show_clinical_units():
     buffer.close()
 
 
+def wait_for_frames(view, frames: int, timeout_s: float = 5.0) -> None:
+    """Wait until the view has sent `frames` frames; fail after timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    while view.frames_sent < frames:
+        assert time.monotonic() < deadline, f"the view sent {view.frames_sent} of {frames} frames"
+        time.sleep(0.02)
+
+
 def test_twin_shows_the_gear_pump_of_the_state_of_the_art_design():
-    buffer = TelemetryBuffer(SIGNALS, 4000)
+    buffer = TelemetryBuffer(SIGNALS, 4000, start={"design": "sota"})  # the run's start document names the design
     for row in synthetic_rows(np.arange(800) * ENGINE_STEP_S, buffer.names, u_gp_V=1.65):
         buffer.write(row)
     with LiveView(lambda: buffer) as view, Viewer(view):
-        deadline = time.monotonic() + 5
-        while view.frames_sent == 0:
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
+        wait_for_frames(view, 1)
         twin = view._twin
         assert twin.gear.visible and not twin.pinch.visible
         assert twin.back_label.text == "gear pump 1.65 V · backflow 2.30 L/min"
         assert twin.gear.color == (140, 60, 140)  # half of the 3.3 V limit: halfway from blue to red
+    buffer.close()
+
+
+def test_twin_draws_the_design_of_the_start_document_not_a_guess_from_the_voltage():
+    buffer = TelemetryBuffer(SIGNALS, 4000, start={"design": "atraumatic"})
+    for row in synthetic_rows(np.arange(800) * ENGINE_STEP_S, buffer.names, u_gp_V=1.65):  # a stray voltage column
+        buffer.write(row)
+    with LiveView(lambda: buffer) as view, Viewer(view):
+        wait_for_frames(view, 1)
+        assert view._twin.pinch.visible and not view._twin.gear.visible
+        assert view._twin.back_label.text.startswith("pinch valve")
     buffer.close()
 
 
@@ -323,10 +336,7 @@ def test_pv_panel_hidden_without_a_volume_column():
     for row in synthetic_rows(np.arange(800) * ENGINE_STEP_S, buffer.names):
         buffer.write(row)
     with LiveView(lambda: buffer) as view, Viewer(view):
-        deadline = time.monotonic() + 5
-        while view.frames_sent < 2:
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
+        wait_for_frames(view, 2)
         assert "v_lv_m3" not in view._window.present and not view._panels.pv.visible
     buffer.close()
 

@@ -80,10 +80,13 @@ class RunEvent:
         """The JSON form: {"kind": ..., every field}."""
         return {"kind": self.kind.value, **dataclasses.asdict(self)}
 
+    TEXT: ClassVar[str] = "{message}"
+    """The document in words for a person (the events table's message), formatted with its fields."""
+
     @property
     def text(self) -> str:
-        """One line for a person (the events table's message)."""
-        return getattr(self, "message", "") or ""
+        """One line for a person (TEXT with this document's fields)."""
+        return self.TEXT.format(**self.__dict__)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -108,10 +111,7 @@ class Start(RunEvent):
     software_version: str = ""
     signals: list = field(default_factory=list)
     """The telemetry schema: [[column, unit], ...] in ring order (SI units, app/engine/execution/step.py)."""
-
-    @property
-    def text(self) -> str:
-        return f"{self.protocol}@{self.revision} on the {self.design} rig, {self.controller}"
+    TEXT: ClassVar[str] = "{protocol}@{revision} on the {design} rig, {controller}"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -133,10 +133,7 @@ class Parameter(RunEvent):
     old: Any
     new: Any
     command_id: str | None = None
-
-    @property
-    def text(self) -> str:
-        return self.name
+    TEXT: ClassVar[str] = "{name}"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -176,20 +173,14 @@ class Alarm(RunEvent):
     kind: ClassVar[EventKind] = EventKind.ALARM
     warn_mask: int
     """The safety supervisor's warning bits (safety.py)."""
-
-    @property
-    def text(self) -> str:
-        return f"warning mask {self.warn_mask:#x}"
+    TEXT: ClassVar[str] = "warning mask {warn_mask:#x}"
 
 
 @dataclass(frozen=True, kw_only=True)
 class Estop(RunEvent):
     kind: ClassVar[EventKind] = EventKind.ESTOP
     command_id: str | None = None
-
-    @property
-    def text(self) -> str:
-        return f"E-stop pressed by {self.source}"
+    TEXT: ClassVar[str] = "E-stop pressed by {source}"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -214,10 +205,7 @@ class Report(RunEvent):
     trip: dict | None = None
     link: dict | None = None
     scheduling: str = ""
-
-    @property
-    def text(self) -> str:
-        return f"{self.steps} steps"
+    TEXT: ClassVar[str] = "{steps} steps"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -225,10 +213,7 @@ class Metrics(RunEvent):
     kind: ClassVar[EventKind] = EventKind.METRICS
     window: dict
     """{name, start_s, end_s, metrics} of one analysis window (metrics.py, clinical units)."""
-
-    @property
-    def text(self) -> str:
-        return f"metrics {self.window.get('name')}"
+    TEXT: ClassVar[str] = "metrics {window[name]}"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -246,10 +231,7 @@ class Stop(RunEvent):
     rows_written: int | None = None
     rows_missed: int | None = None
     recording_error: str | None = None
-
-    @property
-    def text(self) -> str:
-        return f"run {self.state}: {self.rows_written} rows written, {self.rows_missed} missed"
+    TEXT: ClassVar[str] = "run {state}: {rows_written} rows written, {rows_missed} missed"
 
 
 DOCUMENTS: dict[EventKind, type[RunEvent]] = {cls.kind: cls for cls in (
