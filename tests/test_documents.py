@@ -209,3 +209,20 @@ def test_a_reader_answers_for_its_run_only_never_a_neighbours(manager):
     assert all(e.run_id == run_b for e in reader_b.events_since())
     manager.abort("test")
     assert reader_b.wait(60)
+
+
+def test_the_openapi_document_gives_every_command_answer_its_id(tmp_path):
+    context, _ = open_context(tmp_path)
+    schema = create_app(context).openapi()
+    components = schema["components"]["schemas"]
+    for model in ("RunChanges", "RunCommand", "EstopAccepted"):
+        assert "command_id" in components[model]["required"], model
+    paths = schema["paths"]
+    answers = {("patch", "/api/v1/runs/{run_id}"): "RunChanges", ("post", "/api/v1/estop"): "EstopAccepted",
+               ("post", "/api/v1/runs/{run_id}/stop"): "RunCommand", ("post", "/api/v1/runs/{run_id}/abort"): "RunCommand"}
+    for (method, path), model in answers.items():
+        ok = next(v for k, v in paths[path][method]["responses"].items() if k.startswith("2"))
+        assert ok["content"]["application/json"]["schema"]["$ref"].endswith(f"/{model}"), (method, path)
+    kinds = components["EventOut"]["properties"]["kind"]["enum"]
+    assert kinds == [kind.value for kind in D.EventKind]
+    context.close()
