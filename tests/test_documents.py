@@ -1,4 +1,4 @@
-"""Run documents (app/engine/documents.py): one JSON form per kind, old records still read, the start document in
+"""Run documents (app/engine/execution/documents.py): one JSON form per kind, old records still read, the start document in
 the ring's header, one read interface per run (app/runtime/reader.py) that never answers with a neighbour's data."""
 
 import ast
@@ -13,7 +13,7 @@ from fastapi.testclient import TestClient
 
 from api_support import TOLERANT, bearer, open_context
 from app.api.app import create_app
-from app.engine import documents as D
+from app.engine.execution import documents as D
 from app.engine.execution.telemetry import TelemetryBuffer
 from app.runtime.manager import RunManager
 from app.store.db import _MIGRATIONS, SCHEMA_VERSION, RunStore

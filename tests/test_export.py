@@ -11,7 +11,7 @@ import pytest
 import scipy.io
 
 from app.engine.execution.telemetry import TelemetryBuffer
-from app.engine.documents import EngineWarning, Parameter, State
+from app.engine.execution.documents import EngineWarning, Parameter, State
 from app.store.db import Event
 from app.store.export import BLOCK_ROWS, ExportError, envelope_chunks, prepare_export
 from app.store.recording import Recorder, open_recording

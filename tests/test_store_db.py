@@ -14,7 +14,7 @@ import pytest
 
 from app import __version__
 from app.engine.execution.run_state import IllegalTransition, RunState
-from app.engine.documents import EngineWarning, Parameter
+from app.engine.execution.documents import EngineWarning, Parameter
 from app.store.db import SCHEMA_VERSION, RunStore
 
 PROTOCOL = "name: partial-support\nsegments:\n  - {duration_s: 20, hr_bpm: 91, speed_rpm: 5200}\n"

@@ -10,7 +10,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.api.models import ApiModel, ControllerKind, Design
-from app.engine.documents import EventKind
+from app.engine.execution.documents import EventKind
 from app.engine.limits import CONDITION_RAMP_S, LIVE_PARAMETERS
 
 RUN_STATES = ("idle", "running", "stopping", "stopped", "aborted", "faulted")
@@ -125,7 +125,7 @@ class RunDetail(RunSummary):
     report: dict | None
     """The engine's final report (steps, timing, trip, link), once the run has ended in this server."""
     start: dict | None = None
-    """The run's start document (app/engine/documents.py Start): protocol, revision, design, controller, realism,
+    """The run's start document (app/engine/execution/documents.py Start): protocol, revision, design, controller, realism,
     condition, segments, dt_s, seed and the telemetry schema [[column, unit], ...]."""
 
 
@@ -185,7 +185,7 @@ class RunChanges(BaseModel):
 
 
 class EventOut(BaseModel):
-    """One entry of a run's log: its columns and its typed document (app/engine/documents.py)."""
+    """One entry of a run's log: its columns and its typed document (app/engine/execution/documents.py)."""
 
     model_config = ConfigDict(json_schema_extra={"examples": [{
         "id": 12, "t_s": 4.0005, "wall_utc": "2026-12-13T15:15:09.010+00:00", "kind": "parameter",

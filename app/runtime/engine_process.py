@@ -10,7 +10,7 @@ share only:
 - a command queue parent -> engine, polled by the loop itself every few steps (`CommandInbox`);
 - an E-stop flag in shared memory, read by the loop at the start of every step (never queued), with who
   pressed it and the press's command id beside it;
-- an event queue engine -> parent of typed run documents (app/engine/documents.py: state changes, parameter
+- an event queue engine -> parent of typed run documents (app/engine/execution/documents.py: state changes, parameter
   changes and refusals, faults, the final report).
 
 The inbox also watches the parent: if the parent process disappears, the run is aborted and the rig driven
@@ -25,7 +25,7 @@ import queue
 from dataclasses import dataclass, field
 
 from app.engine import frames as F
-from app.engine.documents import EngineError, Report
+from app.engine.execution.documents import EngineError, Report
 from app.engine.limits import ENGINE_STEP_S
 from app.engine.execution.loop import Command, Engine
 from app.engine.execution.program import ProtocolProgram

@@ -6,7 +6,7 @@ monitor thread that writes the engine's events to the store and notices when the
 dies. One run at a time: a second start while a run is active raises `RunActive`. A latched fault
 (trip) outlives its run: no run starts until an operator acknowledges it.
 
-Everything a run says is a typed run document (app/engine/documents.py): its `start` document (stored in the
+Everything a run says is a typed run document (app/engine/execution/documents.py): its `start` document (stored in the
 run record, published first, and in the telemetry ring's header), the engine's documents as they arrive, the
 manager's own (E-stop, acknowledgement, metrics, `stop`). Every command gets an id (documents.new_command_id)
 that the engine's answer echoes; `stop`, `abort`, `change` and `estop` return it.
@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from app.drivers.base import check_driver_spec
-from app.engine.documents import (
+from app.engine.execution.documents import (
     Acknowledged, Alarm, Estop, EventKind, Metrics, Recording, RunEvent, Start, Stop, new_command_id,
 )
 from app.engine.limits import ENGINE_STEP_S

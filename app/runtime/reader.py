@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from app import __version__
-from app.engine.documents import Start
+from app.engine.execution.documents import Start
 from app.engine.limits import ENGINE_STEP_S
 from app.engine.execution.run_state import RunState
 from app.engine.protocols.protocol import ProtocolError, parse_protocol

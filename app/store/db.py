@@ -3,7 +3,7 @@
 A run row holds everything needed to reproduce the run: the protocol (name, revision, full text and
 its SHA-256), every setting as JSON, rig design, driver, software version (`app.__version__`),
 operator, created/started/ended times (UTC, ISO 8601), the fault cause and the run's start document. Events are
-the run's log, one typed document each (app/engine/documents.py): run time t_s, wall time, kind, source,
+the run's log, one typed document each (app/engine/execution/documents.py): run time t_s, wall time, kind, source,
 old -> new (JSON values), a message for people, and the document's JSON (format 2). Rows written before
 the documents (format 1, kinds renamed by migration 2) are read back through `documents.from_legacy`.
 
@@ -30,7 +30,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from app import __version__
-from app.engine.documents import EventKind, RunEvent, Start, State, from_json, from_legacy
+from app.engine.execution.documents import EventKind, RunEvent, Start, State, from_json, from_legacy
 from app.store.sqlite import SqliteFile
 from app.engine.execution.run_state import TERMINAL_STATES, RunState, transition
 
@@ -73,7 +73,7 @@ _MIGRATIONS = (
     );
     CREATE INDEX events_by_run ON events(run_id, id);
     """,
-    # 2: typed run documents (app/engine/documents.py). One name for one thing: the engine's refusals, the E-stop
+    # 2: typed run documents (app/engine/execution/documents.py). One name for one thing: the engine's refusals, the E-stop
     # and acknowledgements were all "operator", its final report "timing", its warnings "alarm".
     """
     ALTER TABLE runs ADD COLUMN start_json TEXT;

@@ -9,7 +9,7 @@ valve (atraumatic design; its slide closes the tube as x_hv goes from the open t
 or the gear pump (state-of-the-art design; blue at 0 V .. red at U_gp's 3.3 V limit, Table 3.1), with an arrow following the backflow.
 
 Which backflow actuator is shown is the run's design, from its start document (in the telemetry ring's
-header, app/engine/documents.py): the gear pump for sota, the pinch valve for atraumatic.
+header, app/engine/execution/documents.py): the gear pump for sota, the pinch valve for atraumatic.
 """
 
 import math

@@ -278,7 +278,7 @@ async def run_beats(request: Request, run_id: str, _: Viewer,
     return [BeatMetrics.model_validate(finite(beat)) for beat in beats]
 
 
-@router.get("/runs/{run_id}/events", summary="The run's log, one typed document each (app/engine/documents.py): "
+@router.get("/runs/{run_id}/events", summary="The run's log, one typed document each (app/engine/execution/documents.py): "
                                              "state and parameter changes, refusals, faults, E-stops, reports",
             responses=responses(401, 422, s404="No such run"))
 async def run_events(request: Request, run_id: str, _: Viewer,

@@ -4,7 +4,7 @@ WebSocket `/stream?signals=…&rate_hz=…&sample_hz=…` (viewer; token in the 
 JSON text messages, each with `type`:
 
 - `start` when a run's telemetry starts: `run_id` and `document`, the run's start document
-  (app/engine/documents.py: protocol, design, controller, ..., the ring's schema [[column, SI unit], ...]);
+  (app/engine/execution/documents.py: protocol, design, controller, ..., the ring's schema [[column, SI unit], ...]);
 - `meta` right after it: `run_id`, `units` {column: clinical unit} of the streamed columns, `sample_hz`;
 - `data` every 1/rate_hz s while a run is active: `run_id`, `seq` (telemetry sequence number of the
   first engine step the message covers), `next_seq` (of the next message: equal to the next
@@ -16,7 +16,7 @@ JSON text messages, each with `type`:
 - `error` (then close 1008) for a bad query: `field` and `message`.
 
 SSE `/events` (viewer, `?token=` allowed): one event per run document of the run manager's feed
-(app/runtime/feed.py, app/engine/documents.py): `event:` its kind (start, state, parameter, rejected,
+(app/runtime/feed.py, app/engine/execution/documents.py): `event:` its kind (start, state, parameter, rejected,
 fault, engine_error, warning, alarm, estop, acknowledged, report, metrics, recording, stop), `id:` its
 sequence number, `data:` the document's JSON with `seq`. The first event, `status`, is the current run's
 status; while a run is active its `start` document follows at once (without an id: it was published

@@ -13,7 +13,7 @@ Other threads talk to the engine only through its command queue, applied at step
 step reads before anything else: an E-stop never queues behind other requests. Another process's commands
 come through an `inbox` the loop itself polls every `INBOX_POLL_STEPS` steps (no thread of the engine
 competes with the step for the GIL); its E-stop is a shared flag read every step. Everything the engine reports
-goes out through `emit(document)` (a typed run document, app/engine/documents.py), a non-blocking callback (a
+goes out through `emit(document)` (a typed run document, app/engine/execution/documents.py), a non-blocking callback (a
 queue's put_nowait), and the telemetry ring buffer. A document that answers a command echoes its `command_id`.
 
 Overruns: a step that starts one or more periods late has missed cycles; the loop counts them
@@ -37,7 +37,7 @@ import numpy as np
 
 from app.engine import frames as F
 from app.engine.compiled import entry_point
-from app.engine.documents import Acknowledged, EngineWarning, Fault, Parameter, Rejected, State
+from app.engine.execution.documents import Acknowledged, EngineWarning, Fault, Parameter, Rejected, State
 from app.engine.execution.run_state import RunState, transition
 from app.engine.execution.safety import SafetySupervisor
 from app.engine.execution.program import P_SUCTION

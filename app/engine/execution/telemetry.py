@@ -6,7 +6,7 @@ column each, names carrying their unit (`t_s`, `p_lv_Pa`). Memory is one block a
     header  int64[8]                    magic, layout version, capacity, signal count, schema length,
                                         write count (rows ever written)
     schema  UTF-8 JSON, padded to 64 B  {"signals": [[name, unit], ...], "start": the run's start document
-                                        (app/engine/documents.py) or null}, so another process can attach
+                                        (app/engine/execution/documents.py) or null}, so another process can attach
                                         by name and a reader knows the run (its design, protocol) without asking
     data    float64[capacity, signals]  row k lives in slot k % capacity
 
