@@ -14,14 +14,14 @@ An E-stop with no token or an unknown or revoked one sets nothing and is answere
 request: the E-stop on the network is the lab's second button, not the mushroom on the rig (the
 rig's own E-stop input trips the supervisor without any network, app/engine/execution/safety.py),
 and an open one would let anyone who reaches the port stop a run. `scope[PRESSED_KEY]` tells the
-route the lane pressed it.
+route the lane pressed it (the press's command id, which the route answers with).
 """
 
 from app.api.auth import Principal, token_from
 from starlette.requests import HTTPConnection
 
 PRESSED_KEY = "hmcl.estop_pressed"
-"""Scope key set to True once the lane has pressed the E-stop for this request."""
+"""Scope key holding the press's command id once the lane has pressed the E-stop for this request."""
 
 
 class EstopFirst:
@@ -37,6 +37,5 @@ class EstopFirst:
                 token = token_from(HTTPConnection(scope))
                 info = context.api.known_token(token) if token else None
                 if info is not None:
-                    context.run_manager.estop(Principal(info.id, info.role, info.label).author)
-                    scope[PRESSED_KEY] = True
+                    scope[PRESSED_KEY] = context.run_manager.estop(Principal(info.id, info.role, info.label).author)
         await self.app(scope, receive, send)

@@ -48,6 +48,8 @@ weigh ~28 kB a plot frame: 10 Hz measured 270 kB/s per viewer with 5 viewers (be
 keeps the view under 300 kB/s with room to spare."""
 FRAME_TIMEOUT_S = 1.0
 """Longest wait for viser's loop to apply one frame, s."""
+DEFAULT_DESIGN = "atraumatic"
+"""The rig design drawn for a ring without a start document (a bare TelemetryBuffer; a run's ring always has one)."""
 COLUMNS = ("t_s",) + tuple(dict.fromkeys(PANEL_COLUMNS + SCENE_COLUMNS))
 """Telemetry columns the view reads, time first."""
 _log = logging.getLogger(__name__)
@@ -218,10 +220,12 @@ class LiveView:
         self._status.content = text
 
     def _send(self, window: LiveWindow, dt_s: float, plots: bool, alarm: str | None) -> None:
-        """One batched frame: twin and status line, and the panels when `plots`."""
+        """One batched frame: twin (on the design the ring's start document names) and status line, and the
+        panels when `plots`."""
+        start = getattr(self._buffer, "start", None) or {}
         with self.server.atomic():
             if plots:
                 self._panels.update(window)
-            self._twin.update(window, dt_s)
+            self._twin.update(window, dt_s, start.get("design", DEFAULT_DESIGN))
             run_time = f"Run time **{window.latest[0]:.1f} s** since start"
             self._status.content = f"**{alarm}** · {run_time}" if alarm else run_time
