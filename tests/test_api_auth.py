@@ -34,6 +34,7 @@ ENDPOINTS = [
     ("GET", "/api/v1/studies", "viewer", {}),
     ("GET", "/api/v1/studies/no-such", "viewer", {}),
     ("GET", "/api/v1/studies/no-such/members", "viewer", {}),
+    ("GET", "/api/v1/studies/no-such/events", "viewer", {}),
     ("POST", "/api/v1/studies", "operator", {"content": "name: matrix", "headers": {"Content-Type": "text/yaml"}}),
     ("DELETE", "/api/v1/studies/no-such", "operator", {}),
     ("GET", "/api/v1/tokens", "admin", {}),

@@ -38,6 +38,8 @@ class AppContext:
     """The --driver the engine runs with: 'sim' or 'udp://HOST:PORT?...'."""
     allowed_drivers: tuple[str, ...] = ()
     """Drivers a run may name besides `driver` (hmcl serve --allow-driver, set by whoever runs the server)."""
+    allowed_schedulers: tuple[str, ...] = ()
+    """Dask schedulers a study may run on (hmcl serve --allow-scheduler; none by default, app/runtime/studies.py)."""
     run_manager: Any = None
     """The engine runtime's run manager (app/runtime), or None without an engine. GET /system calls its
     `system_state() -> dict` (JSON values; key `engine` is the engine's state in a word)."""
@@ -51,11 +53,12 @@ class AppContext:
 
     def __post_init__(self) -> None:
         self.audit = AuditWriter(self.api)
-        self.studies = StudyJobs(Path(self.data_dir) / "studies")
+        self.studies = StudyJobs(Path(self.data_dir) / "studies", self.allowed_schedulers)
 
     @classmethod
     def open(cls, data_dir: str | Path, *, driver: str = "sim", protocols_dir: str | Path | None = None,
-             run_manager: Any = None, allowed_drivers: tuple[str, ...] = ()) -> "AppContext":
+             run_manager: Any = None, allowed_drivers: tuple[str, ...] = (),
+             allowed_schedulers: tuple[str, ...] = ()) -> "AppContext":
         """Open (creating if needed) the data directory's database and load the protocols directory.
 
         run_manager, when given, must work on the same data directory (its store is the context's).
@@ -69,7 +72,8 @@ class AppContext:
         library = ProtocolLibrary(api)
         report = library.load_directory(protocols_dir) if protocols_dir is not None else None
         return cls(data_dir=data_dir, runs=runs, api=api, library=library, driver=driver, run_manager=run_manager,
-                   library_report=report, allowed_drivers=tuple(allowed_drivers))
+                   library_report=report, allowed_drivers=tuple(allowed_drivers),
+                   allowed_schedulers=tuple(allowed_schedulers))
 
     @property
     def run_drivers(self) -> tuple[str, ...]:

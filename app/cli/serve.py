@@ -16,6 +16,7 @@ from pathlib import Path
 from app.cli.errors import CliError
 from app.drivers.base import check_driver_spec
 from app.engine.limits import Range
+from app.studies.schedulers import SchedulerError, check_address
 
 PORTS = Range(1, 65535)
 
@@ -95,6 +96,10 @@ def run(args) -> int:
         raise CliError(f"port {args.port} is outside the allowed range {PORTS.low}-{PORTS.high}")
     driver = check_driver(args.driver)
     allowed = tuple(check_driver(spec) for spec in args.allow_driver)
+    try:
+        schedulers = tuple(check_address(address) for address in args.allow_scheduler)
+    except SchedulerError as error:
+        raise CliError(f"--allow-scheduler: {error}") from None
     protocols = Path(args.protocols_dir)
     if not protocols.is_dir():
         raise CliError(f"protocols directory '{protocols}' does not exist (allowed: an existing directory)")
@@ -112,7 +117,7 @@ def run(args) -> int:
     try:
         manager = RunManager(args.data_dir, driver=driver)
         context = AppContext.open(args.data_dir, driver=driver, protocols_dir=protocols, run_manager=manager,
-                                  allowed_drivers=allowed)
+                                  allowed_drivers=allowed, allowed_schedulers=schedulers)
     except OSError as error:
         raise CliError(f"cannot open data directory '{args.data_dir}': {error.strerror}") from None
     try:
@@ -148,6 +153,9 @@ def register(subparsers) -> None:
                         help="protocol library loaded at start (default: the protocols/ shipped with hmcl)")
     parser.add_argument("--allow-driver", action="append", default=[], metavar="SPEC",
                         help="a driver a run may name besides --driver (repeatable); runs naming any other are refused")
+    parser.add_argument("--allow-scheduler", action="append", default=[], metavar="tcp://HOST:PORT",
+                        help="a Dask scheduler a study started through the API may run on (repeatable; none by "
+                             "default: the server sends it code and loads what it sends back)")
     parser.add_argument("--log-level", default="info", choices=("critical", "error", "warning", "info", "debug"),
                         help="uvicorn log level")
     parser.set_defaults(func=run)

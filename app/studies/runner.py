@@ -6,18 +6,18 @@ engine's own compiled step on the simulated rig, as `hmcl run --fast`) and gives
 analysis window's metrics (`<window>.<group>.<measure>`, the run schema). A member that cannot run (a protocol its
 parameters make invalid, too few beats) gets its `error` and no outputs; the study goes on.
 
-Members run in their fixed order in a pool of worker processes (spawn; `workers`, default every core) when the
-study is long enough to pay for starting one (POOL_WORTH_S), else in this process; results come back in that order,
-and each batch of BATCH_ROWS rows is written as it completes, so memory stays flat and a cancelled study (Ctrl-C)
-keeps every finished row. A member's result does not depend on the process that ran it: the rows are the same.
+Members run in chunks (run_chunk, the one function every scheduler calls; chunked) in a pool of worker processes
+(spawn; `workers`, default every core) when the study is long enough to pay for starting one (POOL_WORTH_S), else
+in this process, or on a Dask cluster (`scheduler`, schedulers.py). Rows are written in member order in batches of
+BATCH_ROWS as they complete, so memory stays flat (on a cluster, chunks that end before an earlier one wait for it)
+and a cancelled study (Ctrl-C) keeps every finished row. A member's result does not depend on the process or the
+machine that ran it: the rows are the same. A sensitivity design (sobol, morris) adds the indices of every numeric
+output (sensitivity.py) once every member ran.
 """
 
-import itertools
 import json
 import math
-import multiprocessing
 import os
-import time
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +30,10 @@ from app.engine.limits import PATIENT_INPUTS
 from app.engine.physiology.heart_sim import simulate, summarize, summary_clinical
 from app.engine.physiology.patient_params import load_patient_set
 from app.engine.protocols.protocol import Protocol
-from app.studies.study import Study, members
+from app.studies.progress import ProgressMeter
+from app.studies.schedulers import DaskChunks, LocalChunks
+from app.studies.sensitivity import indices
+from app.studies.study import SENSITIVITY_DESIGNS, Study, members
 from app.units import ml_to_m3
 
 BATCH_ROWS = 64
@@ -83,16 +86,24 @@ def closed_loop_member(protocol: Protocol, member: dict) -> dict:
     return row
 
 
-def run_member(args) -> dict:
-    """One member's row: its index, its parameters, then its outputs or its error."""
-    index, study, protocol, member = args
-    row = {"member": index, **member}
+def run_member(study: Study, protocol: Protocol | None, member: dict) -> dict:
+    """One member's row: its index and parameters (the member as given), then its outputs or its error."""
+    row = dict(member)
+    parameters = {k: v for k, v in member.items() if k != "member"}
     try:
-        row.update(patient_member(study, member) if study.kind == "patient" else closed_loop_member(protocol, member))
+        row.update(patient_member(study, parameters) if study.kind == "patient"
+                   else closed_loop_member(protocol, parameters))
         row["error"] = None
     except ValueError as error:
         row["error"] = str(error).splitlines()[0]
     return row
+
+
+def run_chunk(study: Study, protocol: Protocol | None, members: list[dict]) -> list[dict]:
+    """The rows of a chunk of members (each `{"member": index, **parameters}`), in its order. The one function a
+    local worker and a Dask worker both run (schedulers.py): a row depends on its member only, so a chunk run
+    twice (a lost worker's, redone) gives the same rows."""
+    return [run_member(study, protocol, member) for member in members]
 
 
 TEXT_COLUMNS = ("error", "state", "fault_cause", "condition", "controller", "realism")
@@ -129,59 +140,93 @@ class _ParquetRows:
 
 def _summary(study: Study, total: int, rows_numeric: dict, done: int, failed: int, seconds: float,
              cancelled: bool) -> dict:
+    """The run's counts and timing, and min / median / max of every numeric column over the members that have it
+    (parameters included)."""
     outputs = {name: {"min": float(np.nanmin(v)), "median": float(np.nanmedian(v)), "max": float(np.nanmax(v))}
                for name, v in ((n, np.asarray(vals, dtype=float)) for n, vals in rows_numeric.items())
                if np.isfinite(v).any()}
-    """min / median / max of every numeric column over the members that have it (parameters included)."""
     return {"study": study.name, "kind": study.kind, "members": total, "completed": done, "failed": failed,
             "cancelled": cancelled, "seconds": seconds, "members_per_s": done / seconds if seconds > 0 else None,
             "outputs": outputs}
 
 
-def run_study(study: Study, protocol: Protocol | None, out_dir: str | Path, workers: int | None = None,
-              progress=None, pool_worth_s: float = POOL_WORTH_S) -> dict:
-    """Run every member; write `members.parquet` and `summary.json` into out_dir; return the summary.
+def chunked(study: Study, workers: int) -> list[list[dict]]:
+    """The study's members (`{"member": index, **parameters}`) in chunks: the first member alone (it runs first, in
+    this process, to estimate the study's length), then chunks of about 1/8 of a worker's share, at most
+    BATCH_ROWS (a progress report at least every BATCH_ROWS members)."""
+    todo = [{"member": i, **m} for i, m in enumerate(members(study))]
+    size = max(1, min(BATCH_ROWS, (len(todo) - 1) // (8 * workers)))
+    return [todo[:1]] + [todo[i:i + size] for i in range(1, len(todo), size)] if todo else []
 
-    progress(done, total) is called after each member. Ctrl-C cancels: the rows finished so far are kept and the
-    summary says `cancelled`. pool_worth_s: the serial time from which a pool is started (module docstring)."""
+
+def _numeric(row: dict, numeric: dict) -> None:
+    for key, value in row.items():
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and key != "member":
+            numeric.setdefault(key, []).append(value if math.isfinite(value) else math.nan)
+
+
+def _sensitivity(study: Study, path: Path) -> dict:
+    """The sensitivity indices of every numeric output of the rows in path (sensitivity.indices)."""
+    table = pq.read_table(path)
+    names = list(study.parameters)
+    inputs = np.column_stack([table.column(n).to_numpy() for n in names])
+    outputs = {f.name: table.column(f.name).to_numpy(zero_copy_only=False).astype(float)
+               for f in table.schema if f.name not in (*names, "member")
+               and (pa.types.is_floating(f.type) or pa.types.is_integer(f.type))}
+    return indices(study, inputs, outputs)
+
+
+def run_study(study: Study, protocol: Protocol | None, out_dir: str | Path, workers: int | None = None,
+              progress=None, pool_worth_s: float = POOL_WORTH_S, scheduler: str | None = None) -> dict:
+    """Run every member; write `members.parquet`, `summary.json` (and for a sensitivity design `indices.json`, also
+    the summary's `indices`) into out_dir; return the summary.
+
+    Chunks (chunked) run on this machine (a pool of `workers`, or this process: pool_worth_s, module docstring) or,
+    with scheduler (`tcp://HOST:PORT`), on that Dask cluster (schedulers.py; it is reached before anything is
+    written, SchedulerError if it does not answer). Rows are written in member order whatever order the chunks end
+    in, each member's once. progress(Progress) after each chunk. Ctrl-C cancels: the rows finished so far are kept
+    (a cluster's chunks that ended out of order too) and the summary says `cancelled`."""
+    chunks = chunked(study, max(1, workers or os.cpu_count() or 1))
+    total = sum(map(len, chunks))
+    results = DaskChunks(scheduler, run_chunk, study, protocol, chunks) if scheduler else None  # connects first
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    todo = [(i, study, protocol, m) for i, m in enumerate(members(study))]
-    workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
-    table, batch, numeric = _ParquetRows(out / "members.parquet"), [], {}
-    done = failed = 0
-    cancelled = False
-    started = time.perf_counter()
-    pool = None
+    table, batch, numeric, ended = _ParquetRows(out / "members.parquet"), [], {}, {}
+    meter = ProgressMeter(total, progress)
+    cancelled, written = False, 0
     try:
-        first = time.perf_counter()
-        rows = iter([run_member(todo[0])]) if todo else iter(())
-        if workers > 1 and (time.perf_counter() - first) * (len(todo) - 1) >= pool_worth_s:
-            pool = multiprocessing.get_context("spawn").Pool(workers)
-            rest = pool.imap(run_member, todo[1:], chunksize=max(1, len(todo) // (8 * workers)))
-        else:
-            rest = map(run_member, todo[1:])
-        for row in itertools.chain(rows, rest):
-            done += 1
-            failed += row["error"] is not None
-            for key, value in row.items():
-                if isinstance(value, (int, float)) and not isinstance(value, bool) and key != "member":
-                    numeric.setdefault(key, []).append(value if math.isfinite(value) else math.nan)
-            batch.append(row)
-            if len(batch) >= BATCH_ROWS:
-                table.write(batch)
-                batch = []
-            if progress is not None:
-                progress(done, len(todo))
+        if results is None:
+            results = LocalChunks(run_chunk, study, protocol, chunks, workers or os.cpu_count(), pool_worth_s)
+        for index, rows in results:
+            if index in ended or index < written:
+                continue  # a chunk redone after its first rows came: written once
+            ended[index] = rows
+            meter.add(rows)
+            while written in ended:
+                for row in ended.pop(written):
+                    _numeric(row, numeric)
+                    batch.append(row)
+                written += 1
+                if len(batch) >= BATCH_ROWS:
+                    table.write(batch)
+                    batch = []
     except KeyboardInterrupt:
         cancelled = True
     finally:
-        if pool is not None:
-            pool.terminate()
+        if results is not None:
+            results.close()
+        for index in sorted(ended):  # chunks that ended after one still running (a cancelled cluster study)
+            for row in ended[index]:
+                _numeric(row, numeric)
+                batch.append(row)
         if batch:
             table.write(batch)
         table.close()
-    summary = _summary(study, len(todo), numeric, done, failed, time.perf_counter() - started, cancelled)
+    summary = _summary(study, total, numeric, meter.done, meter.failed, meter.elapsed_s(), cancelled)
     summary["columns_dropped"] = sorted(table.dropped)
+    summary["scheduler"] = scheduler or "local"
+    if study.design.kind in SENSITIVITY_DESIGNS and not cancelled and table.path.exists():
+        summary["indices"] = _sensitivity(study, table.path)
+        (out / "indices.json").write_text(json.dumps(summary["indices"], indent=2))
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary

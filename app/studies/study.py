@@ -6,6 +6,8 @@
     duration_s: 20                 # patient kind: simulated time per member, s
     protocol: partial-91           # closed-loop kind: a shipped protocol's name, or a path (relative to the file)
     design: {kind: grid}           # grid: every combination | random: {kind: random, members: N, seed: S}
+                                   # | sobol: {kind: sobol, n: 256, seed: S} | morris: {kind: morris, trajectories: 20,
+                                   #   levels: 4, seed: S} (sensitivity designs, app/studies/sensitivity.py)
     parameters:                    # name -> {values: [...]} | {low, high, steps} (grid) | {low, high} (random)
       pump_speed_rpm: {low: 3000, high: 7000, steps: 9}
       condition: {values: [hf-partial, hf-full]}
@@ -38,6 +40,8 @@ CHOICE_PARAMETERS = {"condition": CONDITION_NAMES + tuple(CONDITION_ALIASES), "c
 """Parameters that take names, and the names allowed."""
 CLOSED_LOOP_ONLY = ("controller", "realism", "seed")
 """Parameters of the closed-loop kind only (the patient kind has no controller, rig or noise)."""
+SENSITIVITY_DESIGNS = ("sobol", "morris")
+"""Designs whose members are a SALib sample and whose results include sensitivity indices."""
 MAX_MEMBERS = 100_000
 """Most members one study expands into."""
 SHIPPED_PROTOCOLS = Path(__file__).resolve().parents[2] / "protocols"
@@ -73,11 +77,34 @@ Space = Annotated[Union[Annotated[Values, Tag("values")], Annotated[Span, Tag("s
 
 
 class Design(_Strict):
-    """grid: every combination of the parameters' values; random: `members` draws with `seed`."""
+    """grid: every combination of the parameters' values; random: `members` draws with `seed`; sobol: SALib's
+    Saltelli sample of base size `n` (a power of 2); morris: SALib's `trajectories` Morris trajectories on `levels`
+    levels (sensitivity.py)."""
 
-    kind: Literal["grid", "random"] = "grid"
+    kind: Literal["grid", "random", "sobol", "morris"] = "grid"
     members: Annotated[int, Field(ge=1, le=MAX_MEMBERS)] | None = None
     seed: Annotated[int, Field(ge=0)] = 0
+    n: Annotated[int, Field(ge=2, le=MAX_MEMBERS)] | None = None
+    """sobol: the base sample size N (members = N x (parameters + 2))."""
+    trajectories: Annotated[int, Field(ge=2, le=MAX_MEMBERS)] | None = None
+    """morris: the trajectories r (members = r x (parameters + 1))."""
+    levels: Annotated[int, Field(ge=2, le=100)] | None = None
+    """morris: the grid levels p (even, Morris 1991)."""
+
+    @model_validator(mode="after")
+    def _fields_of_kind(self):
+        wanted = {"grid": (), "random": ("members",), "sobol": ("n",), "morris": ("trajectories", "levels")}
+        for name in ("members", "n", "trajectories", "levels"):
+            given = getattr(self, name) is not None
+            if given != (name in wanted[self.kind]):
+                raise field_error(name, f"a {self.kind} design {'takes no' if given else 'needs'} {name}"
+                                        f" ({', '.join(wanted[self.kind]) or 'no size: one member per combination'})")
+        if self.kind == "sobol" and self.n & (self.n - 1):
+            raise field_error("n", f"{self.n} is not a power of 2 (the Sobol' sequence's balance properties, which "
+                                   f"SALib's Saltelli sample relies on, need one: e.g. {1 << self.n.bit_length() - 1})")
+        if self.kind == "morris" and self.levels % 2:
+            raise field_error("levels", f"{self.levels} is odd (Morris' design needs an even number of levels)")
+        return self
 
 
 class Study(_Strict):
@@ -107,12 +134,8 @@ class Study(_Strict):
                 _check_space(self.kind, self.design.kind, name, space)
             except ValueError as error:
                 raise field_error(f"parameters.{name}", str(error)) from None
-        if self.design.kind == "random" and self.design.members is None:
-            raise ValueError("a random design needs members")
-        if self.design.kind == "grid" and self.design.members is not None:
-            raise ValueError("members goes with a random design only (a grid has one member per combination)")
-        if self.design.kind == "grid" and math.prod(len(grid_values(s)) for s in self.parameters.values()) > MAX_MEMBERS:
-            raise ValueError(f"the grid has more than {MAX_MEMBERS} members")
+        if member_count(self) > MAX_MEMBERS:
+            raise field_error("design", f"the design has {member_count(self)} members, more than {MAX_MEMBERS}")
         return self
 
 
@@ -123,6 +146,11 @@ def _check_space(kind: str, design: str, name: str, space) -> None:
         raise ValueError(f"parameter '{name}' is unknown (allowed: {', '.join(known)})")
     if kind == "patient" and name in CLOSED_LOOP_ONLY:
         raise ValueError(f"parameter '{name}' needs a closed-loop study")
+    if design in SENSITIVITY_DESIGNS and not (isinstance(space, Span) and name in NUMERIC_PARAMETERS):
+        raise ValueError(f"a {design} design varies numeric parameters over a span {{low, high}} "
+                         f"(allowed: {', '.join(NUMERIC_PARAMETERS)}); set '{name}' in the study instead")
+    if design in SENSITIVITY_DESIGNS and (space.steps is not None or not space.high > space.low):
+        raise ValueError(f"a {design} design needs high above low and no steps")
     if name in CHOICE_PARAMETERS:
         if not isinstance(space, Values) or any(v not in CHOICE_PARAMETERS[name] for v in space.values):
             raise ValueError(f"parameter '{name}' takes values from: {', '.join(CHOICE_PARAMETERS[name])}")
@@ -150,10 +178,23 @@ def grid_values(space) -> list:
     return list(np.linspace(space.low, space.high, space.steps)) if space.steps > 1 else [space.low]
 
 
+def member_count(study: Study) -> int:
+    """How many members the study's design expands into (without expanding it)."""
+    design, count = study.design, len(study.parameters)
+    return {"grid": lambda: math.prod(len(grid_values(s)) for s in study.parameters.values()),
+            "random": lambda: design.members, "sobol": lambda: design.n * (count + 2),
+            "morris": lambda: design.trajectories * (count + 1)}[design.kind]()
+
+
 def members(study: Study) -> list[dict]:
     """Every member's parameters (name -> value), in a fixed order: the grid's combinations (the first parameter
-    slowest), or the random design's draws (each parameter uniform in its span, or one of its values)."""
+    slowest), the random design's draws (each parameter uniform in its span, or one of its values), or the rows of
+    SALib's sample for a sensitivity design (sensitivity.sample)."""
     names = list(study.parameters)
+    if study.design.kind in SENSITIVITY_DESIGNS:
+        from app.studies.sensitivity import sample
+
+        return [dict(zip(names, map(float, row))) for row in sample(study)]
     if study.design.kind == "grid":
         return [dict(zip(names, map(_plain, combo)))
                 for combo in itertools.product(*(grid_values(study.parameters[n]) for n in names))]

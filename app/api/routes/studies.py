@@ -2,9 +2,11 @@
 
 The body is a study document as a protocol's is (`text/yaml`, or JSON `{"yaml": ...}`); a closed-loop study names a
 shipped protocol. Validation runs in the protocol-parsing thread, off the event loop; the study itself in a
-process of its own at the lowest CPU priority. Rows: `GET /studies/{id}/members` as JSON, CSV or the Parquet file.
+process of its own at the lowest CPU priority, here or on a Dask scheduler the server allows (`?scheduler=`).
+Rows: `GET /studies/{id}/members` as JSON, CSV or the Parquet file; progress: `GET /studies/{id}/events` (SSE).
 """
 
+import asyncio
 import io
 import math
 from typing import Literal
@@ -13,15 +15,35 @@ import pyarrow.csv as pa_csv
 import pyarrow.parquet as pq
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import FileResponse
+from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BaseModel
 
-from app.api.auth import Operator, Viewer
+from app.api.auth import REVALIDATE_S, Operator, Viewer
+from app.api.models import FieldProblem
 from app.api.problems import ApiProblem, responses
+from app.api.run_models import finite
 from app.api.routes.protocols import YAML_BODY, not_found, off_loop, protocol_problem, protocol_text
 from app.engine.protocols.protocol import ProtocolError
 from app.runtime.studies import StudyBusy
+from app.studies.schedulers import SchedulerError
 
 router = APIRouter(tags=["studies"])
+
+STUDY_POLL_S = 0.25
+"""How often a study's event stream looks at its progress, s."""
+END_EVENTS = {"done": "finished", "failed": "failed", "cancelled": "cancelled"}
+"""The last event of a study's stream, by the state it ended in."""
+
+
+class StudyProgress(BaseModel):
+    """A running study's progress (app/studies/progress.py)."""
+
+    done: int
+    total: int
+    failed: int
+    members_per_s: float | None
+    eta_s: float | None
+    elapsed_s: float
 
 
 class StudyOut(BaseModel):
@@ -30,13 +52,26 @@ class StudyOut(BaseModel):
     id: str
     name: str
     kind: str
+    design: Literal["grid", "random", "sobol", "morris"]
     state: Literal["running", "done", "cancelled", "failed"]
     members: int
     completed: int
     """Members finished so far."""
+    progress: StudyProgress | None
+    """While it runs."""
+    scheduler: str
+    """'local', or the Dask scheduler it runs on."""
     started_utc: str
     summary: dict | None
-    """The runner's summary (min / median / max of every output, timing), once the study ended."""
+    """The runner's summary (min / median / max of every output, timing; a sensitivity design's `indices`), once
+    the study ended."""
+    error: str | None
+    """Why a failed study failed, when known."""
+
+
+def _json(study: dict) -> dict:
+    """The study as JSON (StudyOut; no NaN)."""
+    return finite(StudyOut(**study).model_dump())
 
 
 def _jobs(request: Request):
@@ -46,12 +81,18 @@ def _jobs(request: Request):
 @router.post("/studies", status_code=202, summary="Start a study (one at a time; 202 + Location)",
              openapi_extra=YAML_BODY,
              responses=responses(401, 403, 413, 422, s409="A study is running", s415="Not YAML or JSON"))
-async def start_study(request: Request, response: Response, _: Operator) -> StudyOut:
+async def start_study(request: Request, response: Response, _: Operator,
+                      scheduler: str | None = Query(None, description="a Dask scheduler tcp://HOST:PORT the server "
+                                                    "allows (hmcl serve --allow-scheduler); default: this machine")
+                      ) -> StudyOut:
     text = await protocol_text(request)
     try:
-        study = await off_loop(request, _jobs(request).start, text)
+        study = await off_loop(request, _jobs(request).start, text, scheduler)
     except ProtocolError as error:
         raise protocol_problem(error) from None
+    except SchedulerError as error:
+        raise ApiProblem(422, "validation", "Invalid request", f"query.scheduler: {error}",
+                         errors=[FieldProblem(field="query.scheduler", message=str(error))]) from None
     except StudyBusy as error:
         raise ApiProblem(409, "conflict", "Conflict", str(error)) from None
     response.headers["Location"] = f"{request.url.path}/{study['id']}"
@@ -100,3 +141,39 @@ async def cancel_study(request: Request, study_id: str, _: Operator) -> StudyOut
         return StudyOut(**await off_loop(request, _jobs(request).cancel, study_id))
     except KeyError as error:
         raise not_found(error) from None
+
+
+@router.get("/studies/{study_id}/events", response_class=EventSourceResponse,
+            summary="Server-sent events of a study: its progress, then finished, failed or cancelled",
+            responses={**responses(401, s404="No such study"), 200: {
+                "description": "A text/event-stream: `progress` events while the study runs (data: the study, with "
+                               "`progress` {done, total, failed, members_per_s, eta_s, elapsed_s}), then one "
+                               "`finished`, `failed` or `cancelled` (data: the study with its summary), then the end",
+                "content": {"text/event-stream": {
+                    "example": 'event: progress\nid: 3\ndata: {"id": "20261218T131500Z-3fa2c1", "state": "running", '
+                               '"progress": {"done": 96, "total": 238, "failed": 0, "members_per_s": 41.2, '
+                               '"eta_s": 3.4, "elapsed_s": 2.3}, ...}\n\n'}}}})
+async def study_events(request: Request, study_id: str, principal: Viewer):
+    """The bearer header authenticates, as on every other route (the dashboard reads the stream with fetch, so the
+    token never goes in a URL); a revoked token ends the stream within REVALIDATE_S."""
+    jobs, api = _jobs(request), request.app.state.context.api
+    try:
+        study = await off_loop(request, jobs.get, study_id)
+    except KeyError as error:
+        raise not_found(error) from None
+    loop = asyncio.get_running_loop()
+    next_check, seq, shown = loop.time() + REVALIDATE_S, 0, None
+    while True:
+        if study["state"] != "running":
+            yield ServerSentEvent(data=_json(study), event=END_EVENTS[study["state"]], id=str(seq))
+            return
+        if study["progress"] != shown:
+            shown = study["progress"]
+            yield ServerSentEvent(data=_json(study), event="progress", id=str(seq))
+            seq += 1
+        if loop.time() >= next_check:
+            if not api.token_active(principal.token_id):
+                return
+            next_check = loop.time() + REVALIDATE_S
+        await asyncio.sleep(STUDY_POLL_S)
+        study = await off_loop(request, jobs.get, study_id)
