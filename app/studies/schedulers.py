@@ -94,7 +94,7 @@ class DaskChunks:
         self._futures = self._client.map(self._run, self._chunks, key=[f"{prefix}-{i}" for i in range(len(self._chunks))],
                                          retries=CHUNK_RETRIES)
         index = {future.key: i for i, future in enumerate(self._futures)}
-        for future in as_completed(self._futures):
+        for future in as_completed(self._futures, loop=self._client.loop):
             yield index[future.key], future.result()
             future.release()
 

@@ -1,0 +1,110 @@
+"""A study on a Dask distributed cluster (issue 17): a LocalCluster of two worker processes on loopback gives the
+rows of the local run bit for bit, a worker killed mid-study has its chunks redone, and a scheduler that does not
+answer is one clear error within the timeout with nothing written."""
+
+import json
+import os
+import signal
+import socket
+import textwrap
+
+import pyarrow.parquet as pq
+import pytest
+
+from app.cli import main
+from app.studies import schedulers
+from app.studies.runner import run_study
+from app.studies.study import load_study
+
+distributed = pytest.importorskip("distributed")
+
+STUDY = """
+name: cluster
+kind: patient
+condition: hf-partial
+duration_s: 8
+design: {kind: random, members: 48, seed: 2}
+parameters:
+  pump_speed_rpm: {low: 4000, high: 6000}
+  contractility: {low: 0.8, high: 1.2}
+"""
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as local:
+        yield local
+
+
+def study_file(tmp_path, text):
+    path = tmp_path / "study.yaml"
+    path.write_text(textwrap.dedent(text).lstrip())
+    return path
+
+
+def test_a_cluster_gives_the_rows_of_the_local_run_bit_for_bit(tmp_path, cluster):
+    study, _ = load_study(study_file(tmp_path, STUDY))
+    remote = run_study(study, None, tmp_path / "dask", workers=2, scheduler=cluster.scheduler_address)
+    local = run_study(study, None, tmp_path / "local", workers=1)
+    assert remote["completed"] == local["completed"] == 48 and remote["failed"] == 0
+    assert remote["scheduler"] == cluster.scheduler_address and local["scheduler"] == "local"
+    rows = pq.read_table(tmp_path / "dask" / "members.parquet")
+    assert rows.equals(pq.read_table(tmp_path / "local" / "members.parquet"))
+    assert rows.column("member").to_pylist() == list(range(48))  # written in member order, each once
+    assert remote["outputs"] == local["outputs"]
+
+
+def test_a_worker_killed_mid_study_has_its_chunks_redone(tmp_path, cluster):
+    client = distributed.Client(cluster.scheduler_address, set_as_default=False)
+    pids = client.run(os.getpid)
+    client.close()
+    victim = next(iter(pids.values()))
+    seen = []
+
+    def kill_after_the_first_chunk(progress):
+        seen.append(progress)
+        if len(seen) == 1:  # the other chunks are on the workers now: one of them dies with its chunks
+            os.kill(victim, signal.SIGKILL)
+
+    study, _ = load_study(study_file(tmp_path, STUDY))
+    remote = run_study(study, None, tmp_path / "dask", workers=2, progress=kill_after_the_first_chunk,
+                       scheduler=cluster.scheduler_address)
+    run_study(study, None, tmp_path / "local", workers=1)
+    assert remote["completed"] == 48 and seen[-1].done == 48
+    assert pq.read_table(tmp_path / "dask" / "members.parquet").equals(
+        pq.read_table(tmp_path / "local" / "members.parquet"))
+    cluster.wait_for_workers(2, timeout=60)  # the nanny restarted the killed worker
+    client = distributed.Client(cluster.scheduler_address, set_as_default=False)
+    assert victim not in client.run(os.getpid).values()  # it was killed during the study
+    client.close()
+
+
+def test_a_scheduler_that_does_not_answer_is_one_error_and_nothing_is_written(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(schedulers, "SCHEDULER_TIMEOUT_S", 2.0)
+    with socket.socket() as probe:  # a loopback port nobody listens on
+        probe.bind(("127.0.0.1", 0))
+        silent = f"tcp://127.0.0.1:{probe.getsockname()[1]}"
+    path = study_file(tmp_path, STUDY)
+    out = tmp_path / "out"
+    assert main(["study", str(path), "--out", str(out), "--scheduler", silent]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"the Dask scheduler {silent} did not answer within 2 s" in err[0], err
+    assert not out.exists()
+    assert main(["study", str(path), "--out", str(out), "--scheduler", "127.0.0.1:8786"]) == 2
+    assert "not an address of the form tcp://HOST:PORT" in capsys.readouterr().err and not out.exists()
+
+
+def test_a_cancelled_cluster_study_keeps_the_rows_that_ended(tmp_path, cluster):
+    def cancel_after_some(progress):
+        if progress.done >= 10:
+            raise KeyboardInterrupt  # as Ctrl-C (or the API's SIGINT) in the middle of the study
+
+    study, _ = load_study(study_file(tmp_path, STUDY))
+    summary = run_study(study, None, tmp_path / "dask", workers=2, progress=cancel_after_some,
+                        scheduler=cluster.scheduler_address)
+    rows = pq.read_table(tmp_path / "dask" / "members.parquet").to_pylist()
+    assert summary["cancelled"] and 10 <= summary["completed"] < 48 and len(rows) == summary["completed"]
+    members = [r["member"] for r in rows]
+    assert len(set(members)) == len(members)  # each once
+    assert json.loads((tmp_path / "dask" / "summary.json").read_text())["cancelled"]
