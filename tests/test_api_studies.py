@@ -93,3 +93,42 @@ def test_a_bad_study_is_a_422_naming_line_and_field_and_starts_nothing(api):
         "condition: hf-partial\nduration_s: 8\n", "protocol: ../../etc/passwd\n"))
     assert paths.status_code == 422 and "not a shipped protocol" in paths.text
     assert client.get("/api/v1/studies", headers=bearer(tokens["viewer"])).json() == []
+
+
+def _events(client, token, location):
+    """(event, data) of a study's SSE stream until it ends."""
+    import json
+
+    seen, event = [], None
+    with client.stream("GET", f"{location}/events", headers=bearer(token)) as stream:
+        assert stream.status_code == 200 and stream.headers["content-type"].startswith("text/event-stream")
+        for line in stream.iter_lines():
+            if line.startswith("event:"):
+                event = line.split(":", 1)[1].strip()
+            elif line.startswith("data:"):
+                seen.append((event, json.loads(line.split(":", 1)[1])))
+    return seen
+
+
+def test_a_studys_events_are_its_progress_then_finished(api):
+    client, tokens = api
+    location = _post(client, tokens["operator"], LONG.replace("members: 200", "members: 12").replace(
+        "duration_s: 30", "duration_s: 8")).headers["Location"]
+    events = _events(client, tokens["viewer"], location)
+    kinds = [kind for kind, _ in events]
+    assert kinds[-1] == "finished" and set(kinds[:-1]) <= {"progress"}, kinds
+    done = [data["progress"]["done"] for kind, data in events if kind == "progress"]
+    assert done == sorted(done) and all(data["progress"]["total"] == 12 for kind, data in events if kind == "progress")
+    assert events[-1][1]["state"] == "done" and events[-1][1]["summary"]["completed"] == 12
+    assert client.get(f"{location}/events").status_code == 401  # the header, as every route; no token in the URL
+    assert client.get(f"{location}/events?token={tokens['viewer']}").status_code == 401
+
+
+def test_a_scheduler_the_server_does_not_allow_is_a_422_and_starts_nothing(api):
+    client, tokens = api
+    answer = client.post("/api/v1/studies?scheduler=tcp://10.0.0.1:8786", content=SMALL,
+                         headers={"Content-Type": "text/yaml", **bearer(tokens["operator"])})
+    assert answer.status_code == 422
+    error = answer.json()["errors"][0]
+    assert error["field"] == "query.scheduler" and "allowed: none; hmcl serve --allow-scheduler" in error["message"]
+    assert client.get("/api/v1/studies", headers=bearer(tokens["viewer"])).json() == []

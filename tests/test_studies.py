@@ -148,3 +148,18 @@ def test_a_member_failing_after_the_first_batch_keeps_its_error(tmp_path, monkey
     rows = pq.read_table(tmp_path / "out" / "members.parquet").to_pylist()
     assert summary["failed"] == 1 and rows[0]["error"] is None and "complete beats" in rows[1]["error"]
     assert rows[1]["mean_q_pump_L_min"] is None and rows[0]["mean_q_pump_L_min"] > 0
+
+
+def test_progress_reports_done_failed_rate_and_eta_after_each_chunk(tmp_path, capsys):
+    text = PATIENT_GRID.replace("  condition: {values: [hf-partial, hf-full]}\n", "").replace(
+        "pump_speed_rpm: {low: 4000, high: 6000, steps: 3}", "hr_bpm: {values: [91, 30, 100, 120]}")
+    study, _ = load_study(study_file(tmp_path, text))
+    seen = []
+    run_study(study, None, tmp_path / "out", workers=1, progress=seen.append)
+    assert [p.done for p in seen] == [1, 2, 3, 4] and {p.total for p in seen} == {4}
+    assert [p.failed for p in seen] == [0, 1, 1, 1]  # 8 s at 30 bpm: too few beats
+    assert all(p.members_per_s > 0 and p.eta_s >= 0 for p in seen) and seen[-1].eta_s == 0
+    assert seen[-1].members_per_s == pytest.approx(4 / seen[-1].elapsed_s)
+    assert main(["study", str(tmp_path / "study.yaml"), "--out", str(tmp_path / "cli"), "--workers", "1"]) == 0
+    lines = capsys.readouterr().err.strip().splitlines()  # not a terminal: plain lines, the last at the end
+    assert lines[-1].startswith("study: 4/4 members (1 failed), ") and "members/s, eta 0 s" in lines[-1]
