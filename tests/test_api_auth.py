@@ -32,6 +32,7 @@ ENDPOINTS = [
     ("PUT", "/api/v1/protocols/full-60", "admin", {"content": FULL_60, "headers": {"Content-Type": "text/yaml"}}),
     ("POST", "/api/v1/protocols/no-such/archive", "admin", {}),
     ("GET", "/api/v1/studies", "viewer", {}),
+    ("GET", "/api/v1/studies/examples", "viewer", {}),
     ("GET", "/api/v1/studies/no-such", "viewer", {}),
     ("GET", "/api/v1/studies/no-such/members", "viewer", {}),
     ("GET", "/api/v1/studies/no-such/events", "viewer", {}),

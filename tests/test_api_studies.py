@@ -132,3 +132,14 @@ def test_a_scheduler_the_server_does_not_allow_is_a_422_and_starts_nothing(api):
     error = answer.json()["errors"][0]
     assert error["field"] == "query.scheduler" and "allowed: none; hmcl serve --allow-scheduler" in error["message"]
     assert client.get("/api/v1/studies", headers=bearer(tokens["viewer"])).json() == []
+
+
+def test_the_shipped_studies_are_listed_valid_with_their_member_counts(api):
+    client, tokens = api
+    examples = {e["file"]: e for e in client.get("/api/v1/studies/examples", headers=bearer(tokens["viewer"])).json()}
+    assert set(examples) == {"speed-window.yaml", "hf-partial-cohort.yaml", "hf-partial-sensitivity.yaml"}
+    assert examples["speed-window.yaml"]["members"] == 7 * 17  # seven conditions x 17 speeds
+    assert examples["hf-partial-cohort.yaml"]["members"] == 1000
+    assert examples["hf-partial-sensitivity.yaml"]["design"] == "sobol"
+    assert examples["hf-partial-sensitivity.yaml"]["members"] == 64 * (4 + 2)  # Saltelli: N x (D + 2)
+    assert examples["speed-window.yaml"]["yaml"].startswith("name: speed-window")

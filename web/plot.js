@@ -1,8 +1,8 @@
 // hmcl dashboard, shared drawing helpers (window.hmcl.draw): a DOM element builder and plots on the vendored uPlot
 // (web/vendor/uplot, loaded before this file; nothing from the network). timeChart: signals against time, with event
 // markers and shaded time windows, a live legend, zoom by dragging (double-click resets) and a cursor shared by
-// the charts of one `group`; xyChart: loops of one quantity against another (the PV loop). Used by protocols.js
-// and runs.js. Each figure holds its uPlot as `figure.plot` once it is laid out (uPlot needs a width in pixels).
+// the charts of one `group`; xyChart: loops of one quantity against another (the PV loop); figure: the resizing
+// frame of a uPlot of a page's own (studies.js). Used by protocols.js, runs.js and studies.js. Each figure holds its uPlot as `figure.plot` once it is laid out (uPlot needs a width in pixels).
 "use strict";
 (() => {
 const COLOURS = ["#2e86c1", "#c0392b", "#1e8449", "#8e44ad", "#d68910", "#17202a"];
@@ -189,5 +189,5 @@ function aligned(list) {
   return { t, series: list.map((s, i) => ({ label: s.label, values: columns[i] })) };
 }
 
-window.hmcl.draw = { el, plain, timeChart, xyChart, aligned, replaceCharts };
+window.hmcl.draw = { el, plain, timeChart, xyChart, aligned, replaceCharts, figure, COLOURS };
 })();

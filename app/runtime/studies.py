@@ -112,7 +112,7 @@ class StudyJobs:
         return out
 
     def get(self, study_id: str) -> dict:
-        """{id, name, kind, design, state, members, completed, progress (while running), scheduler, started_utc,
+        """{id, name, kind, design, parameters (names), state, members, completed, progress (while running), scheduler, started_utc,
         summary (once ended), error (why it failed, when known)}; KeyError if unknown."""
         out = self._directory(study_id)
         study, _ = parse_study((out / "study.yaml").read_text(), "study.yaml")
@@ -130,7 +130,8 @@ class StudyJobs:
         started = datetime.strptime(study_id.split("-")[0], "%Y%m%dT%H%M%SZ").replace(tzinfo=timezone.utc)
         error = out / "error.txt"
         scheduler = out / "scheduler.txt"
-        return {"id": study_id, "name": study.name, "kind": study.kind, "design": study.design.kind, "state": state,
+        return {"id": study_id, "name": study.name, "kind": study.kind, "design": study.design.kind,
+                "parameters": list(study.parameters), "state": state,
                 "members": member_count(study), "completed": completed, "progress": progress,
                 "scheduler": scheduler.read_text() if scheduler.exists() else "local",
                 "started_utc": started.isoformat(), "summary": summary,

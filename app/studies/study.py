@@ -45,6 +45,8 @@ SENSITIVITY_DESIGNS = ("sobol", "morris")
 MAX_MEMBERS = 100_000
 """Most members one study expands into."""
 SHIPPED_PROTOCOLS = Path(__file__).resolve().parents[2] / "protocols"
+SHIPPED_STUDIES = Path(__file__).resolve().parents[2] / "studies"
+"""The example study files shipped with hmcl."""
 
 
 class _Strict(BaseModel):

@@ -13,7 +13,7 @@ from typing import Literal
 
 import pyarrow.csv as pa_csv
 import pyarrow.parquet as pq
-from fastapi import APIRouter, Query, Request, Response
+from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.responses import FileResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BaseModel
@@ -26,6 +26,7 @@ from app.api.routes.protocols import YAML_BODY, not_found, off_loop, protocol_pr
 from app.engine.protocols.protocol import ProtocolError
 from app.runtime.studies import StudyBusy
 from app.studies.schedulers import SchedulerError
+from app.studies.study import SHIPPED_STUDIES, member_count, parse_study
 
 router = APIRouter(tags=["studies"])
 
@@ -53,6 +54,8 @@ class StudyOut(BaseModel):
     name: str
     kind: str
     design: Literal["grid", "random", "sobol", "morris"]
+    parameters: list[str]
+    """The parameters the study varies, in the file's order."""
     state: Literal["running", "done", "cancelled", "failed"]
     members: int
     completed: int
@@ -104,6 +107,35 @@ async def list_studies(request: Request, _: Viewer) -> list[StudyOut]:
     return [StudyOut(**s) for s in await off_loop(request, _jobs(request).list)]
 
 
+class StudyExample(BaseModel):
+    """A study file shipped with hmcl (studies/)."""
+
+    file: str
+    name: str
+    kind: str
+    design: str
+    members: int
+    description: str
+    yaml: str
+
+
+def shipped_examples() -> list[dict]:
+    """The shipped study files, by file name."""
+    examples = []
+    for path in sorted(SHIPPED_STUDIES.glob("*.yaml")):
+        text = path.read_text()
+        study, _ = parse_study(text, path.name)
+        examples.append({"file": path.name, "name": study.name, "kind": study.kind, "design": study.design.kind,
+                         "members": member_count(study), "description": study.description.strip(), "yaml": text})
+    return examples
+
+
+@router.get("/studies/examples", summary="The study files shipped with hmcl (studies/), to start or adapt",
+            responses=responses(401))
+async def study_examples(request: Request, _: Viewer) -> list[StudyExample]:
+    return [StudyExample(**e) for e in await off_loop(request, shipped_examples)]
+
+
 @router.get("/studies/{study_id}", summary="A study and its progress", responses=responses(401, s404="No such study"))
 async def get_study(request: Request, study_id: str, _: Viewer) -> StudyOut:
     try:
@@ -143,6 +175,14 @@ async def cancel_study(request: Request, study_id: str, _: Operator) -> StudyOut
         raise not_found(error) from None
 
 
+async def _existing_study(request: Request, study_id: str) -> dict:
+    """Dependency: the study (404 before a stream starts if there is none)."""
+    try:
+        return await off_loop(request, _jobs(request).get, study_id)
+    except KeyError as error:
+        raise not_found(error) from None
+
+
 @router.get("/studies/{study_id}/events", response_class=EventSourceResponse,
             summary="Server-sent events of a study: its progress, then finished, failed or cancelled",
             responses={**responses(401, s404="No such study"), 200: {
@@ -153,14 +193,10 @@ async def cancel_study(request: Request, study_id: str, _: Operator) -> StudyOut
                     "example": 'event: progress\nid: 3\ndata: {"id": "20261218T131500Z-3fa2c1", "state": "running", '
                                '"progress": {"done": 96, "total": 238, "failed": 0, "members_per_s": 41.2, '
                                '"eta_s": 3.4, "elapsed_s": 2.3}, ...}\n\n'}}}})
-async def study_events(request: Request, study_id: str, principal: Viewer):
+async def study_events(request: Request, study_id: str, principal: Viewer, study: dict = Depends(_existing_study)):
     """The bearer header authenticates, as on every other route (the dashboard reads the stream with fetch, so the
     token never goes in a URL); a revoked token ends the stream within REVALIDATE_S."""
     jobs, api = _jobs(request), request.app.state.context.api
-    try:
-        study = await off_loop(request, jobs.get, study_id)
-    except KeyError as error:
-        raise not_found(error) from None
     loop = asyncio.get_running_loop()
     next_check, seq, shown = loop.time() + REVALIDATE_S, 0, None
     while True:
