@@ -6,7 +6,6 @@ import json
 import os
 import signal
 import socket
-import textwrap
 
 import pyarrow.parquet as pq
 import pytest
@@ -15,6 +14,7 @@ from app.cli import main
 from app.studies import schedulers
 from app.studies.runner import run_study
 from app.studies.study import load_study
+from test_studies import study_file
 
 distributed = pytest.importorskip("distributed")
 
@@ -36,11 +36,6 @@ def cluster():
                                   dashboard_address=None) as local:
         yield local
 
-
-def study_file(tmp_path, text):
-    path = tmp_path / "study.yaml"
-    path.write_text(textwrap.dedent(text).lstrip())
-    return path
 
 
 def test_a_cluster_gives_the_rows_of_the_local_run_bit_for_bit(tmp_path, cluster):

@@ -3,7 +3,6 @@ a real patient study in the known physiological direction (the HeartMate 3's spe
 sets its flow), and bad designs as one error naming the field."""
 
 import json
-import textwrap
 
 import numpy as np
 import pytest
@@ -13,6 +12,7 @@ from SALib.sample import sobol as sobol_sample
 from app.engine.protocols.protocol import ProtocolError
 from app.studies.runner import run_study
 from app.studies.study import load_study, members
+from test_studies import study_file
 
 SOBOL = """
 name: sensitivity
@@ -27,11 +27,6 @@ parameters:
 MORRIS = SOBOL.replace("{kind: sobol, n: 8, seed: 1}", "{kind: morris, trajectories: 4, levels: 4, seed: 1}")
 PROBLEM = {"num_vars": 2, "names": ["pump_speed_rpm", "systemic_resistance"], "bounds": [[3500, 6000], [0.8, 1.2]]}
 
-
-def study_file(tmp_path, text, name="study.yaml"):
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text).lstrip())
-    return path
 
 
 def _matrix(study):

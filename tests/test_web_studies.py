@@ -5,8 +5,11 @@ valve-closing speeds marked (where the rows say they are, drawn on the canvas); 
 indices as bars, pump speed's total index on pump flow the longest; a two-parameter grid is a heat map; the members'
 table turns pages. Screenshots go to test-artifacts/web_studies_*.png."""
 
+import textwrap
+
 import pytest
 
+from test_study_sensitivity import SOBOL as SENSITIVITY
 from web_support import ARTIFACTS, TIMEOUT_MS, chromium, engine_server, signed_in, text
 
 PROTOCOL = """
@@ -23,15 +26,7 @@ parameters:
   condition: {values: [hf-partial, hypovolemia]}
   pump_speed_rpm: {low: 3000, high: 9000, steps: 7}
 """
-SOBOL = """name: web-sobol
-kind: patient
-condition: hf-partial
-duration_s: 10
-design: {kind: sobol, n: 8, seed: 1}
-parameters:
-  pump_speed_rpm: {low: 3500, high: 6000}
-  systemic_resistance: {low: 0.8, high: 1.2}
-"""
+SOBOL = textwrap.dedent(SENSITIVITY).lstrip().replace("name: sensitivity", "name: web-sobol")
 GRID = """name: web-grid
 kind: patient
 condition: hf-partial

@@ -19,7 +19,7 @@ import multiprocessing
 import os
 import signal
 import threading
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass, fields
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -52,7 +52,7 @@ def _study_main(text: str, out_dir: str, shared, parent_pid: int, scheduler: str
     study, protocol = parse_study(text, "study.yaml")
 
     def progress(p: Progress) -> None:
-        shared[:] = [math.nan if v is None else float(v) for v in p]
+        shared[:] = [math.nan if v is None else float(v) for v in astuple(p)]
 
     try:
         run_study(study, protocol, out_dir, progress=progress, scheduler=scheduler)
@@ -64,7 +64,7 @@ def _study_main(text: str, out_dir: str, shared, parent_pid: int, scheduler: str
 def _progress(shared) -> dict:
     """Progress fields (JSON: None for NaN) of the shared array."""
     return {name: (None if math.isnan(v) else int(v) if name in ("done", "total", "failed") else v)
-            for name, v in zip(Progress._fields, shared[:])}
+            for name, v in zip((f.name for f in fields(Progress)), shared[:])}
 
 
 class StudyJobs:

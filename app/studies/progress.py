@@ -1,11 +1,12 @@
 """A study's progress: members done and failed of the total, the rate and the time left, reported after each chunk."""
 
 import time
-from typing import NamedTuple
+from dataclasses import dataclass
 
 
-class Progress(NamedTuple):
-    """Where a study stands (what its progress callback receives)."""
+@dataclass(frozen=True)
+class Progress:
+    """Where a study stands (what its progress callback receives; the API's `progress` of a running study)."""
 
     done: int
     """Members finished (with outputs or with an error)."""

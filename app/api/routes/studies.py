@@ -25,6 +25,7 @@ from app.api.run_models import finite
 from app.api.routes.protocols import YAML_BODY, not_found, off_loop, protocol_problem, protocol_text
 from app.engine.protocols.protocol import ProtocolError
 from app.runtime.studies import StudyBusy
+from app.studies.progress import Progress
 from app.studies.schedulers import SchedulerError
 from app.studies.study import SHIPPED_STUDIES, member_count, parse_study
 
@@ -34,17 +35,6 @@ STUDY_POLL_S = 0.25
 """How often a study's event stream looks at its progress, s."""
 END_EVENTS = {"done": "finished", "failed": "failed", "cancelled": "cancelled"}
 """The last event of a study's stream, by the state it ended in."""
-
-
-class StudyProgress(BaseModel):
-    """A running study's progress (app/studies/progress.py)."""
-
-    done: int
-    total: int
-    failed: int
-    members_per_s: float | None
-    eta_s: float | None
-    elapsed_s: float
 
 
 class StudyOut(BaseModel):
@@ -60,8 +50,8 @@ class StudyOut(BaseModel):
     members: int
     completed: int
     """Members finished so far."""
-    progress: StudyProgress | None
-    """While it runs."""
+    progress: Progress | None
+    """While it runs (app/studies/progress.py)."""
     scheduler: str
     """'local', or the Dask scheduler it runs on."""
     started_utc: str
