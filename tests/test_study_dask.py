@@ -6,6 +6,7 @@ import json
 import os
 import signal
 import socket
+import textwrap
 
 import pyarrow.parquet as pq
 import pytest
@@ -103,3 +104,23 @@ def test_a_cancelled_cluster_study_keeps_the_rows_that_ended(tmp_path, cluster):
     members = [r["member"] for r in rows]
     assert len(set(members)) == len(members)  # each once
     assert json.loads((tmp_path / "dask" / "summary.json").read_text())["cancelled"]
+
+
+def test_a_study_started_through_the_api_runs_on_an_allowed_scheduler_only(tmp_path, cluster):
+    import time
+
+    from app.runtime.studies import StudyJobs
+
+    text = textwrap.dedent(STUDY).lstrip().replace("members: 48", "members: 6")
+    jobs = StudyJobs(tmp_path / "studies", allowed_schedulers=(cluster.scheduler_address,))
+    with pytest.raises(schedulers.SchedulerError, match="is not a scheduler of this server"):
+        jobs.start(text, "tcp://127.0.0.1:1")
+    assert jobs.list() == []  # nothing written
+    started = jobs.start(text, cluster.scheduler_address)
+    deadline = time.monotonic() + 120
+    while jobs.get(started["id"])["state"] == "running" and time.monotonic() < deadline:
+        time.sleep(0.2)
+    done = jobs.get(started["id"])
+    assert done["state"] == "done" and done["scheduler"] == cluster.scheduler_address
+    assert done["summary"]["scheduler"] == cluster.scheduler_address and done["summary"]["completed"] == 6
+    jobs.close()

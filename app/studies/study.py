@@ -150,7 +150,7 @@ def _check_space(kind: str, design: str, name: str, space) -> None:
         raise ValueError(f"parameter '{name}' needs a closed-loop study")
     if design in SENSITIVITY_DESIGNS and not (isinstance(space, Span) and name in NUMERIC_PARAMETERS):
         raise ValueError(f"a {design} design varies numeric parameters over a span {{low, high}} "
-                         f"(allowed: {', '.join(NUMERIC_PARAMETERS)}); set '{name}' in the study instead")
+                         f"(allowed: {', '.join(NUMERIC_PARAMETERS)}), not '{name}' as listed values")
     if design in SENSITIVITY_DESIGNS and (space.steps is not None or not space.high > space.low):
         raise ValueError(f"a {design} design needs high above low and no steps")
     if name in CHOICE_PARAMETERS:
