@@ -79,8 +79,8 @@ class Summary(NamedTuple):
     """Beats of the window with any forward aortic-valve flow."""
     suction_beats: int
     """Beats of the window with LV suction (`suction.suction_beat_starts`)."""
-    suction_beat_times_s: tuple
-    """Start times of every suction beat of the run, s."""
+    suction_beat_times_s: tuple | None
+    """Start times of every suction beat of the run, s (None: not kept, the many-patient kernel `cohort`)."""
     dp_lv_max_Pa_s: float
     """Peak dp_LV/dt (contraction), Pa/s."""
     dp_lv_min_Pa_s: float
@@ -264,7 +264,7 @@ def summary_clinical(s: Summary) -> dict:
         "mean_q_aortic_valve_L_min": m3s_to_lmin(s.mean_q_aortic_valve_m3_s),
         "aortic_valve_open_beats": s.aortic_valve_open_beats,
         "suction_beats": s.suction_beats,
-        "suction_beat_times_s": list(s.suction_beat_times_s),
+        **({} if s.suction_beat_times_s is None else {"suction_beat_times_s": list(s.suction_beat_times_s)}),
         "beats": s.beats,
         "summary_window_beats": s.window_beats,
         "total_volume_drift_mL": m3_to_ml(s.volume_drift_m3),
