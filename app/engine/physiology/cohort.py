@@ -38,8 +38,9 @@ from app.engine.physiology.patient_params import modulated
 from app.engine.physiology.pump import HEARTMATE3, HeartMate3Params, flow_step_m3_s
 from app.units import rpm_to_hz
 
-BLOCK = 16
-"""Members per block: the width of the inner loops (4 AVX2 vectors of doubles), and the unit of parallel work."""
+BLOCK = 32
+"""Members per block: the length of the inner loops (LLVM vectorises the simple ones from about this length on;
+16 left them scalar) and the unit of parallel work; a chunk is padded to whole blocks."""
 
 _F = PatientParams._fields
 N_PARAMS = len(_F)
@@ -66,7 +67,7 @@ P_ALPHA, P_SUCTION_TH = (_F.index(n) for n in ("suction_alpha_s_per_m3", "suctio
 N_ACC = 21
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _window(phase0, t_c, dt_s, n_steps, window_beats):
     """(first sample, end sample, complete beats) of the last window_beats complete beats, from the clock alone.
 
@@ -87,7 +88,7 @@ def _window(phase0, t_c, dt_s, n_steps, window_beats):
     return starts[count % (window_beats + 1)], starts[(count - 1) % (window_beats + 1)], count - 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _espvr(par, m, v):
     """φ_S(V), dφ_S/dV of `patient._espvr` (parabolic ESPVR, PATIENT.md §1) as selects."""
     span = par[P_V_PK, m] - par[P_V_S0, m]
@@ -97,7 +98,7 @@ def _espvr(par, m, v):
     return (peak * (1.0 - r * r) if inside else 0.0), (-2.0 * peak * r / span if inside else 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _pressures(par, m, x, q_p, e, e_a, ed):
     """`patient._model`'s pressures at member m's state: (p_lv, e_lv, φ_S, dφ_S/dV, e_LA, p_la, p_ao, P_sv, P_pv,
     Q_MV+, Q_AV+), Pa gauge, Pa/m³, m³/s; ed = A exp(k (V_LV − V_d0)) computed by the caller."""
@@ -117,7 +118,7 @@ def _pressures(par, m, x, q_p, e, e_a, ed):
     return p_lv, e_lv, phi_s, dphi_s, e_la, p_la, p_ao, p_sv, p_pv, q_mv_pos, q_av_pos
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _rhs_jacobian(par, x, q_p, e, e_a, ed, f, jac):
     """`patient._model` for every member: f (N_ODE + 1, BLOCK; last row the boundary flow) and jac
     (N_ODE + 1, N_ODE, BLOCK), the open/closed circulation and the valves' states as selects."""
@@ -173,10 +174,11 @@ def _rhs_jacobian(par, x, q_p, e, e_a, ed, f, jac):
         jac[X_Q_AV, X_P_A, m] = -1.0 / l_av if av_open else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _solve_increments(jac, f, dt_s, k, best, pivot):
     """`patient.solve_increment` for every member: (I − dt J) k = dt f over the first N_ODE unknowns, Gaussian
-    elimination with partial pivoting, each member's pivot rows and swaps chosen by selects; jac is overwritten."""
+    elimination with partial pivoting (each member's pivot row chosen by selects, its rows swapped by index); jac is
+    overwritten."""
     n = N_ODE
     for i in range(n):
         for j in range(n):
@@ -195,18 +197,15 @@ def _solve_increments(jac, f, dt_s, k, best, pivot):
                 larger = a > best[m]
                 pivot[m] = r if larger else pivot[m]
                 best[m] = a if larger else best[m]
-        for r in range(c + 1, n):
-            for j in range(n):
-                for m in range(BLOCK):
-                    swap = pivot[m] == r
-                    top = jac[c, j, m]
-                    jac[c, j, m] = jac[r, j, m] if swap else top
-                    jac[r, j, m] = top if swap else jac[r, j, m]
-            for m in range(BLOCK):
-                swap = pivot[m] == r
-                top = k[c, m]
-                k[c, m] = k[r, m] if swap else top
-                k[r, m] = top if swap else k[r, m]
+        for m in range(BLOCK):  # swap rows c and pivot (the columns left of c are never read again)
+            r = pivot[m]
+            for j in range(c, n):
+                top = jac[c, j, m]
+                jac[c, j, m] = jac[r, j, m]
+                jac[r, j, m] = top
+            top = k[c, m]
+            k[c, m] = k[r, m]
+            k[r, m] = top
         for r in range(c + 1, n):
             for m in range(BLOCK):
                 best[m] = jac[r, c, m] / jac[c, c, m]  # the multiplier (best is free here)
@@ -225,7 +224,7 @@ def _solve_increments(jac, f, dt_s, k, best, pivot):
             k[r, m] = best[m] / jac[r, r, m]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _run_block(x, par, t_c, n_Hz, pump_on, hm3, dt_s, n_steps, window_beats, lag_a, lag_b, acc):
     """Advance one block n_steps (x updated in place) and fill its accumulators acc (N_ACC, BLOCK)."""
     i0 = np.zeros(BLOCK, dtype=np.int64)
@@ -315,7 +314,7 @@ def _run_block(x, par, t_c, n_Hz, pump_on, hm3, dt_s, n_steps, window_beats, lag
                         lag_a, lag_b, lag_lv, lag_ao, w_lv, w_ao, beat_open, beat_sucked)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _accumulate(acc, m, i, i0, i1, new_beat, p_lv, p_ao, p_la, p_sv, q_p, q_av, r_k, dp_lv, lag_a, lag_b, lag_lv,
                 lag_ao, w_lv, w_ao, beat_open, beat_sucked):
     """Add sample i of member m to its accumulators (`heart_sim.summarize`'s reductions, module docstring)."""
@@ -352,7 +351,7 @@ def _accumulate(acc, m, i, i0, i1, new_beat, p_lv, p_ao, p_la, p_sv, q_p, q_av, 
     acc[A_MAX_LAG_AO, m] = max(acc[A_MAX_LAG_AO, m], abs(e_ao)) if inside else acc[A_MAX_LAG_AO, m]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def run_cohort(x, par, t_c, n_Hz, pump_on, hm3, dt_s, n_steps, window_beats, lag_a, lag_b, acc):
     """Advance every block n_steps in parallel: x (blocks, N_STATES, BLOCK) updated, acc (blocks, N_ACC, BLOCK)
     filled; par (blocks, N_PARAMS, BLOCK) SI kernel parameters; t_c cycle length s, n_Hz pump speed 1/s, pump_on
