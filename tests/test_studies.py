@@ -1,7 +1,9 @@
-"""Studies (issue 17, first part): study files validated like protocols, grid and random designs, patient and
-closed-loop members on a pool of processes with the same rows as in one process, results as Parquet and JSON."""
+"""Studies (issue 17, first part): study files validated like protocols, grid and random designs, patient members
+together through the many-patient kernel on every core and closed-loop members on a pool of processes, with the
+same rows as one at a time, results as Parquet and JSON."""
 
 import json
+import math
 import textwrap
 
 import pyarrow.parquet as pq
@@ -46,11 +48,11 @@ def study_file(tmp_path, text, name="study.yaml"):
     return path
 
 
-def test_a_patient_grid_runs_every_combination_and_a_pool_gives_the_rows_of_one_process(tmp_path):
+def test_a_patient_grid_runs_every_combination_and_two_threads_give_the_rows_of_one(tmp_path):
     study, _ = load_study(study_file(tmp_path, PATIENT_GRID))
     assert [(m["condition"], m["pump_speed_rpm"]) for m in members(study)] == [
         (c, s) for c in ("hf-partial", "hf-full") for s in (4000.0, 5000.0, 6000.0)]
-    pooled = run_study(study, None, tmp_path / "pool", workers=2, pool_worth_s=0.0)  # a pool however short
+    pooled = run_study(study, None, tmp_path / "pool", workers=2)
     serial = run_study(study, None, tmp_path / "one", workers=1)
     assert pooled["completed"] == serial["completed"] == 6 and pooled["failed"] == 0
     rows = pq.read_table(tmp_path / "pool" / "members.parquet")
@@ -61,6 +63,18 @@ def test_a_patient_grid_runs_every_combination_and_a_pool_gives_the_rows_of_one_
         assert flows == sorted(flows) and flows[-1] > flows[0] + 1.0  # the HeartMate 3 pumps more when faster
     summary = json.loads((tmp_path / "pool" / "summary.json").read_text())
     assert summary["outputs"]["pump_speed_rpm"] == {"min": 4000.0, "median": 5000.0, "max": 6000.0}
+
+
+def test_the_patient_kind_s_chunks_give_the_rows_of_the_single_patient_path(tmp_path, monkeypatch):
+    monkeypatch.setattr(runner, "CHUNK_MEMBERS", 4)  # two chunks, the second of two members
+    study, _ = load_study(study_file(tmp_path, PATIENT_GRID.replace("duration_s: 8", "duration_s: 10")))
+    run_study(study, None, tmp_path / "out")
+    rows = pq.read_table(tmp_path / "out" / "members.parquet").to_pylist()
+    assert [r["member"] for r in rows] == list(range(6))
+    for row, member in zip(rows, members(study)):
+        want = runner.patient_member(study, member)  # heart_sim.simulate + summarize, one member
+        assert row["error"] is None and set(want) < set(row)
+        assert all(math.isclose(row[k], v, rel_tol=1e-12) for k, v in want.items()), (member, row, want)
 
 
 def test_a_closed_loop_study_sets_the_members_inputs_on_the_protocol(tmp_path):
