@@ -67,6 +67,37 @@ P_ALPHA, P_SUCTION_TH = (_F.index(n) for n in ("suction_alpha_s_per_m3", "suctio
 N_ACC = 21
 
 
+# Per-member constants of a run (rows of `const`): what patient_step computes from parameters and the heart rate
+# alone at every step, computed once by the same expressions (so the same numbers).
+(K_T_MAX, K_DPHASE, K_DTN, K_D_A, K_DATRIAL, K_G_A, K_G_SV, K_G_PV, K_G_SV_A, K_G_S, K_G_RH_SV, K_G_MV, K_G_AV,
+ K_G_AV_P, K_C_A_INV) = range(15)
+N_CONST = 15
+
+
+@njit(cache=True, error_model="numpy")
+def _constants(par, t_c, dt_s, const):
+    """Fill const (N_CONST, BLOCK): T_max, dt/t_c, dt/T_max, d_A, dt/d_A (patient_step, advance_clock) and the
+    Jacobian's parameter-only entries of `patient._model`."""
+    for m in range(BLOCK):
+        scale = timing_scale(t_c[m], par[P_T_C_REF, m], par[P_BETA, m])
+        const[K_T_MAX, m] = par[P_T_MAX, m] * scale
+        const[K_DPHASE, m] = dt_s / t_c[m]
+        const[K_DTN, m] = dt_s / const[K_T_MAX, m]
+        const[K_D_A, m] = par[P_D_A, m] * scale
+        const[K_DATRIAL, m] = dt_s / const[K_D_A, m]
+        r_s, c_a = par[P_R_S, m], par[P_C_A, m]
+        const[K_G_A, m] = -1.0 / (c_a * r_s)
+        const[K_G_SV, m] = 1.0 / (par[P_C_SV, m] * r_s)
+        const[K_G_PV, m] = 1.0 / (par[P_C_PV, m] * par[P_R_PV, m])
+        const[K_G_SV_A, m] = const[K_G_SV, m] / c_a
+        const[K_G_S, m] = 1.0 / r_s
+        const[K_G_RH_SV, m] = par[P_RH_G, m] / par[P_C_SV, m]
+        const[K_G_MV, m] = -par[P_R_MV, m] / par[P_L_MV, m]
+        const[K_G_AV, m] = -(par[P_R_C, m] + par[P_R_AV, m]) / par[P_L_AV, m]
+        const[K_G_AV_P, m] = -1.0 / par[P_L_AV, m]
+        const[K_C_A_INV, m] = 1.0 / c_a
+
+
 @njit(cache=True, error_model="numpy")
 def _window(phase0, t_c, dt_s, n_steps, window_beats):
     """(first sample, end sample, complete beats) of the last window_beats complete beats, from the clock alone.
@@ -119,7 +150,7 @@ def _pressures(par, m, x, q_p, e, e_a, ed):
 
 
 @njit(cache=True, error_model="numpy")
-def _rhs_jacobian(par, x, q_p, e, e_a, ed, f, jac):
+def _rhs_jacobian(par, const, x, q_p, e, e_a, ed, f, jac):
     """`patient._model` for every member: f (N_ODE + 1, BLOCK; last row the boundary flow) and jac
     (N_ODE + 1, N_ODE, BLOCK), the open/closed circulation and the valves' states as selects."""
     jac[:] = 0.0
@@ -139,39 +170,38 @@ def _rhs_jacobian(par, x, q_p, e, e_a, ed, f, jac):
         f[X_V_LA, m] = q_in - q_mv_pos
         f[X_P_A, m] = (q_av_pos + q_p[m] - q_out) / c_a
         jac[X_V_LA, X_V_LA, m] = -e_la / r_pv
-        jac[X_P_A, X_P_A, m] = -1.0 / (c_a * r_s)
+        jac[X_P_A, X_P_A, m] = const[K_G_A, m]
         drive = p_sv - par[P_RH_TH, m]
         q_rh = par[P_RH_G, m] * drive if drive > 0.0 else 0.0
-        g_rh = par[P_RH_G, m] if drive > 0.0 else 0.0
-        c_sv = par[P_C_SV, m]
-        g_sv = 1.0 / (c_sv * r_s)
-        g_pv = 1.0 / (par[P_C_PV, m] * r_pv)
+        g_rh_sv = const[K_G_RH_SV, m] if drive > 0.0 else 0.0  # g_rh / C_sv (0 / C_sv = 0)
+        g_sv = const[K_G_SV, m]
+        g_pv = const[K_G_PV, m]
         f[X_V_SV, m] = q_out - q_rh if closed else 0.0
         f[X_V_PV, m] = q_rh - q_in if closed else 0.0
         f[N_ODE, m] = 0.0 if closed else q_in - q_out
         jac[X_V_LA, X_V_PV, m] = g_pv if closed else 0.0
-        jac[X_P_A, X_V_SV, m] = g_sv / c_a if closed else 0.0
-        jac[X_V_SV, X_P_A, m] = 1.0 / r_s if closed else 0.0
-        jac[X_V_SV, X_V_SV, m] = -g_sv - g_rh / c_sv if closed else 0.0
-        jac[X_V_PV, X_V_SV, m] = g_rh / c_sv if closed else 0.0
+        jac[X_P_A, X_V_SV, m] = const[K_G_SV_A, m] if closed else 0.0
+        jac[X_V_SV, X_P_A, m] = const[K_G_S, m] if closed else 0.0
+        jac[X_V_SV, X_V_SV, m] = -g_sv - g_rh_sv if closed else 0.0
+        jac[X_V_PV, X_V_SV, m] = g_rh_sv if closed else 0.0
         jac[X_V_PV, X_V_PV, m] = -g_pv if closed else 0.0
         jac[X_V_PV, X_V_LA, m] = e_la / r_pv if closed else 0.0
         jac[N_ODE, X_V_LA, m] = 0.0 if closed else -e_la / r_pv
-        jac[N_ODE, X_P_A, m] = 0.0 if closed else -1.0 / r_s
+        jac[N_ODE, X_P_A, m] = 0.0 if closed else -const[K_G_S, m]
         l_mv, r_mv = par[P_L_MV, m], par[P_R_MV, m]
         f[X_Q_MV, m] = (p_la - p_lv - r_mv * q_mv) / l_mv if mv_open else 0.0
         jac[X_V_LV, X_Q_MV, m] = 1.0 if mv_open else 0.0
         jac[X_V_LA, X_Q_MV, m] = -1.0 if mv_open else 0.0
         jac[X_Q_MV, X_V_LV, m] = -e_lv / l_mv if mv_open else 0.0
         jac[X_Q_MV, X_V_LA, m] = e_la / l_mv if mv_open else 0.0
-        jac[X_Q_MV, X_Q_MV, m] = -r_mv / l_mv if mv_open else 0.0
+        jac[X_Q_MV, X_Q_MV, m] = const[K_G_MV, m] if mv_open else 0.0
         l_av, r_av = par[P_L_AV, m], par[P_R_AV, m]
         f[X_Q_AV, m] = (p_lv - p_ao - r_av * q_av) / l_av if av_open else 0.0
         jac[X_V_LV, X_Q_AV, m] = -1.0 if av_open else 0.0
-        jac[X_P_A, X_Q_AV, m] = 1.0 / c_a if av_open else 0.0
+        jac[X_P_A, X_Q_AV, m] = const[K_C_A_INV, m] if av_open else 0.0
         jac[X_Q_AV, X_V_LV, m] = e_lv / l_av if av_open else 0.0
-        jac[X_Q_AV, X_Q_AV, m] = -(par[P_R_C, m] + r_av) / l_av if av_open else 0.0
-        jac[X_Q_AV, X_P_A, m] = -1.0 / l_av if av_open else 0.0
+        jac[X_Q_AV, X_Q_AV, m] = const[K_G_AV, m] if av_open else 0.0
+        jac[X_Q_AV, X_P_A, m] = const[K_G_AV_P, m] if av_open else 0.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -229,13 +259,13 @@ def _run_block(x, par, t_c, n_Hz, pump_on, hm3, dt_s, n_steps, window_beats, lag
     """Advance one block n_steps (x updated in place) and fill its accumulators acc (N_ACC, BLOCK)."""
     i0 = np.zeros(BLOCK, dtype=np.int64)
     i1 = np.zeros(BLOCK, dtype=np.int64)
-    scale = np.empty(BLOCK)
+    const = np.empty((N_CONST, BLOCK))
+    _constants(par, t_c, dt_s, const)
     for m in range(BLOCK):
         i0[m], i1[m], complete = _window(x[X_PHASE, m], t_c[m], dt_s, n_steps, window_beats)
         acc[:, m] = 0.0
         acc[A_COMPLETE_BEATS, m] = complete
         acc[A_WINDOW_SAMPLES, m] = i1[m] - i0[m]
-        scale[m] = timing_scale(t_c[m], par[P_T_C_REF, m], par[P_BETA, m])
     for a_ in (A_MAX_P_LV, A_MAX_P_AO, A_MAX_DP, A_MAX_LAG_LV, A_MAX_LAG_AO):
         acc[a_, :] = -np.inf
     for a_ in (A_MIN_P_LV, A_MIN_P_AO, A_MIN_Q_P, A_MIN_DP):
@@ -259,31 +289,28 @@ def _run_block(x, par, t_c, n_Hz, pump_on, hm3, dt_s, n_steps, window_beats, lag
     beat_sucked = np.zeros(BLOCK, dtype=np.bool_)
     for i in range(n_steps):
         for m in range(BLOCK):  # patient.advance_clock and the atrial trigger of patient_step
-            t_max = par[P_T_MAX, m] * scale[m]
-            phase = x[X_PHASE, m] + dt_s / t_c[m]
-            tn = x[X_TN, m] + dt_s / t_max
+            phase = x[X_PHASE, m] + const[K_DPHASE, m]
+            tn = x[X_TN, m] + const[K_DTN, m]
             started = phase >= 1.0
             phase = phase - 1.0 if started else phase
             x[X_PHASE, m] = phase
-            x[X_TN, m] = phase * t_c[m] / t_max if started else tn
+            x[X_TN, m] = phase * t_c[m] / const[K_T_MAX, m] if started else tn
             x[X_BEATS, m] = x[X_BEATS, m] + 1.0 if started else x[X_BEATS, m]
             new_beat[m] = started
             fired = 0.0 if started else x[X_ATRIAL_FIRED, m]
-            d_a = par[P_D_A, m] * scale[m]
             atrial = x[X_ATRIAL, m]
             contracting = atrial < 1.0
-            fire = (~contracting) & (fired == 0.0) & ((1.0 - phase) * t_c[m] <= d_a)
-            x[X_ATRIAL, m] = atrial + dt_s / d_a if contracting else (0.0 if fire else atrial)
+            fire = (~contracting) & (fired == 0.0) & ((1.0 - phase) * t_c[m] <= const[K_D_A, m])
+            x[X_ATRIAL, m] = atrial + const[K_DATRIAL, m] if contracting else (0.0 if fire else atrial)
             x[X_ATRIAL_FIRED, m] = 1.0 if fire else fired
         for m in range(BLOCK):  # patient._activations and the EDPVR's exponential (scalar: exp, pow, cos)
-            t_max = par[P_T_MAX, m] * scale[m]
             h, dh = double_hill(x[X_TN, m], par[P_M2, m])
             e[m] = h / par[P_ACT_PEAK, m]
-            de_dt[m] = dh / par[P_ACT_PEAK, m] / t_max
+            de_dt[m] = dh / par[P_ACT_PEAK, m] / const[K_T_MAX, m]
             atrial = x[X_ATRIAL, m]
             e_a[m] = 0.5 * (1.0 - np.cos(2.0 * np.pi * atrial)) if atrial < 1.0 else 0.0
             ed[m] = par[P_ED_A, m] * np.exp(par[P_ED_K, m] * (x[X_V_LV, m] - par[P_V_D0, m]))
-        _rhs_jacobian(par, x, q_p, e, e_a, ed, f, jac)
+        _rhs_jacobian(par, const, x, q_p, e, e_a, ed, f, jac)
         _solve_increments(jac, f, dt_s, k, best, pivot)  # rows < N_ODE only: the boundary row of f, jac is kept
         for m in range(BLOCK):  # the update of patient_step
             x[X_BOUNDARY, m] += dt_s * (f[N_ODE, m] + jac[N_ODE, X_V_LA, m] * k[X_V_LA, m]
