@@ -207,50 +207,68 @@ def _rhs_jacobian(par, const, x, q_p, e, e_a, ed, f, jac):
 @njit(cache=True, error_model="numpy")
 def _solve_increments(jac, f, dt_s, k, best, pivot):
     """`patient.solve_increment` for every member: (I − dt J) k = dt f over the first N_ODE unknowns, Gaussian
-    elimination with partial pivoting (each member's pivot row chosen by selects, its rows swapped by index); jac is
-    overwritten."""
+    elimination with partial pivoting, each member's pivot row chosen and swapped by selects; jac is overwritten.
+
+    Every select's operands are loaded before it (no load inside a branch, so LLVM vectorises the loops). A row no
+    member pivots to is not swapped, a row whose multipliers are all zero not updated (most of I − dt J is zero);
+    otherwise a member's zero multiplier's update, which patient.solve_increment skips, is done: a − 0·b = a (the
+    sign of a zero aside)."""
     n = N_ODE
+    nb = k.shape[1]
     for i in range(n):
         for j in range(n):
-            for m in range(BLOCK):
+            for m in range(nb):
                 jac[i, j, m] = -dt_s * jac[i, j, m]
-        for m in range(BLOCK):
+        for m in range(nb):
             jac[i, i, m] += 1.0
             k[i, m] = dt_s * f[i, m]
     for c in range(n):
-        for m in range(BLOCK):
+        for m in range(nb):
             pivot[m] = c
             best[m] = abs(jac[c, c, m])
         for r in range(c + 1, n):
-            for m in range(BLOCK):
+            for m in range(nb):
                 a = abs(jac[r, c, m])
-                larger = a > best[m]
-                pivot[m] = r if larger else pivot[m]
-                best[m] = a if larger else best[m]
-        for m in range(BLOCK):  # swap rows c and pivot (the columns left of c are never read again)
-            r = pivot[m]
+                so_far, row = best[m], pivot[m]
+                larger = a > so_far
+                pivot[m] = r if larger else row
+                best[m] = a if larger else so_far
+        for r in range(c + 1, n):  # rows no member pivots to are left; the columns left of c are never read again
+            chosen = False
+            for m in range(nb):
+                chosen |= pivot[m] == r
+            if not chosen:
+                continue
             for j in range(c, n):
-                top = jac[c, j, m]
-                jac[c, j, m] = jac[r, j, m]
-                jac[r, j, m] = top
-            top = k[c, m]
-            k[c, m] = k[r, m]
-            k[r, m] = top
+                for m in range(nb):
+                    top, other = jac[c, j, m], jac[r, j, m]
+                    swap = pivot[m] == r
+                    jac[c, j, m] = other if swap else top
+                    jac[r, j, m] = top if swap else other
+            for m in range(nb):
+                top, other = k[c, m], k[r, m]
+                swap = pivot[m] == r
+                k[c, m] = other if swap else top
+                k[r, m] = top if swap else other
         for r in range(c + 1, n):
-            for m in range(BLOCK):
+            nonzero = False
+            for m in range(nb):
                 best[m] = jac[r, c, m] / jac[c, c, m]  # the multiplier (best is free here)
+                nonzero |= best[m] != 0.0
+            if not nonzero:  # as patient.solve_increment: a zero multiplier leaves the row
+                continue
             for j in range(c, n):
-                for m in range(BLOCK):
-                    jac[r, j, m] = jac[r, j, m] - best[m] * jac[c, j, m] if best[m] != 0.0 else jac[r, j, m]
-            for m in range(BLOCK):
-                k[r, m] = k[r, m] - best[m] * k[c, m] if best[m] != 0.0 else k[r, m]
+                for m in range(nb):
+                    jac[r, j, m] = jac[r, j, m] - best[m] * jac[c, j, m]
+            for m in range(nb):
+                k[r, m] = k[r, m] - best[m] * k[c, m]
     for r in range(n - 1, -1, -1):
-        for m in range(BLOCK):
+        for m in range(nb):
             best[m] = k[r, m]
         for j in range(r + 1, n):
-            for m in range(BLOCK):
+            for m in range(nb):
                 best[m] -= jac[r, j, m] * k[j, m]
-        for m in range(BLOCK):
+        for m in range(nb):
             k[r, m] = best[m] / jac[r, r, m]
 
 
