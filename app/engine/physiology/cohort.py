@@ -119,7 +119,7 @@ def _window(phase0, t_c, dt_s, n_steps, window_beats):
     return starts[count % (window_beats + 1)], starts[(count - 1) % (window_beats + 1)], count - 1
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _espvr(par, m, v):
     """φ_S(V), dφ_S/dV of `patient._espvr` (parabolic ESPVR, PATIENT.md §1) as selects."""
     span = par[P_V_PK, m] - par[P_V_S0, m]
@@ -129,7 +129,7 @@ def _espvr(par, m, v):
     return (peak * (1.0 - r * r) if inside else 0.0), (-2.0 * peak * r / span if inside else 0.0)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _pressures(par, m, x, q_p, e, e_a, ed):
     """`patient._model`'s pressures at member m's state: (p_lv, e_lv, φ_S, dφ_S/dV, e_LA, p_la, p_ao, P_sv, P_pv,
     Q_MV+, Q_AV+), Pa gauge, Pa/m³, m³/s; ed = A exp(k (V_LV − V_d0)) computed by the caller."""
@@ -144,8 +144,10 @@ def _pressures(par, m, x, q_p, e, e_a, ed):
     q_mv_pos = q_mv if q_mv > 0.0 else 0.0
     p_ao = x[X_P_A, m] + par[P_R_C, m] * (q_av_pos + q_p)
     closed = par[P_CLOSED, m] > 0.5
-    p_sv = x[X_V_SV, m] / par[P_C_SV, m] if closed else par[P_P_RA, m]
-    p_pv = x[X_V_PV, m] / par[P_C_PV, m] if closed else par[P_P_PV, m]
+    venous_sv, venous_pv = x[X_V_SV, m] / par[P_C_SV, m], x[X_V_PV, m] / par[P_C_PV, m]
+    fixed_sv, fixed_pv = par[P_P_RA, m], par[P_P_PV, m]  # loaded before the selects (vectorisable, module docstring)
+    p_sv = venous_sv if closed else fixed_sv
+    p_pv = venous_pv if closed else fixed_pv
     return p_lv, e_lv, phi_s, dphi_s, e_la, p_la, p_ao, p_sv, p_pv, q_mv_pos, q_av_pos
 
 
@@ -154,7 +156,7 @@ def _rhs_jacobian(par, const, x, q_p, e, e_a, ed, f, jac):
     """`patient._model` for every member: f (N_ODE + 1, BLOCK; last row the boundary flow) and jac
     (N_ODE + 1, N_ODE, BLOCK), the open/closed circulation and the valves' states as selects."""
     jac[:] = 0.0
-    for m in range(BLOCK):
+    for m in range(f.shape[1]):
         p_lv, e_lv, _, _, e_la, p_la, p_ao, p_sv, p_pv, q_mv_pos, q_av_pos = _pressures(
             par, m, x, q_p[m], e[m], e_a[m], ed[m])
         q_mv = x[X_Q_MV, m]
@@ -173,35 +175,36 @@ def _rhs_jacobian(par, const, x, q_p, e, e_a, ed, f, jac):
         jac[X_P_A, X_P_A, m] = const[K_G_A, m]
         drive = p_sv - par[P_RH_TH, m]
         q_rh = par[P_RH_G, m] * drive if drive > 0.0 else 0.0
-        g_rh_sv = const[K_G_RH_SV, m] if drive > 0.0 else 0.0  # g_rh / C_sv (0 / C_sv = 0)
-        g_sv = const[K_G_SV, m]
-        g_pv = const[K_G_PV, m]
+        g_rh_sv, g_sv, g_pv, g_sv_a, g_s = (const[K_G_RH_SV, m], const[K_G_SV, m], const[K_G_PV, m],
+                                            const[K_G_SV_A, m], const[K_G_S, m])
+        g_mv, g_av, g_av_p, c_a_inv = const[K_G_MV, m], const[K_G_AV, m], const[K_G_AV_P, m], const[K_C_A_INV, m]
+        g_rh_sv = g_rh_sv if drive > 0.0 else 0.0  # g_rh / C_sv (0 / C_sv = 0)
         f[X_V_SV, m] = q_out - q_rh if closed else 0.0
         f[X_V_PV, m] = q_rh - q_in if closed else 0.0
         f[N_ODE, m] = 0.0 if closed else q_in - q_out
         jac[X_V_LA, X_V_PV, m] = g_pv if closed else 0.0
-        jac[X_P_A, X_V_SV, m] = const[K_G_SV_A, m] if closed else 0.0
-        jac[X_V_SV, X_P_A, m] = const[K_G_S, m] if closed else 0.0
+        jac[X_P_A, X_V_SV, m] = g_sv_a if closed else 0.0
+        jac[X_V_SV, X_P_A, m] = g_s if closed else 0.0
         jac[X_V_SV, X_V_SV, m] = -g_sv - g_rh_sv if closed else 0.0
         jac[X_V_PV, X_V_SV, m] = g_rh_sv if closed else 0.0
         jac[X_V_PV, X_V_PV, m] = -g_pv if closed else 0.0
         jac[X_V_PV, X_V_LA, m] = e_la / r_pv if closed else 0.0
         jac[N_ODE, X_V_LA, m] = 0.0 if closed else -e_la / r_pv
-        jac[N_ODE, X_P_A, m] = 0.0 if closed else -const[K_G_S, m]
+        jac[N_ODE, X_P_A, m] = 0.0 if closed else -g_s
         l_mv, r_mv = par[P_L_MV, m], par[P_R_MV, m]
         f[X_Q_MV, m] = (p_la - p_lv - r_mv * q_mv) / l_mv if mv_open else 0.0
         jac[X_V_LV, X_Q_MV, m] = 1.0 if mv_open else 0.0
         jac[X_V_LA, X_Q_MV, m] = -1.0 if mv_open else 0.0
         jac[X_Q_MV, X_V_LV, m] = -e_lv / l_mv if mv_open else 0.0
         jac[X_Q_MV, X_V_LA, m] = e_la / l_mv if mv_open else 0.0
-        jac[X_Q_MV, X_Q_MV, m] = const[K_G_MV, m] if mv_open else 0.0
+        jac[X_Q_MV, X_Q_MV, m] = g_mv if mv_open else 0.0
         l_av, r_av = par[P_L_AV, m], par[P_R_AV, m]
         f[X_Q_AV, m] = (p_lv - p_ao - r_av * q_av) / l_av if av_open else 0.0
         jac[X_V_LV, X_Q_AV, m] = -1.0 if av_open else 0.0
-        jac[X_P_A, X_Q_AV, m] = const[K_C_A_INV, m] if av_open else 0.0
+        jac[X_P_A, X_Q_AV, m] = c_a_inv if av_open else 0.0
         jac[X_Q_AV, X_V_LV, m] = e_lv / l_av if av_open else 0.0
-        jac[X_Q_AV, X_Q_AV, m] = const[K_G_AV, m] if av_open else 0.0
-        jac[X_Q_AV, X_P_A, m] = const[K_G_AV_P, m] if av_open else 0.0
+        jac[X_Q_AV, X_Q_AV, m] = g_av if av_open else 0.0
+        jac[X_Q_AV, X_P_A, m] = g_av_p if av_open else 0.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -275,11 +278,12 @@ def _solve_increments(jac, f, dt_s, k, best, pivot):
 @njit(cache=True, error_model="numpy")
 def _run_block(x, par, t_c, n_Hz, pump_on, hm3, dt_s, n_steps, window_beats, lag_a, lag_b, acc):
     """Advance one block n_steps (x updated in place) and fill its accumulators acc (N_ACC, BLOCK)."""
+    nb = x.shape[1]  # BLOCK, read at run time: LLVM unrolls a loop of a constant 32 trips into scalar code
     i0 = np.zeros(BLOCK, dtype=np.int64)
     i1 = np.zeros(BLOCK, dtype=np.int64)
     const = np.empty((N_CONST, BLOCK))
     _constants(par, t_c, dt_s, const)
-    for m in range(BLOCK):
+    for m in range(nb):
         i0[m], i1[m], complete = _window(x[X_PHASE, m], t_c[m], dt_s, n_steps, window_beats)
         acc[:, m] = 0.0
         acc[A_COMPLETE_BEATS, m] = complete
@@ -306,7 +310,7 @@ def _run_block(x, par, t_c, n_Hz, pump_on, hm3, dt_s, n_steps, window_beats, lag
     beat_open = np.zeros(BLOCK, dtype=np.bool_)
     beat_sucked = np.zeros(BLOCK, dtype=np.bool_)
     for i in range(n_steps):
-        for m in range(BLOCK):  # patient.advance_clock and the atrial trigger of patient_step
+        for m in range(nb):  # patient.advance_clock and the atrial trigger of patient_step
             phase = x[X_PHASE, m] + const[K_DPHASE, m]
             tn = x[X_TN, m] + const[K_DTN, m]
             started = phase >= 1.0
@@ -321,7 +325,7 @@ def _run_block(x, par, t_c, n_Hz, pump_on, hm3, dt_s, n_steps, window_beats, lag
             fire = (~contracting) & (fired == 0.0) & ((1.0 - phase) * t_c[m] <= const[K_D_A, m])
             x[X_ATRIAL, m] = atrial + const[K_DATRIAL, m] if contracting else (0.0 if fire else atrial)
             x[X_ATRIAL_FIRED, m] = 1.0 if fire else fired
-        for m in range(BLOCK):  # patient._activations and the EDPVR's exponential (scalar: exp, pow, cos)
+        for m in range(nb):  # patient._activations and the EDPVR's exponential (scalar: exp, pow, cos)
             h, dh = double_hill(x[X_TN, m], par[P_M2, m])
             e[m] = h / par[P_ACT_PEAK, m]
             de_dt[m] = dh / par[P_ACT_PEAK, m] / const[K_T_MAX, m]
@@ -330,17 +334,17 @@ def _run_block(x, par, t_c, n_Hz, pump_on, hm3, dt_s, n_steps, window_beats, lag
             ed[m] = par[P_ED_A, m] * np.exp(par[P_ED_K, m] * (x[X_V_LV, m] - par[P_V_D0, m]))
         _rhs_jacobian(par, const, x, q_p, e, e_a, ed, f, jac)
         _solve_increments(jac, f, dt_s, k, best, pivot)  # rows < N_ODE only: the boundary row of f, jac is kept
-        for m in range(BLOCK):  # the update of patient_step
+        for m in range(nb):  # the update of patient_step
             x[X_BOUNDARY, m] += dt_s * (f[N_ODE, m] + jac[N_ODE, X_V_LA, m] * k[X_V_LA, m]
                                         + jac[N_ODE, X_P_A, m] * k[X_P_A, m])
         for j in range(N_ODE):
-            for m in range(BLOCK):
+            for m in range(nb):
                 x[j, m] += k[j, m]
-        for m in range(BLOCK):
+        for m in range(nb):
             x[X_Q_MV, m] = 0.0 if x[X_Q_MV, m] < 0.0 else x[X_Q_MV, m]
             x[X_Q_AV, m] = 0.0 if x[X_Q_AV, m] < 0.0 else x[X_Q_AV, m]
             ed[m] = par[P_ED_A, m] * np.exp(par[P_ED_K, m] * (x[X_V_LV, m] - par[P_V_D0, m]))
-        for m in range(BLOCK):  # patient_step's outputs, the pump (heart_sim._pump), the accumulators
+        for m in range(nb):  # patient_step's outputs, the pump (heart_sim._pump), the accumulators
             q_in = q_p[m]
             dq_p_dt = (q_in - x[X_Q_P_PREV, m]) / dt_s
             x[X_Q_P_PREV, m] = q_in
@@ -359,7 +363,7 @@ def _run_block(x, par, t_c, n_Hz, pump_on, hm3, dt_s, n_steps, window_beats, lag
                         lag_a, lag_b, lag_lv, lag_ao, w_lv, w_ao, beat_open, beat_sucked)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _accumulate(acc, m, i, i0, i1, new_beat, p_lv, p_ao, p_la, p_sv, q_p, q_av, r_k, dp_lv, lag_a, lag_b, lag_lv,
                 lag_ao, w_lv, w_ao, beat_open, beat_sucked):
     """Add sample i of member m to its accumulators (`heart_sim.summarize`'s reductions, module docstring)."""
