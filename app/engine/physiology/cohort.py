@@ -369,8 +369,10 @@ def _accumulate(acc, m, i, i0, i1, new_beat, p_lv, p_ao, p_la, p_sv, q_p, q_av, 
     """Add sample i of member m to its accumulators (`heart_sim.summarize`'s reductions, module docstring)."""
     first = i == 0
     # G_c w: y[0] = w[0], y[i] = (1 − a) w[i − 1] + a y[i − 1] (scipy lfilter's order of operations)
-    g_lv = p_lv if first else lag_b * w_lv[m] + lag_a * lag_lv[m]
-    g_ao = p_ao if first else lag_b * w_ao[m] + lag_a * lag_ao[m]
+    g_lv = lag_b * w_lv[m] + lag_a * lag_lv[m]
+    g_ao = lag_b * w_ao[m] + lag_a * lag_ao[m]
+    g_lv = p_lv if first else g_lv
+    g_ao = p_ao if first else g_ao
     lag_lv[m], lag_ao[m], w_lv[m], w_ao[m] = g_lv, g_ao, p_lv, p_ao
     start = first | new_beat
     closes = start & (i > i0) & (i <= i1)
@@ -389,15 +391,15 @@ def _accumulate(acc, m, i, i0, i1, new_beat, p_lv, p_ao, p_la, p_sv, q_p, q_av, 
     acc[A_SUM_CO, m] += q_p + q_av if inside else 0.0
     acc[A_SQ_LAG_LV, m] += e_lv * e_lv if inside else 0.0
     acc[A_SQ_LAG_AO, m] += e_ao * e_ao if inside else 0.0
-    acc[A_MAX_P_LV, m] = max(acc[A_MAX_P_LV, m], p_lv) if inside else acc[A_MAX_P_LV, m]
-    acc[A_MIN_P_LV, m] = min(acc[A_MIN_P_LV, m], p_lv) if inside else acc[A_MIN_P_LV, m]
-    acc[A_MAX_P_AO, m] = max(acc[A_MAX_P_AO, m], p_ao) if inside else acc[A_MAX_P_AO, m]
-    acc[A_MIN_P_AO, m] = min(acc[A_MIN_P_AO, m], p_ao) if inside else acc[A_MIN_P_AO, m]
-    acc[A_MIN_Q_P, m] = min(acc[A_MIN_Q_P, m], q_p) if inside else acc[A_MIN_Q_P, m]
-    acc[A_MAX_DP, m] = max(acc[A_MAX_DP, m], dp_lv) if inside else acc[A_MAX_DP, m]
-    acc[A_MIN_DP, m] = min(acc[A_MIN_DP, m], dp_lv) if inside else acc[A_MIN_DP, m]
-    acc[A_MAX_LAG_LV, m] = max(acc[A_MAX_LAG_LV, m], abs(e_lv)) if inside else acc[A_MAX_LAG_LV, m]
-    acc[A_MAX_LAG_AO, m] = max(acc[A_MAX_LAG_AO, m], abs(e_ao)) if inside else acc[A_MAX_LAG_AO, m]
+    acc[A_MAX_P_LV, m] = max(acc[A_MAX_P_LV, m], p_lv if inside else -np.inf)
+    acc[A_MIN_P_LV, m] = min(acc[A_MIN_P_LV, m], p_lv if inside else np.inf)
+    acc[A_MAX_P_AO, m] = max(acc[A_MAX_P_AO, m], p_ao if inside else -np.inf)
+    acc[A_MIN_P_AO, m] = min(acc[A_MIN_P_AO, m], p_ao if inside else np.inf)
+    acc[A_MIN_Q_P, m] = min(acc[A_MIN_Q_P, m], q_p if inside else np.inf)
+    acc[A_MAX_DP, m] = max(acc[A_MAX_DP, m], dp_lv if inside else -np.inf)
+    acc[A_MIN_DP, m] = min(acc[A_MIN_DP, m], dp_lv if inside else np.inf)
+    acc[A_MAX_LAG_LV, m] = max(acc[A_MAX_LAG_LV, m], abs(e_lv) if inside else -np.inf)
+    acc[A_MAX_LAG_AO, m] = max(acc[A_MAX_LAG_AO, m], abs(e_ao) if inside else -np.inf)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
