@@ -7,14 +7,17 @@ contractility and systemic resistance), blood volume, heart rate and pump speed.
 
 Layout: struct of arrays. The members are cut into blocks of BLOCK; a block's states are an array
 (N_STATES, BLOCK), its parameters (N_PARAMS, BLOCK), and every stage of a step is a loop over the block's
-members with the valve, suction, closed-circulation and clock decisions written as selects, not branches, so
-LLVM can vectorise it (the transcendental functions exp, pow, cos have their own scalar loops: numba has no
-vector library here). Blocks run in parallel (prange, numba's threads: every core).
+members with the valve, suction, closed-circulation and clock decisions written as selects, not branches, their
+operands loaded before the select and the loop length read at run time: LLVM vectorises such loops (AVX2), not
+loops with a load inside a branch, nor constant-length ones, which it unrolls to scalar code first. The linear
+solve and the state updates are vectorised this way; the Jacobian's assembly (too many arrays for LLVM's alias
+checks), the pump and the accumulators stay scalar, as do exp, pow and cos (numba has no vector maths library
+here). Blocks run in parallel (prange, numba's threads: every core).
 
 Arithmetic: every member sees the operations of `patient_step` in the same order, the same linearly implicit
 (Rosenbrock) Euler step and the same Gaussian elimination with partial pivoting (pivot choice and row swaps as
-selects), without fastmath, so a member's trajectory is the single-patient one bit for bit
-(tests/test_cohort.py).
+selects), without fastmath, so a member's trajectory is the single-patient one bit for bit, the sign of a zero
+aside (tests/test_cohort.py compares extremes, beat counts and the volume drift exactly).
 
 Outputs: no waveforms. Per member the kernel accumulates, over the last `window_beats` complete beats
 (found beforehand from the clock alone, `_window`), what `heart_sim.summarize` reduces from the waveforms:
