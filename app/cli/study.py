@@ -46,6 +46,8 @@ def register(subparsers) -> None:
                     "every member ran, 1 when cancelled (finished rows are kept), 2 for a bad file.")
     parser.add_argument("study", metavar="STUDY.yaml", help="study file")
     parser.add_argument("--out", default=None, help="output directory (default: study-NAME)")
-    parser.add_argument("--workers", type=int, default=None, help="worker processes (default: every core)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="cores to use: the patient kind's threads, the closed-loop kind's worker processes "
+                             "(default: every core)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.set_defaults(func=_run)
