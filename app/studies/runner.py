@@ -41,8 +41,10 @@ from app.units import ml_to_m3
 BATCH_ROWS = 64
 """Rows written to the Parquet file at a time."""
 
-CHUNK_MEMBERS = 256
-"""Patient members run together by one call of the many-patient kernel (8 blocks of cohort.BLOCK: 4 per core)."""
+CHUNK_MEMBERS = 64
+"""Patient members run together by one call of the many-patient kernel: two blocks of cohort.BLOCK, one per core of
+this machine. Progress and Ctrl-C act between chunks (a chunk of 64 members x 60 s takes ~3 s here), so a chunk is
+no larger; a cancelled chunk's rows are not written."""
 
 POOL_WORTH_S = 10.0
 """A pool of worker processes is started only when the members left would take at least this long one after another
