@@ -76,7 +76,9 @@ def register(subparsers) -> None:
                     "or a scheduler that does not answer (nothing written).")
     parser.add_argument("study", metavar="STUDY.yaml", help="study file")
     parser.add_argument("--out", default=None, help="output directory (default: study-NAME)")
-    parser.add_argument("--workers", type=int, default=None, help="worker processes (default: every core)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="cores to use: the patient kind's threads, the closed-loop kind's worker processes "
+                             "(default: every core)")
     parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                         help="run the chunks on this existing Dask distributed cluster (needs hmcl[dask])")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")

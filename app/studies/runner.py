@@ -1,14 +1,16 @@
 """Running a study: its members on this machine's cores, a row each streamed to a Parquet table, and a summary.
 
-A member of the patient kind runs `heart_sim.simulate` (the virtual patient with the HeartMate 3) and gives the
-hemodynamics of `hmcl simulate` (its last 10 beats); one of the closed-loop kind runs `fast.run_fast` (the
-engine's own compiled step on the simulated rig, as `hmcl run --fast`) and gives its state, fault and every
-analysis window's metrics (`<window>.<group>.<measure>`, the run schema). A member that cannot run (a protocol its
-parameters make invalid, too few beats) gets its `error` and no outputs; the study goes on.
+A member of the patient kind gives the hemodynamics of `hmcl simulate` (the virtual patient with the HeartMate 3,
+its last 10 beats); one of the closed-loop kind runs `fast.run_fast` (the engine's own compiled step on the
+simulated rig, as `hmcl run --fast`) and gives its state, fault and every analysis window's metrics
+(`<window>.<group>.<measure>`, the run schema). A member that cannot run (a protocol its parameters make invalid,
+too few beats) gets its `error` and no outputs; the study goes on.
 
-Members run in chunks (run_chunk, the one function every scheduler calls; chunked) in a pool of worker processes
-(spawn; `workers`, default every core) when the study is long enough to pay for starting one (POOL_WORTH_S), else
-in this process, or on a Dask cluster (`scheduler`, schedulers.py). Rows are written in member order in batches of
+Members run in chunks (run_chunk, the one function every scheduler calls; chunked). A patient chunk's members
+advance together through the many-patient kernel (`cohort.simulate_cohort`, on `workers` numba threads, default
+every core), so patient chunks run in this process; closed-loop members run one after another, in a pool of worker
+processes (spawn; `workers`) when the study is long enough to pay for starting one (POOL_WORTH_S), else in this
+process. Either kind may run on a Dask cluster instead (`scheduler`, schedulers.py). Rows are written in member order in batches of
 BATCH_ROWS as they complete, so memory stays flat (on a cluster, chunks that end before an earlier one wait for it)
 and a cancelled study (Ctrl-C) keeps every finished row. A member's result does not depend on the process or the
 machine that ran it: the rows are the same. A sensitivity design (sobol, morris) adds the indices of every numeric
@@ -20,6 +22,7 @@ import math
 import os
 from pathlib import Path
 
+import numba
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -27,6 +30,7 @@ import pyarrow.parquet as pq
 from app.engine.execution.fast import run_fast
 from app.engine.execution.metrics import segment_schema
 from app.engine.limits import PATIENT_INPUTS
+from app.engine.physiology.cohort import CohortMember, simulate_cohort
 from app.engine.physiology.heart_sim import simulate, summarize, summary_clinical
 from app.engine.physiology.patient_params import load_patient_set
 from app.engine.protocols.protocol import Protocol
@@ -39,6 +43,11 @@ from app.units import ml_to_m3
 BATCH_ROWS = 64
 """Rows written to the Parquet file at a time."""
 
+CHUNK_MEMBERS = 64
+"""Patient members run together by one call of the many-patient kernel: two blocks of cohort.BLOCK, one per core of
+this machine. Progress and Ctrl-C act between chunks (a chunk of 64 members x 60 s takes ~3 s here), so a chunk is
+no larger."""
+
 POOL_WORTH_S = 10.0
 """A pool of worker processes is started only when the members left would take at least this long one after another
 (estimated from the first member, which runs here): each spawned worker imports numpy, scipy and numba and loads the
@@ -46,15 +55,41 @@ kernels first, about 4 s (measured with benchmarks/study_speed.py: 40 patient me
 and 5.2 s on a fresh pool of 2)."""
 
 
-def patient_member(study: Study, member: dict) -> dict:
-    """Hemodynamics of one patient-kind member (summary_clinical keys, clinical units)."""
+def cohort_member(study: Study, member: dict) -> CohortMember:
+    """A patient-kind member's inputs: its parameters, else its condition's defaults."""
     patient_set = load_patient_set(member.get("condition", study.condition))
-    result = simulate(patient_set, member.get("hr_bpm", patient_set.default_heart_rate_bpm), study.duration_s,
-                      member.get("pump_speed_rpm", patient_set.default_pump_speed_rpm),
-                      contractility=member.get("contractility", 1.0),
-                      systemic_resistance=member.get("systemic_resistance", 1.0),
-                      blood_volume_change_m3=ml_to_m3(member.get("blood_volume_change_mL", 0.0)))
-    return {k: v for k, v in summary_clinical(summarize(result)).items() if not isinstance(v, list)}
+    return CohortMember(patient_set, member.get("hr_bpm", patient_set.default_heart_rate_bpm),
+                        member.get("pump_speed_rpm", patient_set.default_pump_speed_rpm),
+                        contractility=member.get("contractility", 1.0),
+                        systemic_resistance=member.get("systemic_resistance", 1.0),
+                        blood_volume_change_m3=ml_to_m3(member.get("blood_volume_change_mL", 0.0)))
+
+
+def _outputs(summary) -> dict:
+    """A member's summary_clinical outputs, lists left out (a row holds numbers and words)."""
+    return {k: v for k, v in summary_clinical(summary).items() if not isinstance(v, list)}
+
+
+def patient_member(study: Study, member: dict) -> dict:
+    """Hemodynamics of one patient-kind member through the single-patient kernel (`heart_sim.simulate`): the
+    reference the many-patient kernel is tested against and the benchmark's serial baseline."""
+    m = cohort_member(study, member)
+    return _outputs(summarize(simulate(m.patient_set, m.hr_bpm, study.duration_s, m.speed_rpm,
+                                       contractility=m.contractility, systemic_resistance=m.systemic_resistance,
+                                       blood_volume_change_m3=m.blood_volume_change_m3)))
+
+
+def patient_rows(study: Study, members: list[dict]) -> list[dict]:
+    """The rows of patient-kind members (each `{"member": index, **parameters}`) run together through
+    `cohort.simulate_cohort`."""
+    results = simulate_cohort([cohort_member(study, {k: v for k, v in m.items() if k != "member"}) for m in members],
+                              study.duration_s)
+    rows = []
+    for member, result in zip(members, results):
+        failed = isinstance(result, ValueError)
+        rows.append({**member, **({} if failed else _outputs(result)),
+                     "error": str(result).splitlines()[0] if failed else None})
+    return rows
 
 
 def member_protocol(protocol: Protocol, member: dict) -> Protocol:
@@ -87,12 +122,11 @@ def closed_loop_member(protocol: Protocol, member: dict) -> dict:
 
 
 def run_member(study: Study, protocol: Protocol | None, member: dict) -> dict:
-    """One member's row: its index and parameters (the member as given), then its outputs or its error."""
+    """One closed-loop member's row: its index and parameters (the member as given), then its outputs or its error."""
     row = dict(member)
     parameters = {k: v for k, v in member.items() if k != "member"}
     try:
-        row.update(patient_member(study, parameters) if study.kind == "patient"
-                   else closed_loop_member(protocol, parameters))
+        row.update(closed_loop_member(protocol, parameters))
         row["error"] = None
     except ValueError as error:
         row["error"] = str(error).splitlines()[0]
@@ -100,9 +134,12 @@ def run_member(study: Study, protocol: Protocol | None, member: dict) -> dict:
 
 
 def run_chunk(study: Study, protocol: Protocol | None, members: list[dict]) -> list[dict]:
-    """The rows of a chunk of members (each `{"member": index, **parameters}`), in its order. The one function a
-    local worker and a Dask worker both run (schedulers.py): a row depends on its member only, so a chunk run
-    twice (a lost worker's, redone) gives the same rows."""
+    """The rows of a chunk of members (each `{"member": index, **parameters}`), in its order: the patient kind's
+    together through the many-patient kernel, the closed-loop kind's one after another. The one function a local
+    worker and a Dask worker both run (schedulers.py): a row depends on its member only (cohort.py: not on its
+    neighbours in a chunk), so a chunk run twice (a lost worker's, redone) gives the same rows."""
+    if study.kind == "patient":
+        return patient_rows(study, members)
     return [run_member(study, protocol, member) for member in members]
 
 
@@ -152,10 +189,11 @@ def _summary(study: Study, total: int, rows_numeric: dict, done: int, failed: in
 
 def chunked(study: Study, workers: int) -> list[list[dict]]:
     """The study's members (`{"member": index, **parameters}`) in chunks: the first member alone (it runs first, in
-    this process, to estimate the study's length), then chunks of about 1/8 of a worker's share, at most
-    BATCH_ROWS (a progress report at least every BATCH_ROWS members)."""
+    this process, to estimate the study's length), then chunks of CHUNK_MEMBERS for the patient kind (the cohort
+    kernel's width) or of about 1/8 of a worker's share, at most BATCH_ROWS, for the closed-loop kind (a progress
+    report at least every BATCH_ROWS members)."""
     todo = [{"member": i, **m} for i, m in enumerate(members(study))]
-    size = max(1, min(BATCH_ROWS, (len(todo) - 1) // (8 * workers)))
+    size = CHUNK_MEMBERS if study.kind == "patient" else max(1, min(BATCH_ROWS, (len(todo) - 1) // (8 * workers)))
     return [todo[:1]] + [todo[i:i + size] for i in range(1, len(todo), size)] if todo else []
 
 
@@ -181,12 +219,14 @@ def run_study(study: Study, protocol: Protocol | None, out_dir: str | Path, work
     """Run every member; write `members.parquet`, `summary.json` (and for a sensitivity design `indices.json`, also
     the summary's `indices`) into out_dir; return the summary.
 
-    Chunks (chunked) run on this machine (a pool of `workers`, or this process: pool_worth_s, module docstring) or,
+    Chunks (chunked) run on this machine (patient: this process on `workers` threads; closed loop: a pool of
+    `workers`, or this process: pool_worth_s, module docstring) or,
     with scheduler (`tcp://HOST:PORT`), on that Dask cluster (schedulers.py; it is reached before anything is
     written, SchedulerError if it does not answer). Rows are written in member order whatever order the chunks end
     in, each member's once. progress(Progress) after each chunk. Ctrl-C cancels: the rows finished so far are kept
     (a cluster's chunks that ended out of order too) and the summary says `cancelled`."""
-    chunks = chunked(study, max(1, workers or os.cpu_count() or 1))
+    cores = max(1, workers or os.cpu_count() or 1)
+    chunks = chunked(study, cores)
     total = sum(map(len, chunks))
     results = DaskChunks(scheduler, run_chunk, study, protocol, chunks) if scheduler else None  # connects first
     out = Path(out_dir)
@@ -194,9 +234,13 @@ def run_study(study: Study, protocol: Protocol | None, out_dir: str | Path, work
     table, batch, numeric, ended = _ParquetRows(out / "members.parquet"), [], {}, {}
     meter = ProgressMeter(total, progress)
     cancelled, written = False, 0
+    threads = numba.get_num_threads()
     try:
         if results is None:
-            results = LocalChunks(run_chunk, study, protocol, chunks, workers or os.cpu_count(), pool_worth_s)
+            if study.kind == "patient":
+                numba.set_num_threads(min(cores, numba.config.NUMBA_NUM_THREADS))
+            results = LocalChunks(run_chunk, study, protocol, chunks, 1 if study.kind == "patient" else cores,
+                                  pool_worth_s)
         for index, rows in results:
             if index in ended or index < written:
                 continue  # a chunk redone after its first rows came: written once
@@ -213,6 +257,7 @@ def run_study(study: Study, protocol: Protocol | None, out_dir: str | Path, work
     except KeyboardInterrupt:
         cancelled = True
     finally:
+        numba.set_num_threads(threads)
         if results is not None:
             results.close()
         for index in sorted(ended):  # chunks that ended after one still running (a cancelled cluster study)
