@@ -164,7 +164,8 @@ def test_a_member_failing_after_the_first_batch_keeps_its_error(tmp_path, monkey
     assert rows[1]["mean_q_pump_L_min"] is None and rows[0]["mean_q_pump_L_min"] > 0
 
 
-def test_progress_reports_done_failed_rate_and_eta_after_each_chunk(tmp_path, capsys):
+def test_progress_reports_done_failed_rate_and_eta_after_each_chunk(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(runner, "CHUNK_MEMBERS", 1)  # a chunk per member: a report after each
     text = PATIENT_GRID.replace("  condition: {values: [hf-partial, hf-full]}\n", "").replace(
         "pump_speed_rpm: {low: 4000, high: 6000, steps: 3}", "hr_bpm: {values: [91, 30, 100, 120]}")
     study, _ = load_study(study_file(tmp_path, text))

@@ -44,7 +44,7 @@ from app.engine.execution.documents import Acknowledged, EngineWarning, Fault, P
 from app.engine.execution.run_state import RunState, transition
 from app.engine.execution.safety import SafetySupervisor
 from app.engine.execution.program import P_SUCTION
-from app.engine.execution.pacing import PACE_PERIOD, PACE_RETURN_NS, PACE_T0_NS, PACED_BLOCK_STEPS, new_pace
+from app.engine.execution.pacing import PACE_PERIOD, PACE_RETURN_NS, PACE_T0_NS, PACE_TIMED, PACED_BLOCK_STEPS, new_pace
 from app.engine.execution.period import hardware_period, new_period_context, sim_periods
 from app.engine.execution.step import E_EXEC, E_LATE, E_T, PROGRAM_COLUMN0, SENSOR_COLUMN0
 from app.engine.execution.timing import LoopTiming, OverrunPolicy
@@ -330,7 +330,7 @@ class Engine:
         if max_steps is not None:
             n = min(n, max_steps - steps)
         pace = self._pace
-        paced = pace[PACE_T0_NS] != 0
+        paced, timed = pace[PACE_T0_NS] != 0, pace[PACE_TIMED] != 0
         if paced:
             self.timing.between_blocks.add((time.monotonic_ns() - pace[PACE_RETURN_NS]) * 1e-9)
         done, usable = self._period_kernel(self._context, self.program.setpoints, n, steps, self.dt_s)
@@ -344,7 +344,7 @@ class Engine:
         if not paced and self._wait_for_room is not None:  # unpaced: never lap the recorder (telemetry.py)
             self._wait_for_room(done)
         self.telemetry.write_block(block)
-        if paced:
+        if timed:
             for exec_s, late_s, t_s in block[:, (E_EXEC, E_LATE, E_T)].tolist():
                 self.timing.record(exec_s, late_s, t_s)
         self._after_step((steps + done - 1) * self.dt_s, tripped_before, usable)
@@ -391,10 +391,12 @@ class Engine:
         try:
             while not self.state.terminal and (max_steps is None or steps < max_steps):
                 if in_blocks:
-                    if paced and steps >= WARMUP_STEPS and self._pace[PACE_T0_NS] == 0:
-                        self._start_clock()
+                    if not self._chunked and steps >= WARMUP_STEPS and not self._pace[PACE_TIMED]:
+                        self._pace[PACE_TIMED] = 1  # the engine's steps after the warm-up are timed, paced or not
+                        if paced:
+                            self._start_clock()
                     limit = max_steps
-                    if paced and steps < WARMUP_STEPS:  # the warm-up steps run unpaced and untimed
+                    if not self._chunked and steps < WARMUP_STEPS:  # the warm-up steps run unpaced and untimed
                         limit = WARMUP_STEPS if max_steps is None else min(WARMUP_STEPS, max_steps)
                     steps += self._chunk(steps, limit)
                     if self.timing.overrun_fault and not self.state.terminal and not self.supervisor.tripped:

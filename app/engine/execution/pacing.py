@@ -26,6 +26,8 @@ time.monotonic_ns and time.perf_counter on Linux.
     PACE_DT_NS      the period, ns
     PACE_SPIN_NS    the last part of a wait spent spinning instead of sleeping, ns
     PACE_RETURN_NS  when the kernel returned, ns (written by the kernel)
+    PACE_TIMED      1: stamp each row with its execution time (the engine's timed steps, paced or not); 0: leave
+                    it 0 (the fast path, whose rows carry no timing)
 """
 
 import numpy as np
@@ -34,8 +36,8 @@ from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-PACE_T0_NS, PACE_PERIOD, PACE_DT_NS, PACE_SPIN_NS, PACE_RETURN_NS = range(5)
-N_PACE = 5
+PACE_T0_NS, PACE_PERIOD, PACE_DT_NS, PACE_SPIN_NS, PACE_RETURN_NS, PACE_TIMED = range(6)
+N_PACE = 6
 
 PACED_BLOCK_STEPS = 20
 """Most periods a paced block runs before Python takes the rows, the commands and the set-points (10 ms at

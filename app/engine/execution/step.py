@@ -28,12 +28,13 @@ from numba import njit
 from app.engine import frames as F
 from app.engine.compiled import copy_into
 from app.engine.execution.program import program_step
-from app.engine.execution.pacing import PACE_RETURN_NS, PACE_T0_NS, monotonic_ns, wait_for_period
+from app.engine.execution.pacing import PACE_RETURN_NS, PACE_T0_NS, PACE_TIMED, monotonic_ns, wait_for_period
 from app.engine.execution.safety import SV_ESTOP, SV_TRIP, SV_WARN_MASK, TRIP_NONE, guard_command, supervise_frame
 from app.engine.plant.simulated import sim_read, sim_write
 
 ENGINE_SIGNALS = (("t_s", "s"), ("exec_s", "s"), ("late_s", "s"), ("tripped", "1"), ("warn_mask", "1"))
-"""Columns the engine itself writes at the start of every telemetry row (exec_s and late_s: 0 unpaced)."""
+"""Columns the engine itself writes at the start of every telemetry row (exec_s: 0 in the fast path and the
+engine's untimed warm-up; late_s: 0 unpaced)."""
 E_T, E_EXEC, E_LATE, E_TRIPPED, E_WARN = range(len(ENGINE_SIGNALS))
 SENSOR_COLUMN0 = len(ENGINE_SIGNALS)
 ACTUATOR_COLUMN0 = SENSOR_COLUMN0 + F.N_SENSORS
@@ -81,15 +82,18 @@ def sim_chunk(n_steps, k0, dt_s, rig, supervisor, setpoints, program, command, r
     rig: plant/simulated.SimulatedRig.kernel_state() (plant, plant params, height, realism, offsets, noise,
     applied frame, fault table, delay ring and its validity, frame buffer, design code), its noise drawn for
     every step of the chunk. pace: pacing.PACE_* (PACE_T0_NS 0: unpaced, as fast as it computes; otherwise each
-    period waits for its deadline and its row gets its lateness and execution time, pacing.py); estop: a flag
+    period waits for its deadline and its row gets its lateness; PACE_TIMED: its execution time too, pacing.py); estop: a flag
     (int8[1], shared memory in the engine process) read before every period: nonzero holds an E-stop."""
     plant, plant_params, height_m, realism, offsets, noise, applied, faults, ring, ring_valid, frame, design = rig
     usable = False
     paced = pace[PACE_T0_NS] != 0
+    timed = pace[PACE_TIMED] != 0
     started, late_ns = 0, 0
     for i in range(n_steps):
         if paced:
             started, late_ns = wait_for_period(pace)
+        elif timed:
+            started = monotonic_ns()
         if estop[0] != 0:
             supervisor.state[SV_ESTOP] = 1.0
         k = k0 + i
@@ -99,7 +103,7 @@ def sim_chunk(n_steps, k0, dt_s, rig, supervisor, setpoints, program, command, r
         usable = engine_step(k * dt_s, late_ns * 1e-9, frame, validity, True, supervisor, setpoints, program,
                              command, row)
         sim_write(plant, plant_params, design, command, applied, dt_s)
-        if paced:
+        if timed:
             row[E_EXEC] = (monotonic_ns() - started) * 1e-9
         copy_into(rows[i], 0, row)
         if not tripped_before and supervisor.state[SV_TRIP] != TRIP_NONE:
