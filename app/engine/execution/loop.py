@@ -283,6 +283,8 @@ class Engine:
 
     def _watch_suction(self, t_s: np.ndarray, suction_r: np.ndarray) -> None:
         """The suction onsets in a chunk's rows (the per-period path checks its one row without arrays)."""
+        if not self._sucking and max(suction_r.tolist()) <= 0.0:  # the common case, without numpy's small calls
+            return
         sucking = suction_r > 0.0
         for onset in np.flatnonzero(sucking & ~np.concatenate(([self._sucking], sucking[:-1]))):
             self._suction_onset(float(t_s[onset]))
@@ -344,7 +346,7 @@ class Engine:
         if not paced and self._wait_for_room is not None:  # unpaced: never lap the recorder (telemetry.py)
             self._wait_for_room(done)
         self.telemetry.write_block(block)
-        if timed:
+        if timed:  # plain Python on lists: after a block's sleeps, each small numpy call costs ~10 µs (cold caches)
             for exec_s, late_s, t_s in block[:, (E_EXEC, E_LATE, E_T)].tolist():
                 self.timing.record(exec_s, late_s, t_s)
         self._after_step((steps + done - 1) * self.dt_s, tripped_before, usable)
