@@ -12,7 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from app.cli import main
-from app.studies import schedulers
+from app.studies import runner, schedulers
 from app.studies.runner import run_study
 from app.studies.study import load_study
 from test_studies import study_file
@@ -91,7 +91,9 @@ def test_a_scheduler_that_does_not_answer_is_one_error_and_nothing_is_written(tm
     assert "not an address of the form tcp://HOST:PORT" in capsys.readouterr().err and not out.exists()
 
 
-def test_a_cancelled_cluster_study_keeps_the_rows_that_ended(tmp_path, cluster):
+def test_a_cancelled_cluster_study_keeps_the_rows_that_ended(tmp_path, cluster, monkeypatch):
+    monkeypatch.setattr(runner, "CHUNK_MEMBERS", 4)  # 12 chunks: the study is cancelled while most are running
+
     def cancel_after_some(progress):
         if progress.done >= 10:
             raise KeyboardInterrupt  # as Ctrl-C (or the API's SIGINT) in the middle of the study

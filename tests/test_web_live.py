@@ -91,6 +91,8 @@ def test_a_run_on_the_live_page_at_1280(server):
         starts, hr = page.evaluate("() => document.querySelectorAll('#trend-plots .chart')[3].plot.data")
         assert all(abs(b - a - 60 / 91) < 0.01 for a, b in zip(starts, starts[1:])), starts
         assert all(abs(v - 91) < 1 for v in hr[:-1]) and hr[-1] is None, hr
+        _, level = page.evaluate("() => document.querySelectorAll('#trend-plots .chart')[5].plot.data")
+        assert all(25 < v < 45 for v in level), level  # the AO reservoir's mean level per beat, mm (target 35)
         assert page.locator("#progress-marks .mark").count() == 2
         progress = text(page, "#waves-progress")
         assert progress.startswith("Segment partial (1 of 2)") and progress.endswith("left") and "of 40 s" in progress

@@ -44,6 +44,8 @@ const TRENDS = [
   { title: "Tracking error", unit: "mmHg", digits: 2, minSpan: 0.5, series: [
     { key: "eLv", label: "LV", eng: "e*_LV RMSE", colour: "#c62828" },
     { key: "eAo", label: "aortic", eng: "e*_AO RMSE", colour: "#1565c0" }] },
+  { title: "AO reservoir level", unit: "mm", digits: 1, minSpan: 2, series: [{ key: "hao", label: "mean",
+                                                                             eng: "mean h_AO", colour: "#1565c0" }] },
 ];
 
 let samples = empty(), beats = [], runId = null, lastBeat = 0, reading = false, markers = [];

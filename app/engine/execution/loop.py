@@ -328,11 +328,12 @@ class Engine:
         t_s = steps * self.dt_s
         tripped_before = self._before_step(t_s)
         rig = self._simulated_rig
-        n = min(self.program.steps_until_refresh(t_s), rig.noise_steps_left(), len(self._block))
-        if max_steps is not None:
-            n = min(n, max_steps - steps)
         pace = self._pace
         paced, timed = pace[PACE_T0_NS] != 0, pace[PACE_TIMED] != 0
+        n = min(self.program.steps_until_refresh(t_s), rig.noise_steps_left(),
+                PACED_BLOCK_STEPS if paced else len(self._block))
+        if max_steps is not None:
+            n = min(n, max_steps - steps)
         if paced:
             self.timing.between_blocks.add((time.monotonic_ns() - pace[PACE_RETURN_NS]) * 1e-9)
         done, usable = self._period_kernel(self._context, self.program.setpoints, n, steps, self.dt_s)
@@ -389,16 +390,17 @@ class Engine:
         k = 0
         clocked = paced and getattr(self.driver, "clocked", False)
         in_blocks = self._simulated_rig is not None  # its read and write are inside the compiled call
+        timed = paced or not self._chunked  # the engine's own timing health (the fast path has none)
         previous_start = None
         try:
             while not self.state.terminal and (max_steps is None or steps < max_steps):
                 if in_blocks:
-                    if not self._chunked and steps >= WARMUP_STEPS and not self._pace[PACE_TIMED]:
+                    if timed and steps >= WARMUP_STEPS and not self._pace[PACE_TIMED]:
                         self._pace[PACE_TIMED] = 1  # the engine's steps after the warm-up are timed, paced or not
                         if paced:
                             self._start_clock()
                     limit = max_steps
-                    if not self._chunked and steps < WARMUP_STEPS:  # the warm-up steps run unpaced and untimed
+                    if timed and steps < WARMUP_STEPS:  # the warm-up steps run unpaced and untimed
                         limit = WARMUP_STEPS if max_steps is None else min(WARMUP_STEPS, max_steps)
                     steps += self._chunk(steps, limit)
                     if self.timing.overrun_fault and not self.state.terminal and not self.supervisor.tripped:
