@@ -13,9 +13,10 @@ The step code is the same in all of them.
 
 Other threads talk to the engine only through its command queue, applied at step boundaries (at most
 `MAX_COMMANDS_PER_STEP` per step, never waiting), and through `estop()`, which sets a flag that the next
-step reads before anything else: an E-stop never queues behind other requests. Another process's commands
-come through an `inbox` the loop itself polls every `INBOX_POLL_STEPS` steps (no thread of the engine
-competes with the step for the GIL); its E-stop is a shared flag read every step. Everything the engine reports
+step (on the simulated rig: the next block) reads before anything else: an E-stop never queues behind other
+requests. Another process's commands come through an `inbox` the loop itself polls every `INBOX_POLL_STEPS`
+steps (no thread of the engine competes with the step for the GIL); its E-stop is a shared byte read every
+period, inside a paced block too (pacing.py). Everything the engine reports
 goes out through `emit(document)` (a typed run document, app/engine/execution/documents.py), a non-blocking callback (a
 queue's put_nowait), and the telemetry ring buffer. A document that answers a command echoes its `command_id`.
 
@@ -198,7 +199,8 @@ class Engine:
                                            self._command, self._row, self._block, self._pace, self._estop_view)
 
     def estop(self, source: str) -> None:
-        """E-stop from any thread: the next step trips before it does anything else."""
+        """E-stop from any thread: the next step (on the simulated rig, the next block's first) trips before it does
+        anything else. Another process presses the shared byte instead, which a block reads every period."""
         self._estop_source = source
 
     def submit(self, command: Command) -> None:
