@@ -70,6 +70,18 @@ function drawBands(u, bands) {
   ctx.restore();
 }
 
+// A vertical line across the plot area at canvas x, in `colour`, with `dash` (canvas pixels; [] solid); the fill
+// colour is set too, for a label beside it.
+function verticalLine(u, x, colour, dash) {
+  const { ctx, bbox } = u;
+  ctx.strokeStyle = ctx.fillStyle = colour;
+  ctx.setLineDash(dash);
+  ctx.beginPath();
+  ctx.moveTo(x, bbox.top);
+  ctx.lineTo(x, bbox.top + bbox.height);
+  ctx.stroke();
+}
+
 // Event markers ([{t, kind, label}], s): a vertical line each, dashed but for faults, in the colour of its kind,
 // with its label (if any) at the top of the plot area.
 function drawMarkers(u, markers) {
@@ -81,12 +93,8 @@ function drawMarkers(u, markers) {
   for (const { t, kind, label } of markers) {
     const x = Math.round(u.valToPos(t, "x", true));
     if (x < bbox.left || x > bbox.left + bbox.width) continue;
-    ctx.strokeStyle = ctx.fillStyle = (MARKS[kind] || MARKS.state)[0];
-    ctx.setLineDash(kind === "fault" ? [] : [5 * devicePixelRatio, 4 * devicePixelRatio]);
-    ctx.beginPath();
-    ctx.moveTo(x, bbox.top);
-    ctx.lineTo(x, bbox.top + bbox.height);
-    ctx.stroke();
+    verticalLine(u, x, (MARKS[kind] || MARKS.state)[0],
+                 kind === "fault" ? [] : [5 * devicePixelRatio, 4 * devicePixelRatio]);
     if (label) ctx.fillText(label, x + 3 * devicePixelRatio, bbox.top + 2 * devicePixelRatio);
   }
   ctx.restore();
@@ -222,5 +230,5 @@ function aligned(list) {
   return { t, series: list.map((s, i) => ({ label: s.label, values: columns[i] })) };
 }
 
-window.hmcl.draw = { el, plain, timeChart, liveChart, xyChart, aligned, replaceCharts, figure, COLOURS };
+window.hmcl.draw = { el, plain, timeChart, liveChart, xyChart, aligned, replaceCharts, figure, verticalLine, COLOURS };
 })();

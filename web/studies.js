@@ -7,7 +7,7 @@
 "use strict";
 (() => {
 const { api, $, say, pages, API } = window.hmcl;
-const { el, plain, replaceCharts, figure, COLOURS } = window.hmcl.draw;
+const { el, plain, replaceCharts, figure, verticalLine, COLOURS } = window.hmcl.draw;
 
 const PAGE_ROWS = 25;  // members per page of the table
 const SWEEP = [  // outputs of a speed sweep, each a chart against pump speed
@@ -233,12 +233,7 @@ function drawSpeedMarks(u, lines) {
     for (const mark of line.marks) {
       if (mark.speed === undefined) continue;
       const x = Math.round(u.valToPos(mark.speed, "x", true));
-      ctx.strokeStyle = ctx.fillStyle = line.colour;
-      ctx.setLineDash(MARKERS.find(([k]) => k === mark.kind)[3].map((d) => d * devicePixelRatio));
-      ctx.beginPath();
-      ctx.moveTo(x, bbox.top);
-      ctx.lineTo(x, bbox.top + bbox.height);
-      ctx.stroke();
+      verticalLine(u, x, line.colour, MARKERS.find(([k]) => k === mark.kind)[3].map((d) => d * devicePixelRatio));
       const right = x > bbox.left + 0.85 * bbox.width;  // near the right edge the label goes left of its line
       ctx.textAlign = right ? "right" : "left";
       ctx.fillText(mark.kind, x + (right ? -3 : 3) * devicePixelRatio,
