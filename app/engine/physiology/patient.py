@@ -36,7 +36,11 @@ Timing (PATIENT.md §2, "Heart rate"): the cardiac phase is a state, phase += dt
 rate may change at any step. The ventricular activation time t_n and the atrial contraction are
 integrated as states too (dt_n/dt = 1/T_max), so a rate change alters their speed, never their value.
 Rule: T_max = T_max,ref (t_c/t_c,ref)^β and the atrial contraction length d_A = d_A,ref (t_c/t_c,ref)^β,
-with β = 0.5 in the shipped sets (Bazett-like square-root shortening of systole). The atrial
+with β = 1/3 in the shipped sets: Fridericia's cube-root rule for the duration of systole (Fridericia LS,
+Acta Med Scand 1920;53:469; the rate correction that holds best over 50-120 bpm, Vandenberk B et al., J Am
+Heart Assoc 2016;5:e003264 [from memory]). Bazett's square root (β = 0.5) made systole at 60 bpm so slow
+and at 120 bpm so fast that MIMO's LV e* grew with heart rate 1.7-1.8x the thesis's (Table 3.5, state of
+the art); with β = 1/3 it grows 1.3-1.5x (docs/validation.md). The atrial
 contraction starts when the time left in the cycle equals d_A, so at a constant rate it ends at
 ventricular onset (PATIENT.md §1).
 

@@ -61,7 +61,7 @@ parameters:
   t_max_ref_s: 0.21249             # fit
   relaxation_exponent: 9.5452      # fit
   hr_ref_bpm: 91.0                 # thesis heart rate
-  timing_exponent: 0.5             # T_max, d_A ~ sqrt(t_c) (patient.py docstring)
+  timing_exponent: 0.33333         # Fridericia 1920: systole ~ cube root of t_c (patient.py docstring)
   atrial_duration_ref_s: 0.16      # PATIENT.md §1
   e_a_min_mmHg_per_mL: 0.15        # PATIENT.md §2
   e_a_max_mmHg_per_mL: 0.30        # PATIENT.md §2
