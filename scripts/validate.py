@@ -40,21 +40,26 @@ LEVEL_TOLERANCE = 0.3
 """The level spread within ± 30 % of the thesis's (issue 13: 'the level spread is the thesis's')."""
 
 
-def load_case(name: str, realism: str = REALISM, learning: bool = True):
-    """protocols/NAME.yaml on the realism profile, mimo-ff's pressure learning on (its default) or off."""
+def load_case(name: str, realism: str = REALISM, learning: bool = True, patient: dict | None = None):
+    """protocols/NAME.yaml on the realism profile, mimo-ff's pressure learning on (its default) or off;
+    patient: field -> value overrides of every segment's condition (clinical units, patient_params), or None."""
     protocol = load_protocol(ROOT / "protocols" / f"{name}.yaml")
     controller = protocol.controller
     settings = controller.model_copy(update={"pressure_learning": controller.pressure_learning.model_copy(
         update={"enabled": learning})})
+    segments = [s.model_copy(update={"condition": s.condition.model_copy(
+        update={"overrides": {**s.condition.overrides, **patient}})}) for s in protocol.segments] if patient \
+        else protocol.segments
     return protocol.model_copy(update={"realism": protocol.realism.model_copy(update={"profile": realism}),
-                                       "controller": settings})
+                                       "controller": settings, "segments": segments})
 
 
 def run_cell(design: str, controller: str, condition: str, hr_bpm: int, realism: str = REALISM,
-             learning: bool = True) -> dict:
-    """Metrics of one cell (the analysis window of protocols/{condition}-{hr}.yaml), JSON keys of `hmcl run`."""
-    protocol = load_case(f"{condition}-{hr_bpm}", realism, learning)
-    summary = run_summary(run_fast(protocol, design, controller, None, keep_rows=False))
+             learning: bool = True, patient: dict | None = None, seed: int | None = None) -> dict:
+    """Metrics of one cell (the analysis window of protocols/{condition}-{hr}.yaml), JSON keys of `hmcl run`;
+    patient: overrides of the condition's fields (load_case); seed: the realism seed (None: the protocol's, 0)."""
+    protocol = load_case(f"{condition}-{hr_bpm}", realism, learning, patient)
+    summary = run_summary(run_fast(protocol, design, controller, seed, keep_rows=False))
     return summary["segments"][0]["metrics"]
 
 

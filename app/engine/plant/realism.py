@@ -79,9 +79,16 @@ response with the pneumatic line to the reservoir) and 4 ms (8 steps) from measu
 (sensor filtering, the MicroLabBox's I/O), ±1 % parameter mismatch (the thesis identified its rig; ±3 %
 made e* depend on the seed by ±25 %). Measured by `python3 scripts/validate.py` (docs/validation.md).
 What it does not reach: the AO e* of partial support (0.63-0.69 mmHg in the thesis, about half here).
-The AO reference is gentle there (Table 3.4: AO e <= e*), so the thesis's AO error came from the plant,
-most likely the pump-flow pulsatility (2.1 ± 2.1 L/min) entering the decoupling through a lagging flow
-sensor; that needs a flow-sensor state in the step, not a profile."""
+Table 3.4 has AO e <= e* there (0.68 / 0.69, 0.56 / 0.63 mmHg), but the reference lag w − G_c w of a
+beat-periodic w is at least |1 − G_c(jω)| = 0.079 times its std (ω the 91-bpm fundamental; |1 − G_c|
+grows with ω): a sinusoid with the measured AO extremes (71.5-91.9 mmHg, section 3.2.2) leaves 0.57 mmHg
+RMS, the patient's AO (75.6-91.2) 0.63. So e = (w − G_c w) + e* <= e* needs the thesis's e* anti-correlated
+with that lag (correlation <= −0.4): its rig ran ahead of G_c. Every imperfection here puts the rig behind
+G_c (correlation +0.21 / −0.04 on the AO of partial support, state of the art / atraumatic), and none tried
+raises the AO e* without raising the AO e with it (seed 0, trial patches not kept): a first-order
+flow-sensor lag of 5-40 ms (AO e* 0.34 -> 0.35-0.67, AO e 0.77 -> 0.79-0.83 state of the art, 0.72 ->
+0.77-0.99 atraumatic), valve conductances 1.3-1.6x the model's (a loop faster than G_c: LV e 3.46 ->
+2.1-2.7, the AO e* unchanged)."""
 
 REALISM_PROFILES = {"default": DEFAULT_REALISM, "ideal": IDEAL, "thesis-rig": THESIS_RIG}
 """Realism profiles of the simulated rig by name (protocol field realism.profile, `hmcl run --realism`)."""
