@@ -6,6 +6,7 @@ reach yet are listed in KNOWN_OUTSIDE and marked strict xfail, so a cell that st
 suite until the list is updated (docs/validation.md shows every ratio).
 """
 
+import subprocess
 import sys
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 
 import validate  # noqa: E402
+from app.engine.protocols.protocol import load_protocol  # noqa: E402
 from app.engine.protocols.thesis_tables import LEVEL_SPREAD_MM, TABLE_3_4_MIMO_91, TABLE_3_5_MIMO_60_120  # noqa: E402
 
 CELLS = list(TABLE_3_4_MIMO_91)
@@ -76,3 +78,18 @@ def test_lv_e_star_growth_with_heart_rate_within_half_of_table_3_5(results, desi
 def test_level_spread_is_the_thesis_s(results, design, condition):
     spread = results[(design, "mimo", condition, 91)]["h_ao"]["std_mm"]
     assert abs(spread / LEVEL_SPREAD_MM[(design, condition)] - 1.0) <= validate.LEVEL_TOLERANCE
+
+
+def test_a_probe_s_patient_overrides_reach_every_segment_and_keep_the_protocol_s():
+    protocol = validate.load_case("partial-91", patient={"timing_exponent": 0.5})
+    assert [s.condition.overrides for s in protocol.segments] == [{"timing_exponent": 0.5}] * len(protocol.segments)
+    assert validate.load_case("partial-91").segments == load_protocol(validate.ROOT / "protocols/partial-91.yaml").segments
+
+
+@pytest.mark.parametrize("args, message", [(["--realism", "bogus=1"], "--realism bogus: not a Realism field"),
+                                           (["--patient", "timing_exponent"], "expected FIELD=VALUE"),
+                                           (["--patient", "timing_exponent=x"], "'x' is not a number")])
+def test_the_probe_refuses_a_bad_override_naming_it(args, message):
+    probe = subprocess.run([sys.executable, str(validate.ROOT / "scripts/validation_probe.py"), *args],
+                           capture_output=True, text=True, timeout=120)
+    assert probe.returncode == 2 and message in probe.stderr, probe.stderr
