@@ -22,6 +22,7 @@
 # measured AO waveform is gentler, Table 3.4 AO e <= e*, than a characteristic resistance allows), shared
 # with hf-partial except the ESPVR peak pressure and the pump speed (thesis 2.2.1). The closed-circulation
 # fields marked "derived" are set by the same script so that the closed loop has the fitted steady state.
+# L_AV: see hf-partial.yaml (the fit of commit 041b78b; PATIENT.md's 1e-4 misses the targets on a re-fit).
 name: hf-full
 description: "Heart failure, full support (thesis 2.2.1): ESPVR peak 40 mmHg, HeartMate 3 at 5450 rpm, aortic valve stays closed"
 default_pump_speed_rpm: 5450       # thesis 2.2.1
@@ -69,7 +70,7 @@ parameters:
   r_mv_mmHg_s_per_mL: 0.005        # PATIENT.md §2
   l_mv_mmHg_s2_per_mL: 1.0e-4      # PATIENT.md §2
   r_av_mmHg_s_per_mL: 0.005        # PATIENT.md §2
-  l_av_mmHg_s2_per_mL: 0.0011416   # fit
+  l_av_mmHg_s2_per_mL: 0.0011416   # fit of commit 041b78b, not re-fitted (header)
   p_pv_mmHg: 11.539                # fit
   r_pv_mmHg_s_per_mL: 0.0056       # Ursino 1998: pulmonary veins 0.0056 mmHg.s/mL
   r_c_mmHg_s_per_mL: 0.00055584    # fit

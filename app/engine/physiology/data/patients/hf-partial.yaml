@@ -26,6 +26,13 @@
 # measured AO waveform is gentler, Table 3.4 AO e <= e*, than a characteristic resistance allows), shared
 # with hf-full except the ESPVR peak pressure and the pump speed (thesis 2.2.1). The closed-circulation
 # fields marked "derived" are set by the same script so that the closed loop has the fitted steady state.
+# L_AV (aortic-valve inertance) is 11x PATIENT.md's 1e-4 mmHg.s2/mL and came from the fit of commit 041b78b;
+# it is not a fitted field of scripts/fit_patient.py today. Re-fitted with PATIENT.md's 1e-4 (issue 13d) the
+# binding targets miss (mean LAP 10.96, lag_ao_rmse 0.694, full-support AO max 82.3 mmHg), R_c sits on its
+# bound and 11 validation cells fall outside instead of 7 (AO e max 5.3 mmHg against the thesis's 3.4), so
+# the value stays. What it costs: the LV leads the aorta by up to 13 mmHg in early ejection, so on the
+# atraumatic rig the pinch-valve line runs backwards (to -1.2 L/min, 11 % of the beat) where the thesis
+# measured its flow all positive (section 3.2.2).
 name: hf-partial
 description: "Heart failure, partial support (thesis 2.2.1): ESPVR peak 92.5 mmHg, HeartMate 3 at 4450 rpm, aortic valve opens every beat"
 default_pump_speed_rpm: 4450       # thesis 2.2.1
@@ -78,7 +85,7 @@ parameters:
   r_mv_mmHg_s_per_mL: 0.005        # PATIENT.md §2
   l_mv_mmHg_s2_per_mL: 1.0e-4      # PATIENT.md §2
   r_av_mmHg_s_per_mL: 0.005        # PATIENT.md §2
-  l_av_mmHg_s2_per_mL: 0.0011416   # fit
+  l_av_mmHg_s2_per_mL: 0.0011416   # fit of commit 041b78b, not re-fitted (header)
   p_pv_mmHg: 11.539                # fit
   r_pv_mmHg_s_per_mL: 0.0056       # Ursino 1998: pulmonary veins 0.0056 mmHg.s/mL
   r_c_mmHg_s_per_mL: 0.00055584    # fit
