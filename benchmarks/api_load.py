@@ -21,6 +21,7 @@ The targets it prints beside the figures: no fault, missed deadlines < 0.01 %, l
 """
 
 import argparse
+import json
 import os
 import secrets
 import select
@@ -109,7 +110,20 @@ def emulating(port: int, key_file: Path, design: str = "atraumatic"):
         yield line
     finally:
         emulator.terminate()
-        emulator.communicate(timeout=10)
+        out, _ = emulator.communicate(timeout=10)
+        print(f"emulator counters: {emulator_line(out)}", flush=True)
+
+
+def emulator_line(out: str) -> str:
+    """The emulator's own timing, from the JSON counters it prints when it ends: its missed cycles and its worst
+    wake-up lateness say whether a stall of the link was the target's."""
+    try:
+        counts = json.loads(out.strip().splitlines()[-1])
+    except (ValueError, IndexError):
+        return "none printed"
+    return (f"steps {counts['steps']}, missed cycles {counts['missed_cycles']}, max wake-up lateness "
+            f"{counts['max_late_s'] * 1e3:.2f} ms, watchdog trips {counts['watchdog_trips']}, safe steps "
+            f"{counts['safe_steps']}")
 
 
 MIX = ("/system", "/runs?limit=1", "/runs/{id}", "/runs/{id}/events?kind=parameter", "/runs/{id}/beats?last=20",
@@ -174,20 +188,25 @@ def latency_line(label: str, latencies: np.ndarray, seconds: float) -> str:
             f"{np.percentile(latencies, 99.9):7.2f} ms  max {latencies.max():7.2f} ms")
 
 
+def run_timing(run: dict) -> dict:
+    """The engine's timing report of a finished run (its report document, or the timing logged with it)."""
+    return (run.get("report") or {}).get("timing") or run["timing"]
+
+
 def timing_line(label: str, run: dict) -> str:
-    timing = run["report"]["timing"]
+    timing = run_timing(run)
     late = timing["lateness"]
     fault = f" ({run['fault_cause']})" if run.get("fault_cause") else ""
     return (f"{label:<26} {run['state']}{fault}; steps {timing['steps']:7d} ({timing['steps'] * ENGINE_STEP_S:.0f} s)  missed {timing['missed_deadlines']:4d} "
             f"({timing['missed_fraction'] * 100:.4f} %)  late p99 {late['p99_us']:6.1f} us p99.9 {late['p99_9_us']:6.1f}"
-            f" us max {late['max_us']:8.1f} us")
+            f" us max {late['max_us']:8.1f} us; gc collections {timing['gc_collections']}")
 
 
 def verdict(quiet: dict, busy: dict, api_ms: np.ndarray) -> str:
     """The issue's targets against the loaded run (and the noise floor's run beside them)."""
     checks = []
     for label, run in (("no API load", quiet), ("API load", busy)):
-        timing = run["report"]["timing"]
+        timing = run_timing(run)
         checks.append(f"{label}: fault {'no' if run['state'] == 'stopped' else 'YES'}, missed < 0.01 % "
                       f"{'yes' if timing['missed_fraction'] < 1e-4 else 'NO'}, p99.9 lateness < 0.5 ms "
                       f"{'yes' if timing['lateness']['p99_9_us'] < 500 else 'NO'}")

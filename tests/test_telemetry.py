@@ -7,7 +7,7 @@ import threading
 
 import numpy as np
 import pytest
-from numba import njit
+from numba import njit, typeof as numba_typeof
 
 from app.engine.execution.telemetry import HOLD_METRICS, HOLD_RECORDING, TelemetryBuffer, decimate, ring_write
 
@@ -198,3 +198,16 @@ def test_decimate_keeps_each_buckets_extremes_and_time_span():
     finite = ~np.isnan(out[:, 1])
     assert np.nanmin(out[finite, 1]) == pytest.approx(-1.0, abs=1e-5)
     np.testing.assert_array_equal(decimate(rows[:50], 100), rows[:50])
+
+
+def test_warm_up_loads_the_row_writer_for_this_rings_types_and_writes_no_row():
+    """A live link's first row must not wait for numba (issue 15: the first ring_write held the UDP engine's first
+    period for tens of ms): warm_up leaves the real call's signature compiled and the ring untouched."""
+    buf = TelemetryBuffer(SIGNALS, capacity=8)
+    row = _row(3)
+    buf.warm_up()
+    call = tuple(numba_typeof(value) for value in (buf.data, buf.header, row))
+    assert call in ring_write.signatures
+    assert buf.count == 0 and not buf.data.any()
+    buf.write(row)
+    np.testing.assert_array_equal(buf.latest(1), [row])

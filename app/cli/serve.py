@@ -103,6 +103,12 @@ def run(args) -> int:
     protocols = Path(args.protocols_dir)
     if not protocols.is_dir():
         raise CliError(f"protocols directory '{protocols}' does not exist (allowed: an existing directory)")
+    from app.runtime.engine_process import keep_off_realtime_cpu  # before any thread starts: they inherit it
+
+    try:
+        placement = keep_off_realtime_cpu()
+    except ValueError as error:
+        raise CliError(str(error)) from None
     import pyarrow as pa
     import uvicorn
 
@@ -132,6 +138,7 @@ def run(args) -> int:
             raise CliError(str(error)) from None
         if token is not None:
             print(f"hmcl: first start: admin token (shown once, store it now): {token}", flush=True)
+        print(f"hmcl serve: {placement}", flush=True)
         for path, problem in context.library_report.rejected:
             print(f"hmcl: protocol file skipped: {problem}", flush=True)
         config = uvicorn.Config(create_app(context, live_view=True), host=args.host, port=args.port, workers=1,

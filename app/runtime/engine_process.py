@@ -84,13 +84,49 @@ def estop_source(who) -> str:
     return who.value.decode("utf-8", "replace") or "an operator"
 
 
+REALTIME_CPU_ENV = "HMCL_REALTIME_CPU"
+"""Environment variable naming the real-time CPU: `hmcl serve` sets it for the engine processes it spawns (it keeps
+off that CPU itself, so their inherited CPU set lacks it); an operator may set it for the server and the emulator."""
+
+
 def realtime_cpu() -> int | None:
-    """The CPU a real-time link is pinned to: the highest-numbered one this process may use (None where the OS has
-    no CPU affinity). The engine with a clocked driver and `hmcl emulator --realtime` choose the same one."""
+    """The CPU a real-time link is pinned to: HMCL_REALTIME_CPU where set, else the highest-numbered one this process
+    may use (None where the OS has no CPU affinity). The engine with a clocked driver and `hmcl emulator --realtime`
+    choose the same one. ValueError if HMCL_REALTIME_CPU is not a CPU number."""
     try:
-        return max(os.sched_getaffinity(0))
+        allowed = os.sched_getaffinity(0)
     except AttributeError:
         return None
+    reserved = os.environ.get(REALTIME_CPU_ENV)
+    if reserved is None:
+        return max(allowed)
+    if not reserved.isdigit() or int(reserved) >= (os.cpu_count() or 1):
+        raise ValueError(f"{REALTIME_CPU_ENV}={reserved!r} is not a CPU of this machine "
+                         f"(allowed: 0-{(os.cpu_count() or 1) - 1})")
+    return int(reserved)
+
+
+def keep_off_realtime_cpu() -> str:
+    """Keep this process off realtime_cpu() where it has another CPU: every thread it has now and (inherited) every
+    thread and process it starts later; record that CPU in HMCL_REALTIME_CPU for the engine processes it spawns
+    (engine_main takes it back). Returns what it did, for the start-up line.
+
+    Why: the kernel of the test VM does not preempt kernel code (PREEMPT_NONE), so a normal-priority thread inside a
+    system call (a SQLite write, a socket send, a page fault) on the engine's CPU holds off the SCHED_FIFO engine and
+    target woken meanwhile, for up to milliseconds (measured with ftrace's sched_switch and sched_waking events:
+    issue 15, benchmarks/api_load.py)."""
+    try:
+        allowed = os.sched_getaffinity(0)
+    except AttributeError:
+        return "CPU affinity not supported: the server shares the engine's CPU"
+    cpu = realtime_cpu()
+    others = allowed - {cpu}
+    if not others:
+        return f"one CPU: the server shares CPU {cpu} with the engine"
+    os.environ[REALTIME_CPU_ENV] = str(cpu)
+    for thread in os.listdir("/proc/self/task"):
+        os.sched_setaffinity(int(thread), others)
+    return f"CPU {cpu} kept for the engine; the server on CPU {', '.join(map(str, sorted(others)))}"
 
 
 def request_realtime_priority(priority: int = REALTIME_PRIORITY, pin: bool = False) -> str:
@@ -112,6 +148,13 @@ def request_realtime_priority(priority: int = REALTIME_PRIORITY, pin: bool = Fal
         return f"SCHED_FIFO {priority}"
     os.sched_setaffinity(0, {cpu})
     return f"SCHED_FIFO {priority} on CPU {cpu}"
+
+
+def regain_realtime_cpu() -> None:
+    """In a process spawned by one that keeps off the real-time CPU (HMCL_REALTIME_CPU set): add that CPU back to
+    the ones this thread may run on (an engine process, which pins itself there once it is real-time)."""
+    if REALTIME_CPU_ENV in os.environ:
+        os.sched_setaffinity(0, os.sched_getaffinity(0) | {realtime_cpu()})
 
 
 class CommandInbox:
@@ -150,7 +193,7 @@ def _make_driver(spec: RunSpec, program: ProtocolProgram):
 def engine_main(spec: RunSpec, commands, events, estop_flag, estop_who, estop_id, parent_pid: int) -> None:
     """Entry point of the engine process: build the run, run it, report how it ended (run documents on `events`)."""
     emit = events.put_nowait
-
+    regain_realtime_cpu()
     try:
         protocol = parse_protocol(spec.protocol_text, spec.protocol_source)
         program = ProtocolProgram(protocol, spec.design, spec.controller, spec.seed, ENGINE_STEP_S)
@@ -165,6 +208,7 @@ def engine_main(spec: RunSpec, commands, events, estop_flag, estop_who, estop_id
                     estop_flag=_EstopFlag(estop_flag, estop_who, estop_id), inbox=CommandInbox(commands, parent_pid))
     engine.warm_up()
     supervisor.warm_up()
+    telemetry.warm_up()
     gc.collect()
     gc.freeze()  # everything built so far is permanent: later collections skip it
     scheduling = request_realtime_priority(pin=driver.clocked) if spec.paced else "normal (unpaced)"

@@ -231,6 +231,13 @@ class TelemetryBuffer:
         except ValueError:
             raise KeyError(f"no telemetry signal {name!r}; signals: {', '.join(self.names)}") from None
 
+    def warm_up(self) -> None:
+        """Load `ring_write` now (from numba's cache, or compiled on a cold one) on a scratch ring of this ring's
+        types, so that a live link's first row does not wait for it: that first call held the UDP engine's first
+        period for tens of milliseconds (issue 15)."""
+        ring_write(np.zeros((1, self.data.shape[1]), self.data.dtype), np.zeros_like(self.header),
+                   np.zeros(self.data.shape[1]))
+
     def write(self, row: np.ndarray) -> None:
         """Append one row (float64 array in schema order). The single writer only."""
         ring_write(self.data, self.header, row)
