@@ -138,7 +138,7 @@ def dashboard_load(base_url: str, token: str, run_id: str, rate_hz: float, clien
 
     from app.api.auth import WS_SUBPROTOCOL, WS_TOKEN_PREFIX
 
-    latencies, errors, messages, done = [], Counter(), [0], threading.Event()
+    latencies, routes, errors, messages, done = [], [], Counter(), [0], threading.Event()
 
     def client(k: int) -> None:
         period = clients / rate_hz
@@ -154,6 +154,7 @@ def dashboard_load(base_url: str, token: str, run_id: str, rate_hz: float, clien
                 except httpx.HTTPError as error:
                     status = type(error).__name__
                 latencies.append((time.perf_counter() - t0) * 1e3)
+                routes.append(MIX[n % len(MIX)])
                 if status != 200:
                     errors[f"{path.split('?')[0]} {status}"] += 1
                 n += 1
@@ -176,14 +177,14 @@ def dashboard_load(base_url: str, token: str, run_id: str, rate_hz: float, clien
     done.set()
     for thread in threads:
         thread.join(60)
-    return {"latencies": np.array(latencies), "errors": errors, "seconds": time.perf_counter() - t0,
+    return {"latencies": np.array(latencies), "routes": np.array(routes), "errors": errors, "seconds": time.perf_counter() - t0,
             "ws_messages": messages[0]}
 
 
 def latency_line(label: str, latencies: np.ndarray, seconds: float) -> str:
     if len(latencies) == 0:
-        return f"{label:<26} no request completed in {seconds:.1f} s"
-    return (f"{label:<26} n={len(latencies):6d} ({len(latencies) / seconds:5.1f}/s)  p50 "
+        return f"{label:<36} no request completed in {seconds:.1f} s"
+    return (f"{label:<36} n={len(latencies):6d} ({len(latencies) / seconds:5.1f}/s)  p50 "
             f"{np.percentile(latencies, 50):6.2f} ms  p99 {np.percentile(latencies, 99):6.2f} ms  p99.9 "
             f"{np.percentile(latencies, 99.9):7.2f} ms  max {latencies.max():7.2f} ms")
 
@@ -285,6 +286,8 @@ def main() -> int:
                 busy = wait_finished(http, busy_id, 300)
             print(timing_line("engine, API load", busy))
             print(latency_line("API, dashboard mix", load["latencies"], load["seconds"]))
+            for route in MIX:  # which requests make the tail
+                print(latency_line(f"  {route}", load["latencies"][load["routes"] == route], load["seconds"]))
             errors = ", ".join(f"{k} x{n}" for k, n in load["errors"].most_common()) or "none"
             print(f"API errors: {errors}; telemetry WebSocket messages {load['ws_messages']} "
                   f"({load['ws_messages'] / load['seconds']:.1f}/s); load average at end "
