@@ -1,16 +1,20 @@
-"""The real-time CPU kept for the engine: `hmcl serve` keeps off it (every thread, and what it starts later), its
+"""Real-time scheduling kept to the real-time part. The real-time CPU kept for the engine: `hmcl serve` keeps off it (every thread, and what it starts later), its
 engine processes take it back (issue 15: a normal-priority thread inside a system call on the engine's CPU holds
 off the SCHED_FIFO engine on a kernel that does not preempt kernel code)."""
 
+import gc
 import json
 import os
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
 
-from app.runtime.engine_process import REALTIME_CPU_ENV, realtime_cpu
+from app.runtime.engine_process import (
+    REALTIME_CPU_ENV, REALTIME_PRIORITY, leave_realtime_priority, realtime_cpu, request_realtime_priority,
+)
 
 CHILD = r"""
 import json, multiprocessing, os, threading
@@ -89,3 +93,44 @@ def test_hmcl_serve_refuses_a_wrong_realtime_cpu_with_exit_2(tmp_path):
     assert done.returncode == 2
     assert f"{REALTIME_CPU_ENV}='cpu1' is not a CPU of this machine" in done.stderr
     assert not (tmp_path / "data").exists()  # nothing changed
+
+
+def test_the_emulator_collects_before_it_asks_for_realtime_and_leaves_it_before_its_teardown(monkeypatch):
+    """Its full collection (~60 ms) and its exit (~20 ms) at SCHED_FIFO 51 on the engine's CPU held off a paced
+    engine there (issue 15): the set-up ends collected and frozen before the priority is asked for, and the
+    priority is left before the summary and the exit."""
+    import app.cli.emulator as cli
+    from app.cli import build_parser
+    from app.drivers.emulator import Emulator
+
+    calls = []
+
+    def request(*args, **options):
+        calls.append(("request", gc.get_freeze_count()))
+        return "normal (test)"
+
+    monkeypatch.setattr(cli, "request_realtime_priority", request)
+    monkeypatch.setattr(cli, "leave_realtime_priority", lambda: calls.append(("leave", None)))
+    monkeypatch.setattr(Emulator, "run", lambda self, duration=None: calls.append(("run", None)) or {"steps": 0})
+    gc.unfreeze()
+    try:
+        args = build_parser().parse_args(["emulator", "--port", "0", "--insecure-loopback", "--duration", "1"])
+        assert args.func(args) == 0
+        assert [name for name, _ in calls] == ["request", "run", "leave"]
+        assert calls[0][1] > 0  # everything built so far was frozen before the request
+    finally:
+        gc.unfreeze()
+
+
+def test_leaving_realtime_priority_restores_normal_scheduling():
+    seen = {}
+
+    def probe():
+        seen["asked"] = request_realtime_priority(REALTIME_PRIORITY)
+        leave_realtime_priority()
+        seen["policy"] = os.sched_getscheduler(0)
+
+    thread = threading.Thread(target=probe)
+    thread.start()
+    thread.join()
+    assert seen["policy"] == os.SCHED_OTHER

@@ -18,7 +18,7 @@ from app.drivers.udp_frames import link_auth, load_key
 from app.engine.control.controller import DESIGNS
 from app.engine.limits import ENGINE_STEP_S, Range
 from app.engine.plant.realism import REALISM_PROFILES
-from app.runtime.engine_process import REALTIME_PRIORITY, request_realtime_priority
+from app.runtime.engine_process import REALTIME_PRIORITY, leave_realtime_priority, request_realtime_priority
 
 PORT = Range(0, 65535)
 """UDP port to listen on (0: the OS chooses one)."""
@@ -101,6 +101,7 @@ def run(args) -> int:
     try:
         summary = emulator.run(duration)
     finally:
+        leave_realtime_priority()
         emulator.close()
     print(json.dumps(summary), flush=True)
     return 0

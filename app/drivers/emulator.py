@@ -104,6 +104,8 @@ class Emulator:
         self._stop = False
         self.counts = dict(steps=0, sent=0, dropped=0, send_errors=0, watchdog_trips=0, safe_steps=0,
                            missed_cycles=0, max_late_s=0.0)
+        gc.collect()  # set-up done, before any real-time priority: the full collection took ~60 ms at SCHED_FIFO 51
+        gc.freeze()  # on the engine's CPU (issue 15); frozen, later collections skip every loaded module
 
     def stop(self) -> None:
         """Ask the loop to end after the current step (signal-handler safe)."""
@@ -172,8 +174,6 @@ class Emulator:
         """Run the paced loop; returns the counters and the actuator-stream LinkStats."""
         n_steps = math.inf if duration_s is None else round(duration_s / self.dt_s)
         counts, sim = self.counts, self.sim
-        gc.collect()
-        gc.freeze()  # a full collection over every loaded module would stall the 0.5 ms loop for milliseconds
         last_rx = -WATCHDOG_PERIODS
         watchdog = True
         t0 = time.monotonic()

@@ -157,6 +157,15 @@ def regain_realtime_cpu() -> None:
         os.sched_setaffinity(0, os.sched_getaffinity(0) | {realtime_cpu()})
 
 
+def leave_realtime_priority() -> None:
+    """Back to normal scheduling once the real-time part is over: a process's teardown at SCHED_FIFO on the
+    real-time CPU held it for ~20 ms (issue 15, the emulator's exit)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, PermissionError, OSError):
+        pass
+
+
 class CommandInbox:
     """The parent's command queue as the engine loop polls it (Engine's `inbox`): never waits; an abort once the
     parent process is gone (or its end of the queue broke)."""
@@ -229,4 +238,5 @@ def engine_main(spec: RunSpec, commands, events, estop_flag, estop_who, estop_id
         emit(EngineError(source="engine", message=f"{type(error).__name__}: {error}", phase="run"))
     finally:
         driver.close()
+        leave_realtime_priority()
         telemetry.close()
