@@ -202,8 +202,9 @@ def _make_driver(spec: RunSpec, program: ProtocolProgram):
 def engine_main(spec: RunSpec, commands, events, estop_flag, estop_who, estop_id, parent_pid: int) -> None:
     """Entry point of the engine process: build the run, run it, report how it ended (run documents on `events`)."""
     emit = events.put_nowait
-    regain_realtime_cpu()
+
     try:
+        regain_realtime_cpu()
         protocol = parse_protocol(spec.protocol_text, spec.protocol_source)
         program = ProtocolProgram(protocol, spec.design, spec.controller, spec.seed, ENGINE_STEP_S)
         driver = _make_driver(spec, program)
