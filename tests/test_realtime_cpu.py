@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from app.runtime.engine_process import (
-    REALTIME_CPU_ENV, REALTIME_PRIORITY, leave_realtime_priority, realtime_cpu, request_realtime_priority,
+    REALTIME_CPU_ENV, REALTIME_PRIORITY, keep_off_realtime_cpu, leave_realtime_priority, realtime_cpu,
+    request_realtime_priority,
 )
 
 CHILD = r"""
@@ -31,7 +32,7 @@ def main():
     before = threading.Thread(target=threading.Event().wait, daemon=True)  # a thread that exists before
     before.start()
     reserved = realtime_cpu()
-    said = keep_off_realtime_cpu()
+    said = keep_off_realtime_cpu(hardware_link=True)
     seen = {}
     after = threading.Thread(target=lambda: seen.update(cpus=sorted(os.sched_getaffinity(0))))
     after.start()
@@ -84,6 +85,14 @@ def test_an_operator_names_the_realtime_cpu_and_a_wrong_name_is_refused(tmp_path
         monkeypatch.setenv(REALTIME_CPU_ENV, wrong)
         with pytest.raises(ValueError, match=f"{REALTIME_CPU_ENV}='{wrong}' is not a CPU of this machine"):
             realtime_cpu()
+
+
+def test_a_server_on_the_simulated_rig_only_keeps_every_cpu(monkeypatch):
+    """No hardware link, no CPU named: nothing is pinned, so the API and the studies keep both cores."""
+    monkeypatch.delenv(REALTIME_CPU_ENV, raising=False)
+    before = os.sched_getaffinity(0)
+    assert keep_off_realtime_cpu(hardware_link=False) == "simulated rig only: the server and its studies use every CPU"
+    assert os.sched_getaffinity(0) == before and REALTIME_CPU_ENV not in os.environ
 
 
 def test_hmcl_serve_refuses_a_wrong_realtime_cpu_with_exit_2(tmp_path):

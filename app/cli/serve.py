@@ -106,7 +106,7 @@ def run(args) -> int:
     from app.runtime.engine_process import keep_off_realtime_cpu  # before any thread starts: they inherit it
 
     try:
-        placement = keep_off_realtime_cpu()
+        placement = keep_off_realtime_cpu(hardware_link=any(spec != "sim" for spec in (driver, *allowed)))
     except ValueError as error:
         raise CliError(str(error)) from None
     import pyarrow as pa

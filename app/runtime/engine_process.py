@@ -106,10 +106,15 @@ def realtime_cpu() -> int | None:
     return int(reserved)
 
 
-def keep_off_realtime_cpu() -> str:
+def keep_off_realtime_cpu(hardware_link: bool) -> str:
     """Keep this process off realtime_cpu() where it has another CPU: every thread it has now and (inherited) every
     thread and process it starts later; record that CPU in HMCL_REALTIME_CPU for the engine processes it spawns
     (engine_main takes it back). Returns what it did, for the start-up line.
+
+    Only for a server that may drive a hardware link (hardware_link: a driver other than `sim` is allowed) or whose
+    operator named the CPU (HMCL_REALTIME_CPU): an engine on the simulated rig is not pinned (a late period there is
+    a warning, issue 12), so keeping a CPU from the API and the studies (their numba threads, their worker pool)
+    would halve them on a 2-core machine and buy nothing.
 
     Why: the kernel of the test VM does not preempt kernel code (PREEMPT_NONE), so a normal-priority thread inside a
     system call (a SQLite write, a socket send, a page fault) on the engine's CPU holds off the SCHED_FIFO engine and
@@ -119,6 +124,8 @@ def keep_off_realtime_cpu() -> str:
         allowed = os.sched_getaffinity(0)
     except AttributeError:
         return "CPU affinity not supported: the server shares the engine's CPU"
+    if not hardware_link and REALTIME_CPU_ENV not in os.environ:
+        return "simulated rig only: the server and its studies use every CPU"
     cpu = realtime_cpu()
     others = allowed - {cpu}
     if not others:
