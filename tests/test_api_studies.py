@@ -58,7 +58,7 @@ def test_a_study_runs_in_its_own_process_and_its_rows_come_as_json_csv_and_parqu
     location = started.headers["Location"]
     done = _wait(client, tokens["viewer"], location, {"done", "failed"})
     assert done["state"] == "done" and done["completed"] == 2 and done["summary"]["failed"] == 0
-    rows = client.get(f"{location}/members", headers=bearer(tokens["viewer"])).json()
+    rows = client.get(f"{location}/members", headers=bearer(tokens["viewer"])).json()["rows"]
     assert [r["pump_speed_rpm"] for r in rows] == [4000.0, 5000.0]
     assert rows[1]["mean_q_pump_L_min"] > rows[0]["mean_q_pump_L_min"]
     csv = client.get(f"{location}/members?format=csv", headers=bearer(tokens["viewer"])).text
@@ -76,11 +76,61 @@ def test_one_study_at_a_time_and_a_cancelled_one_keeps_its_finished_rows(api):
     deadline = time.monotonic() + 120
     while client.get(location, headers=bearer(tokens["viewer"])).json()["completed"] < 70 and time.monotonic() < deadline:
         time.sleep(0.2)  # more than one batch of rows (BATCH_ROWS) written
+    unfinished = client.get(f"{location}/members", headers=bearer(tokens["viewer"]))
+    assert unfinished.status_code == 404 and "can be read once the study ended" in unfinished.json()["detail"]
     assert client.delete(location, headers=bearer(tokens["operator"])).status_code == 202
     cancelled = _wait(client, tokens["viewer"], location, {"cancelled", "done", "failed"})
     assert cancelled["state"] == "cancelled" and 0 < cancelled["completed"] < 200
-    rows = client.get(f"{location}/members", headers=bearer(tokens["viewer"])).json()
-    assert len(rows) == cancelled["completed"]
+    rows = client.get(f"{location}/members?limit=1000", headers=bearer(tokens["viewer"])).json()
+    assert rows["total"] == len(rows["rows"]) == cancelled["completed"]
+
+
+PAGED = """name: paged
+kind: patient
+condition: hf-partial
+duration_s: 8
+design: {kind: random, members: 150, seed: 3}
+parameters:
+  pump_speed_rpm: {low: 4000, high: 6000}
+"""
+
+
+def test_the_members_come_a_page_at_a_time_sorted_by_any_column_and_bad_pages_are_422s(api):
+    client, tokens = api
+    location = _post(client, tokens["operator"], PAGED).headers["Location"]
+    assert _wait(client, tokens["viewer"], location, {"done", "failed"})["state"] == "done"
+    whole = pq.read_table(io.BytesIO(client.get(f"{location}/members?format=parquet",
+                                                headers=bearer(tokens["viewer"])).content)).to_pylist()
+
+    def page(query):
+        answer = client.get(f"{location}/members?{query}", headers=bearer(tokens["viewer"]))
+        assert answer.status_code == 200, answer.text
+        return answer.json()
+
+    first = page("")  # the default page: member order, DEFAULT_PAGE_ROWS rows
+    assert first["total"] == 150 and first["offset"] == 0 and first["limit"] == 100 and first["sort"] is None
+    assert first["columns"][:2] == ["member", "pump_speed_rpm"] and [r["member"] for r in first["rows"]] == list(range(100))
+    assert [r["member"] for r in page("limit=25&offset=140")["rows"]] == list(range(140, 150))  # across row groups
+    by_flow = sorted(whole, key=lambda r: -r["mean_q_pump_L_min"])
+    fast = page("limit=30&offset=60&sort=mean_q_pump_L_min&order=desc")
+    assert [r["member"] for r in fast["rows"]] == [r["member"] for r in by_flow[60:90]]
+    assert fast["rows"][0] == by_flow[60]  # the whole row, as the file holds it
+    assert fast["sort"] == "mean_q_pump_L_min" and fast["order"] == "desc"
+    slow = page("limit=5&sort=pump_speed_rpm")["rows"]
+    assert [r["pump_speed_rpm"] for r in slow] == sorted(r["pump_speed_rpm"] for r in whole)[:5]
+    assert page("offset=150")["rows"] == []
+    for query, field, words in (("limit=0", "query.limit", "greater than or equal to 1"),
+                                ("limit=1001", "query.limit", "less than or equal to 1000"),
+                                ("offset=-1", "query.offset", "greater than or equal to 0"),
+                                ("offset=151", "query.offset", "0 to 150"),
+                                ("sort=flow", "query.sort", "'flow' is not a column of the study's rows (columns: member, "
+                                                            "pump_speed_rpm,"),
+                                ("order=up", "query.order", "'asc' or 'desc'"),
+                                ("format=csv&limit=5", "query.limit", "pages are JSON only")):
+        answer = client.get(f"{location}/members?{query}", headers=bearer(tokens["viewer"]))
+        assert answer.status_code == 422, (query, answer.text)
+        error = answer.json()["errors"][0]
+        assert error["field"] == field and words in error["message"], (query, error)
 
 
 def test_a_bad_study_is_a_422_naming_line_and_field_and_starts_nothing(api):

@@ -3,7 +3,8 @@
 stream, and sees pump flow, mean aortic pressure and LAP against speed with a line per condition and the suction and
 valve-closing speeds marked (where the rows say they are, drawn on the canvas); a small Sobol study shows its
 indices as bars, pump speed's total index on pump flow the longest; a two-parameter grid is a heat map; the members'
-table turns pages. Screenshots go to test-artifacts/web_studies_*.png."""
+table turns pages and sorts by a clicked column, each page fetched from the server. Screenshots go to
+test-artifacts/web_studies_*.png."""
 
 import textwrap
 
@@ -85,6 +86,38 @@ def _speed_dominates_the_bars(page):
     assert widths["pump_speed_rpm"][1] > 100 and widths["pump_speed_rpm"][1] > 5 * widths["systemic_resistance"][1]
 
 
+def _column(page, name):
+    """The shown values of a column of the members' table, as numbers."""
+    return page.evaluate("""(name) => { const t = document.getElementById('st-members');
+        const i = [...t.tHead.rows[0].cells].findIndex((c) => c.querySelector('button').dataset.column === name);
+        return [...t.tBodies[0].rows].map((r) => Number(r.cells[i].textContent)); }""", name)
+
+
+def _sorted_by_the_server(page):
+    """A click on a header asks the server for the first page sorted by that column, a second click the other way;
+    the next page goes on in that order (each page fetched: limit=25 and the offset in the request)."""
+    flow = "mean_q_pump_L_min"
+    with page.expect_request(lambda r: f"sort={flow}" in r.url and "order=asc" in r.url and "limit=25" in r.url):
+        page.click(f"#st-members th button[data-column={flow}]")
+    page.wait_for_function("() => document.getElementById('st-page').textContent.endsWith('by mean_q_pump_L_min rising')"
+                           " && document.querySelectorAll('#st-members tbody tr').length === 25", timeout=TIMEOUT_MS)
+    rising = _column(page, flow)
+    assert rising == sorted(rising) and "members 1–25 of 32 (page 1 of 2)" in text(page, "#st-page")
+    minimum = float(page.evaluate("() => [...document.querySelectorAll('#st-outputs tbody tr')].find("
+                                  "(r) => r.cells[0].textContent === 'mean_q_pump_L_min').cells[1].textContent"))
+    assert rising[0] == minimum  # the summary's min heads the rising table
+    with page.expect_request(lambda r: "offset=25" in r.url and f"sort={flow}" in r.url):
+        page.click("#st-next")
+    page.wait_for_function("() => document.querySelectorAll('#st-members tbody tr').length === 7", timeout=TIMEOUT_MS)
+    assert min(_column(page, flow)) >= rising[-1]
+    page.click(f"#st-members th button[data-column={flow}]")
+    page.wait_for_function("() => document.getElementById('st-page').textContent.endsWith('falling')"
+                           " && document.querySelectorAll('#st-members tbody tr').length === 25", timeout=TIMEOUT_MS)
+    falling = _column(page, flow)
+    assert falling == sorted(falling, reverse=True) and falling[0] >= rising[-1]
+    assert page.get_attribute(f"#st-members th:has(button[data-column={flow}])", "aria-sort") == "descending"
+
+
 def _no_sideways_scroll(page):
     assert page.evaluate("() => document.documentElement.scrollWidth <= window.innerWidth + 1")
 
@@ -148,6 +181,8 @@ def test_a_phone_opens_the_sobol_study_from_the_list(server):
         _speed_dominates_the_bars(page)
         assert page.locator("#st-members tbody tr").count() == 25 and "of 32 (page 1 of 2)" in text(page, "#st-page")
         page.click("#st-next")
-        assert page.locator("#st-members tbody tr").count() == 7
+        page.wait_for_function("() => document.querySelectorAll('#st-members tbody tr').length === 7",
+                               timeout=TIMEOUT_MS)
+        _sorted_by_the_server(page)
         _no_sideways_scroll(page)
         page.screenshot(path=str(ARTIFACTS / "web_studies_sobol_phone.png"), full_page=True)

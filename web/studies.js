@@ -3,13 +3,15 @@
 // list of studies, and an opened study's results: a speed sweep as lines (pump flow, mean aortic pressure, left
 // atrial pressure against speed, a line per condition, its suction and aortic-valve-closing speeds marked), a
 // two-parameter grid as a heat map, sensitivity indices as bars, the min / median / max of every output, and the
-// members' table a page at a time.
+// members' table a page at a time from the server (GET /studies/{id}/members?limit&offset&sort&order), sorted by
+// the column whose header is clicked (again: the other way).
 "use strict";
 (() => {
 const { api, $, say, pages, API } = window.hmcl;
 const { el, plain, replaceCharts, figure, verticalLine, COLOURS } = window.hmcl.draw;
 
 const PAGE_ROWS = 25;  // members per page of the table
+const CHART_PAGE_ROWS = 1000;  // rows per request when a grid's charts read every row (the API's most)
 const SWEEP = [  // outputs of a speed sweep, each a chart against pump speed
   ["mean_q_pump_L_min", "Pump flow", "L/min"], ["mean_p_ao_mmHg", "Mean aortic pressure", "mmHg"],
   ["mean_p_la_mmHg", "Left atrial pressure", "mmHg"]];
@@ -19,7 +21,7 @@ const SPEED = "pump_speed_rpm";
 const MARKERS = [["suction", "suction from", (r) => r.suction_beats > 0, []],
                  ["valve", "aortic valve closed from", (r) => r.aortic_valve_open_beats === 0, [6, 4]]];
 
-let examples = [], following = null, opened = null;  // opened: {study, rows, page}
+let examples = [], following = null, opened = null;  // opened: {study, page, sort, order, members (the shown page)}
 
 const number = (v) => (typeof v === "number" && Number.isFinite(v) ? plain(Number(v.toPrecision(4))) : v ?? "—");
 
@@ -135,16 +137,38 @@ async function startStudy(event) {
   follow(study.id);
 }
 
+// A page of a study's rows from the server; none (total 0) before they can be read (404: none yet, or it runs).
+async function membersPage(id, offset, limit, sort, order) {
+  const query = new URLSearchParams({ offset, limit, order, ...(sort ? { sort } : {}) });
+  return api("GET", `/studies/${id}/members?${query}`).catch((error) => {
+    if (error.status === 404) return { total: 0, offset: 0, limit, sort, order, columns: [], rows: [] };
+    throw error;
+  });
+}
+
+// Every row of a grid study, for its charts (a sweep, a heat map), in pages of CHART_PAGE_ROWS.
+async function everyRow(id) {
+  const rows = [];
+  for (let total = Infinity; rows.length < total;) {
+    const page = await membersPage(id, rows.length, CHART_PAGE_ROWS, null, "asc");
+    if (!page.rows.length) break;
+    rows.push(...page.rows);
+    total = page.total;
+  }
+  return rows;
+}
+
 async function openStudy(id) {
-  let study, rows = [];
+  let study, rows = [], members;
   try {
     study = await api("GET", `/studies/${id}`);
-    rows = await api("GET", `/studies/${id}/members`).catch((error) => { if (error.status === 404) return []; throw error; });
+    members = await membersPage(id, 0, PAGE_ROWS, null, "asc");
+    if (study.design === "grid") rows = await everyRow(id);  // only a grid is drawn from its rows
   } catch (error) {
     say(`Could not open the study: ${error.message}`);
     return;
   }
-  opened = { study, rows, page: 0 };
+  opened = { study, page: 0, sort: null, order: "asc", members };
   for (const tr of $("st-list").tBodies[0].rows) tr.classList.toggle("current", tr.dataset.id === id);
   $("st-study").hidden = false;
   $("st-title").textContent = `${study.name} — ${study.kind}, ${study.design} design, ${study.state}`;
@@ -348,24 +372,49 @@ function showOutputs(summary) {
     el("td", {}, name), el("td", {}, number(o.min)), el("td", {}, number(o.median)), el("td", {}, number(o.max)))));
 }
 
+// The shown page of the members' table; a header is a button sorting by its column (again: the other way).
 function showMembers() {
-  const { rows, page } = opened;
-  const columns = rows.length ? Object.keys(rows[0]) : [];
-  const pagesCount = Math.max(1, Math.ceil(rows.length / PAGE_ROWS));
-  const shown = rows.slice(page * PAGE_ROWS, (page + 1) * PAGE_ROWS);
-  $("st-members").tHead.replaceChildren(el("tr", {}, ...columns.map((c) => el("th", {}, c))));
-  $("st-members").tBodies[0].replaceChildren(...shown.map((row) => el("tr", { class: row.error ? "faulted" : "" },
+  const { page, sort, order, members } = opened;
+  const { columns, rows, total } = members;
+  const pagesCount = Math.max(1, Math.ceil(total / PAGE_ROWS));
+  const header = (c) => {
+    const button = el("button", { type: "button", class: "st-sort", "data-column": c },
+                      c === sort ? `${c} ${order === "asc" ? "▲" : "▼"}` : c);
+    button.addEventListener("click", () => sortBy(c));
+    return el("th", { "aria-sort": c === sort ? (order === "asc" ? "ascending" : "descending") : "none" }, button);
+  };
+  $("st-members").tHead.replaceChildren(el("tr", {}, ...columns.map(header)));
+  $("st-members").tBodies[0].replaceChildren(...rows.map((row) => el("tr", { class: row.error ? "faulted" : "" },
     ...columns.map((c) => el("td", {}, String(number(row[c])))))));
-  $("st-page").textContent = rows.length ? `members ${page * PAGE_ROWS + 1}–${page * PAGE_ROWS + shown.length} of `
-    + `${rows.length} (page ${page + 1} of ${pagesCount})` : "no member finished yet";
+  $("st-page").textContent = total ? `members ${page * PAGE_ROWS + 1}–${page * PAGE_ROWS + rows.length} of `
+    + `${total} (page ${page + 1} of ${pagesCount})${sort ? `, by ${sort} ${order === "asc" ? "rising" : "falling"}` : ""}`
+    : "no member readable yet";
   $("st-prev").disabled = page === 0;
   $("st-next").disabled = page >= pagesCount - 1;
 }
 
+// Fetch and show page `page` of the opened study's table in its sort.
+async function showPage(page) {
+  const { study, sort, order } = opened;
+  try {
+    opened.members = await membersPage(study.id, page * PAGE_ROWS, PAGE_ROWS, sort, order);
+  } catch (error) {
+    say(`Could not load the members: ${error.message}`);
+    return;
+  }
+  opened.page = page;
+  showMembers();
+}
+
 function turn(step) {
   if (!opened) return;
-  opened.page = Math.max(0, Math.min(Math.ceil(opened.rows.length / PAGE_ROWS) - 1, opened.page + step));
-  showMembers();
+  showPage(Math.max(0, Math.min(Math.ceil(opened.members.total / PAGE_ROWS) - 1, opened.page + step)));
+}
+
+function sortBy(column) {
+  opened.order = opened.sort === column && opened.order === "asc" ? "desc" : "asc";
+  opened.sort = column;
+  showPage(0);
 }
 
 async function cancelStudy() {

@@ -3,7 +3,8 @@
 The body is a study document as a protocol's is (`text/yaml`, or JSON `{"yaml": ...}`); a closed-loop study names a
 shipped protocol. Validation runs in the protocol-parsing thread, off the event loop; the study itself in a
 process of its own at the lowest CPU priority, here or on a Dask scheduler the server allows (`?scheduler=`).
-Rows: `GET /studies/{id}/members` as JSON, CSV or the Parquet file; progress: `GET /studies/{id}/events` (SSE).
+Rows: `GET /studies/{id}/members` a JSON page at a time (limit, offset, sort, order), or the whole table as CSV
+or the Parquet file; progress: `GET /studies/{id}/events` (SSE).
 """
 
 import asyncio
@@ -13,6 +14,7 @@ from typing import Literal
 
 import pyarrow.csv as pa_csv
 import pyarrow.parquet as pq
+from pyarrow import ArrowInvalid
 from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.responses import FileResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
@@ -26,6 +28,7 @@ from app.api.routes.protocols import YAML_BODY, not_found, off_loop, protocol_pr
 from app.engine.protocols.protocol import ProtocolError
 from app.runtime.studies import StudyBusy
 from app.studies.progress import Progress
+from app.studies.rows import BadSort, RowsNotReadable, read_page
 from app.studies.schedulers import SchedulerError
 from app.studies.study import SHIPPED_STUDIES, member_count, parse_study
 
@@ -134,26 +137,76 @@ async def get_study(request: Request, study_id: str, _: Viewer) -> StudyOut:
         raise not_found(error) from None
 
 
-@router.get("/studies/{study_id}/members", summary="A study's rows (a member each) as JSON, CSV or Parquet",
-            responses=responses(401, 422, s404="No such study, or no row written yet"))
+MAX_PAGE_ROWS = 1000
+"""Most rows a JSON page of a study's members holds."""
+DEFAULT_PAGE_ROWS = 100
+"""Rows of a JSON page when the request names no limit."""
+
+
+class MembersPage(BaseModel):
+    """A page of a study's rows (app/studies/rows.py): a row per member, its parameters and outputs (null for NaN)."""
+
+    total: int
+    """Rows in the study's table (members finished)."""
+    offset: int
+    limit: int
+    sort: str | None
+    """The column the rows are sorted by (stable; missing values last), or None: member order."""
+    order: Literal["asc", "desc"]
+    columns: list[str]
+    """The table's columns, in its order."""
+    rows: list[dict]
+
+
+def _page_problem(field: str, message: str) -> ApiProblem:
+    return ApiProblem(422, "validation", "Invalid request", f"query.{field}: {message}",
+                      errors=[FieldProblem(field=f"query.{field}", message=message)])
+
+
+@router.get("/studies/{study_id}/members", summary="A study's rows (a member each): a JSON page, or CSV or Parquet",
+            responses={**responses(401, 422, s404="No such study, or no row readable yet (it runs)"),
+                       200: {"model": MembersPage, "description": "format=json: a page of rows; csv: text/csv; "
+                             "parquet: the file"}})
 async def study_members(request: Request, study_id: str, _: Viewer,
-                        format: Literal["json", "csv", "parquet"] = Query("json")):
+                        format: Literal["json", "csv", "parquet"] = Query("json", description="json: a page of "
+                                                                         "rows; csv, parquet: the whole table"),
+                        limit: int | None = Query(None, ge=1, le=MAX_PAGE_ROWS, description=f"rows of the JSON "
+                                                  f"page (default {DEFAULT_PAGE_ROWS})"),
+                        offset: int | None = Query(None, ge=0, description="first row of the JSON page (default 0)"),
+                        sort: str | None = Query(None, description="a column to sort the JSON page by "
+                                                 "(default: member order)"),
+                        order: Literal["asc", "desc"] = Query("asc", description="the sort's direction")):
     try:
         path = _jobs(request).members_file(study_id)
     except KeyError as error:
         raise not_found(error) from None
     if path is None:
         raise ApiProblem(404, "not-found", "Not Found", f"study '{study_id}' has no rows yet")
-    if format == "parquet":
-        return FileResponse(path, media_type="application/vnd.apache.parquet", filename=f"{study_id}.parquet")
-    table = await off_loop(request, pq.read_table, path)
-    if format == "json":
-        return [{k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in row.items()}
-                for row in table.to_pylist()]  # JSON has no NaN
-    sink = io.BytesIO()
-    pa_csv.write_csv(table, sink)
-    return Response(sink.getvalue(), media_type="text/csv",
-                    headers={"Content-Disposition": f'attachment; filename="{study_id}.csv"'})
+    if format != "json":
+        given = next((n for n, v in (("limit", limit), ("offset", offset), ("sort", sort)) if v is not None), None)
+        if given is not None:
+            raise _page_problem(given, f"pages are JSON only (format=json); format={format} is the whole table")
+        if format == "parquet":
+            return FileResponse(path, media_type="application/vnd.apache.parquet", filename=f"{study_id}.parquet")
+    try:
+        if format == "csv":
+            table = await off_loop(request, pq.read_table, path)
+            sink = io.BytesIO()
+            pa_csv.write_csv(table, sink)
+            return Response(sink.getvalue(), media_type="text/csv",
+                            headers={"Content-Disposition": f'attachment; filename="{study_id}.csv"'})
+        limit = DEFAULT_PAGE_ROWS if limit is None else limit
+        page = await off_loop(request, read_page, path, offset or 0, limit, sort, order)
+    except (RowsNotReadable, ArrowInvalid) as error:
+        raise ApiProblem(404, "not-found", "Not Found", str(error).splitlines()[0]) from None
+    except BadSort as error:
+        raise _page_problem("sort", str(error)) from None
+    if (offset or 0) > page.total:
+        raise _page_problem("offset", f"0 to {page.total} (the study has {page.total} rows)")
+    rows = [{k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in row.items()}
+            for row in page.rows.to_pylist()]  # JSON has no NaN
+    return MembersPage(total=page.total, offset=offset or 0, limit=limit, sort=sort, order=order,
+                       columns=page.columns, rows=rows)
 
 
 @router.delete("/studies/{study_id}", status_code=202, summary="Cancel a running study (its finished rows are kept)",
