@@ -1,6 +1,7 @@
 """A study on a Dask distributed cluster (issue 17): a LocalCluster of two worker processes on loopback gives the
-rows of the local run bit for bit, a worker killed mid-study has its chunks redone, and a scheduler that does not
-answer is one clear error within the timeout with nothing written."""
+rows of the local run bit for bit (through run_study and through the HTTP API's allowed schedulers), a worker killed
+mid-study has its chunks redone, and a scheduler that does not answer is one clear error within the timeout with
+nothing written."""
 
 import json
 import os
@@ -108,21 +109,49 @@ def test_a_cancelled_cluster_study_keeps_the_rows_that_ended(tmp_path, cluster, 
     assert json.loads((tmp_path / "dask" / "summary.json").read_text())["cancelled"]
 
 
-def test_a_study_started_through_the_api_runs_on_an_allowed_scheduler_only(tmp_path, cluster):
+def test_a_study_started_over_http_on_an_allowed_scheduler_gives_the_local_rows_and_others_are_refused(tmp_path,
+                                                                                                         cluster):
+    """POST /api/v1/studies?scheduler= (hmcl serve --allow-scheduler's list) against the LocalCluster: the study's
+    own process sends the chunks there, and its Parquet rows are the local run's bit for bit; a scheduler not on the
+    list is a 422 naming query.scheduler and the allowed one, with nothing started."""
+    import io
     import time
 
-    from app.runtime.studies import StudyJobs
+    from fastapi.testclient import TestClient
 
-    text = textwrap.dedent(STUDY).lstrip().replace("members: 48", "members: 6")
-    jobs = StudyJobs(tmp_path / "studies", allowed_schedulers=(cluster.scheduler_address,))
-    with pytest.raises(schedulers.SchedulerError, match="is not a scheduler of this server"):
-        jobs.start(text, "tcp://127.0.0.1:1")
-    assert jobs.list() == []  # nothing written
-    started = jobs.start(text, cluster.scheduler_address)
-    deadline = time.monotonic() + 120
-    while jobs.get(started["id"])["state"] == "running" and time.monotonic() < deadline:
-        time.sleep(0.2)
-    done = jobs.get(started["id"])
-    assert done["state"] == "done" and done["scheduler"] == cluster.scheduler_address
-    assert done["summary"]["scheduler"] == cluster.scheduler_address and done["summary"]["completed"] == 6
-    jobs.close()
+    from api_support import PROTOCOLS_DIR, ROLES, bearer
+    from app.api.app import create_app
+    from app.api.context import AppContext
+
+    text = textwrap.dedent(STUDY).lstrip()
+    context = AppContext.open(tmp_path / "data", protocols_dir=PROTOCOLS_DIR,
+                              allowed_schedulers=(cluster.scheduler_address,))
+    tokens = {role: context.api.create_token(role, label=f"test {role}")[0] for role in ROLES}
+    try:
+        with TestClient(create_app(context)) as client:
+            def post(scheduler):
+                return client.post(f"/api/v1/studies?scheduler={scheduler}", content=text,
+                                   headers={"Content-Type": "text/yaml", **bearer(tokens["operator"])})
+
+            refused = post("tcp://127.0.0.1:1")
+            assert refused.status_code == 422
+            error = refused.json()["errors"][0]
+            assert error["field"] == "query.scheduler" and f"(allowed: {cluster.scheduler_address};" in error["message"]
+            assert client.get("/api/v1/studies", headers=bearer(tokens["viewer"])).json() == []  # nothing started
+            started = post(cluster.scheduler_address)
+            assert started.status_code == 202 and started.json()["scheduler"] == cluster.scheduler_address
+            location = started.headers["Location"]
+            deadline = time.monotonic() + 180
+            while (study := client.get(location, headers=bearer(tokens["viewer"])).json())["state"] == "running":
+                assert time.monotonic() < deadline, study
+                time.sleep(0.2)
+            assert study["state"] == "done" and study["summary"]["scheduler"] == cluster.scheduler_address
+            assert study["summary"]["completed"] == 48 and study["summary"]["failed"] == 0
+            remote = pq.read_table(io.BytesIO(client.get(f"{location}/members?format=parquet",
+                                                         headers=bearer(tokens["viewer"])).content))
+    finally:
+        context.close()
+    local_study, _ = load_study(study_file(tmp_path, STUDY))
+    local = run_study(local_study, None, tmp_path / "local", workers=1)
+    assert remote.equals(pq.read_table(tmp_path / "local" / "members.parquet"))
+    assert study["summary"]["outputs"] == local["outputs"]
