@@ -12,13 +12,13 @@ every core), so patient chunks run in this process; closed-loop members run one 
 processes (spawn; `workers`) when the study is long enough to pay for starting one (POOL_WORTH_S), else in this
 process. Either kind may run on a Dask cluster instead (`scheduler`, schedulers.py). Rows are written in member order in batches of
 BATCH_ROWS as they complete, so memory stays flat (on a cluster, chunks that end before an earlier one wait for it)
-and a cancelled study (Ctrl-C) keeps every finished row. A member's result does not depend on the process or the
+and a cancelled study (Ctrl-C) keeps every finished row; the summary's min / median / max are read back from the
+table a column at a time once it is closed (summary.py: one column's memory). A member's result does not depend on the process or the
 machine that ran it: the rows are the same. A sensitivity design (sobol, morris) adds the indices of every numeric
 output (sensitivity.py) once every member ran.
 """
 
 import json
-import math
 import os
 from pathlib import Path
 
@@ -38,6 +38,7 @@ from app.studies.progress import ProgressMeter
 from app.studies.schedulers import DaskChunks, LocalChunks
 from app.studies.sensitivity import indices
 from app.studies.study import SENSITIVITY_DESIGNS, Study, members
+from app.studies.summary import as_floats, column_ranges, numeric_columns
 from app.units import ml_to_m3
 
 BATCH_ROWS = 64
@@ -175,13 +176,10 @@ class _ParquetRows:
             self._writer.close()
 
 
-def _summary(study: Study, total: int, rows_numeric: dict, done: int, failed: int, seconds: float,
-             cancelled: bool) -> dict:
-    """The run's counts and timing, and min / median / max of every numeric column over the members that have it
-    (parameters included)."""
-    outputs = {name: {"min": float(np.nanmin(v)), "median": float(np.nanmedian(v)), "max": float(np.nanmax(v))}
-               for name, v in ((n, np.asarray(vals, dtype=float)) for n, vals in rows_numeric.items())
-               if np.isfinite(v).any()}
+def _summary(study: Study, total: int, path: Path, done: int, failed: int, seconds: float, cancelled: bool) -> dict:
+    """The run's counts and timing, and min / median / max of every numeric column of the rows written to path
+    over the members that have it (parameters included; summary.column_ranges, read back a column at a time)."""
+    outputs = column_ranges(path) if path.exists() else {}
     return {"study": study.name, "kind": study.kind, "members": total, "completed": done, "failed": failed,
             "cancelled": cancelled, "seconds": seconds, "members_per_s": done / seconds if seconds > 0 else None,
             "outputs": outputs}
@@ -197,20 +195,12 @@ def chunked(study: Study, workers: int) -> list[list[dict]]:
     return [todo[:1]] + [todo[i:i + size] for i in range(1, len(todo), size)] if todo else []
 
 
-def _numeric(row: dict, numeric: dict) -> None:
-    for key, value in row.items():
-        if isinstance(value, (int, float)) and not isinstance(value, bool) and key != "member":
-            numeric.setdefault(key, []).append(value if math.isfinite(value) else math.nan)
-
-
 def _sensitivity(study: Study, path: Path) -> dict:
     """The sensitivity indices of every numeric output of the rows in path (sensitivity.indices)."""
     table = pq.read_table(path)
     names = list(study.parameters)
     inputs = np.column_stack([table.column(n).to_numpy() for n in names])
-    outputs = {f.name: table.column(f.name).to_numpy(zero_copy_only=False).astype(float)
-               for f in table.schema if f.name not in (*names, "member")
-               and (pa.types.is_floating(f.type) or pa.types.is_integer(f.type))}
+    outputs = {name: as_floats(table.column(name)) for name in numeric_columns(table.schema, ("member", *names))}
     return indices(study, inputs, outputs)
 
 
@@ -231,7 +221,7 @@ def run_study(study: Study, protocol: Protocol | None, out_dir: str | Path, work
     results = DaskChunks(scheduler, run_chunk, study, protocol, chunks) if scheduler else None  # connects first
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    table, batch, numeric, ended = _ParquetRows(out / "members.parquet"), [], {}, {}
+    table, batch, ended = _ParquetRows(out / "members.parquet"), [], {}
     meter = ProgressMeter(total, progress)
     cancelled, written = False, 0
     threads = numba.get_num_threads()
@@ -247,9 +237,7 @@ def run_study(study: Study, protocol: Protocol | None, out_dir: str | Path, work
             ended[index] = rows
             meter.add(rows)
             while written in ended:
-                for row in ended.pop(written):
-                    _numeric(row, numeric)
-                    batch.append(row)
+                batch.extend(ended.pop(written))
                 written += 1
                 if len(batch) >= BATCH_ROWS:
                     table.write(batch)
@@ -261,13 +249,11 @@ def run_study(study: Study, protocol: Protocol | None, out_dir: str | Path, work
         if results is not None:
             results.close()
         for index in sorted(ended):  # chunks that ended after one still running (a cancelled cluster study)
-            for row in ended[index]:
-                _numeric(row, numeric)
-                batch.append(row)
+            batch.extend(ended[index])
         if batch:
             table.write(batch)
         table.close()
-    summary = _summary(study, total, numeric, meter.done, meter.failed, meter.elapsed_s(), cancelled)
+    summary = _summary(study, total, table.path, meter.done, meter.failed, meter.elapsed_s(), cancelled)
     summary["columns_dropped"] = sorted(table.dropped)
     summary["scheduler"] = scheduler or "local"
     if study.design.kind in SENSITIVITY_DESIGNS and not cancelled and table.path.exists():
