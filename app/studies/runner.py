@@ -186,12 +186,15 @@ def _summary(study: Study, total: int, path: Path, done: int, failed: int, secon
 
 
 def chunked(study: Study, workers: int) -> list[list[dict]]:
-    """The study's members (`{"member": index, **parameters}`) in chunks: the first member alone (it runs first, in
-    this process, to estimate the study's length), then chunks of CHUNK_MEMBERS for the patient kind (the cohort
-    kernel's width) or of about 1/8 of a worker's share, at most BATCH_ROWS, for the closed-loop kind (a progress
-    report at least every BATCH_ROWS members)."""
+    """The study's members (`{"member": index, **parameters}`) in chunks. Patient kind: chunks of CHUNK_MEMBERS from
+    the first (the cohort kernel's width: every chunk but the last fills a block per core; a lone first member would
+    take a block's time with a core idle). Closed-loop kind: the first member alone (it runs first, in this process,
+    to estimate the study's length: POOL_WORTH_S), then chunks of about 1/8 of a worker's share, at most BATCH_ROWS
+    (a progress report at least every BATCH_ROWS members)."""
     todo = [{"member": i, **m} for i, m in enumerate(members(study))]
-    size = CHUNK_MEMBERS if study.kind == "patient" else max(1, min(BATCH_ROWS, (len(todo) - 1) // (8 * workers)))
+    if study.kind == "patient":
+        return [todo[i:i + CHUNK_MEMBERS] for i in range(0, len(todo), CHUNK_MEMBERS)]
+    size = max(1, min(BATCH_ROWS, (len(todo) - 1) // (8 * workers)))
     return [todo[:1]] + [todo[i:i + size] for i in range(1, len(todo), size)] if todo else []
 
 
