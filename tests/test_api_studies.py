@@ -85,14 +85,7 @@ def test_one_study_at_a_time_and_a_cancelled_one_keeps_its_finished_rows(api):
     assert rows["total"] == len(rows["rows"]) == cancelled["completed"]
 
 
-PAGED = """name: paged
-kind: patient
-condition: hf-partial
-duration_s: 8
-design: {kind: random, members: 150, seed: 3}
-parameters:
-  pump_speed_rpm: {low: 4000, high: 6000}
-"""
+PAGED = LONG.replace("duration_s: 30", "duration_s: 8").replace("members: 200", "members: 150")
 
 
 def test_the_members_come_a_page_at_a_time_sorted_by_any_column_and_bad_pages_are_422s(api):
@@ -109,22 +102,23 @@ def test_the_members_come_a_page_at_a_time_sorted_by_any_column_and_bad_pages_ar
 
     first = page("")  # the default page: member order, DEFAULT_PAGE_ROWS rows
     assert first["total"] == 150 and first["offset"] == 0 and first["limit"] == 100 and first["sort"] is None
-    assert first["columns"][:2] == ["member", "pump_speed_rpm"] and [r["member"] for r in first["rows"]] == list(range(100))
+    assert first["columns"][:2] == ["member", "contractility"]
+    assert [r["member"] for r in first["rows"]] == list(range(100))
     assert [r["member"] for r in page("limit=25&offset=140")["rows"]] == list(range(140, 150))  # across row groups
     by_flow = sorted(whole, key=lambda r: -r["mean_q_pump_L_min"])
     fast = page("limit=30&offset=60&sort=mean_q_pump_L_min&order=desc")
     assert [r["member"] for r in fast["rows"]] == [r["member"] for r in by_flow[60:90]]
     assert fast["rows"][0] == by_flow[60]  # the whole row, as the file holds it
     assert fast["sort"] == "mean_q_pump_L_min" and fast["order"] == "desc"
-    slow = page("limit=5&sort=pump_speed_rpm")["rows"]
-    assert [r["pump_speed_rpm"] for r in slow] == sorted(r["pump_speed_rpm"] for r in whole)[:5]
+    weak = page("limit=5&sort=contractility")["rows"]
+    assert [r["contractility"] for r in weak] == sorted(r["contractility"] for r in whole)[:5]
     assert page("offset=150")["rows"] == []
     for query, field, words in (("limit=0", "query.limit", "greater than or equal to 1"),
                                 ("limit=1001", "query.limit", "less than or equal to 1000"),
                                 ("offset=-1", "query.offset", "greater than or equal to 0"),
                                 ("offset=151", "query.offset", "0 to 150"),
-                                ("sort=flow", "query.sort", "'flow' is not a column of the study's rows (columns: member, "
-                                                            "pump_speed_rpm,"),
+                                ("sort=flow", "query.sort",
+                                 "'flow' is not a column of the study's rows (columns: member, contractility,"),
                                 ("order=up", "query.order", "'asc' or 'desc'"),
                                 ("format=csv&limit=5", "query.limit", "pages are JSON only")):
         answer = client.get(f"{location}/members?{query}", headers=bearer(tokens["viewer"]))

@@ -99,8 +99,8 @@ def _sorted_by_the_server(page):
     flow = "mean_q_pump_L_min"
     with page.expect_request(lambda r: f"sort={flow}" in r.url and "order=asc" in r.url and "limit=25" in r.url):
         page.click(f"#st-members th button[data-column={flow}]")
-    page.wait_for_function("() => document.getElementById('st-page').textContent.endsWith('by mean_q_pump_L_min rising')"
-                           " && document.querySelectorAll('#st-members tbody tr').length === 25", timeout=TIMEOUT_MS)
+    page.wait_for_function("() => document.getElementById('st-page').textContent.endsWith("
+                           "'by mean_q_pump_L_min rising') && document.querySelectorAll('#st-members tbody tr').length === 25", timeout=TIMEOUT_MS)
     rising = _column(page, flow)
     assert rising == sorted(rising) and "members 1–25 of 32 (page 1 of 2)" in text(page, "#st-page")
     minimum = float(page.evaluate("() => [...document.querySelectorAll('#st-outputs tbody tr')].find("

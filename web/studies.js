@@ -386,9 +386,9 @@ function showMembers() {
   $("st-members").tHead.replaceChildren(el("tr", {}, ...columns.map(header)));
   $("st-members").tBodies[0].replaceChildren(...rows.map((row) => el("tr", { class: row.error ? "faulted" : "" },
     ...columns.map((c) => el("td", {}, String(number(row[c])))))));
+  const sorted = sort ? `, by ${sort} ${order === "asc" ? "rising" : "falling"}` : "";
   $("st-page").textContent = total ? `members ${page * PAGE_ROWS + 1}–${page * PAGE_ROWS + rows.length} of `
-    + `${total} (page ${page + 1} of ${pagesCount})${sort ? `, by ${sort} ${order === "asc" ? "rising" : "falling"}` : ""}`
-    : "no member readable yet";
+    + `${total} (page ${page + 1} of ${pagesCount})${sorted}` : "no member readable yet";
   $("st-prev").disabled = page === 0;
   $("st-next").disabled = page >= pagesCount - 1;
 }

@@ -58,6 +58,6 @@ def read_page(path: Path, offset: int, limit: int, sort: str | None = None, orde
         if not len(needed):
             return RowsPage(total, columns, table_file.schema_arrow.empty_table())
         read = table_file.read_row_groups(needed.tolist())
-        read_starts = np.concatenate([[0], np.cumsum([group_rows[g] for g in needed])])  # where each group begins in read
+        read_starts = np.concatenate([[0], np.cumsum([group_rows[g] for g in needed])])  # each group's first, in read
         local = read_starts[np.searchsorted(needed, groups)] + positions - starts[groups]
         return RowsPage(total, columns, read.take(pa.array(local)))

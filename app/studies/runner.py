@@ -13,8 +13,8 @@ processes (spawn; `workers`) when the study is long enough to pay for starting o
 process. Either kind may run on a Dask cluster instead (`scheduler`, schedulers.py). Rows are written in member order in batches of
 BATCH_ROWS as they complete, so memory stays flat (on a cluster, chunks that end before an earlier one wait for it)
 and a cancelled study (Ctrl-C) keeps every finished row; the summary's min / median / max are read back from the
-table a column at a time once it is closed (summary.py: one column's memory). A member's result does not depend on the process or the
-machine that ran it: the rows are the same. A sensitivity design (sobol, morris) adds the indices of every numeric
+table a column at a time once it is closed (summary.py: one column's memory). A member's result does not depend on
+the process or the machine that ran it: the rows are the same. A sensitivity design (sobol, morris) adds the indices of every numeric
 output (sensitivity.py) once every member ran.
 """
 
