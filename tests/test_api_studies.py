@@ -76,8 +76,9 @@ def test_one_study_at_a_time_and_a_cancelled_one_keeps_its_finished_rows(api):
     deadline = time.monotonic() + 120
     while client.get(location, headers=bearer(tokens["viewer"])).json()["completed"] < 70 and time.monotonic() < deadline:
         time.sleep(0.2)  # more than one batch of rows (BATCH_ROWS) written
-    unfinished = client.get(f"{location}/members", headers=bearer(tokens["viewer"]))
-    assert unfinished.status_code == 404 and "can be read once the study ended" in unfinished.json()["detail"]
+    for query in ("", "?format=csv", "?format=parquet"):  # the table is written until the study ends
+        unfinished = client.get(f"{location}/members{query}", headers=bearer(tokens["viewer"]))
+        assert unfinished.status_code == 404 and "can be read once it ended" in unfinished.json()["detail"], query
     assert client.delete(location, headers=bearer(tokens["operator"])).status_code == 202
     cancelled = _wait(client, tokens["viewer"], location, {"cancelled", "done", "failed"})
     assert cancelled["state"] == "cancelled" and 0 < cancelled["completed"] < 200
@@ -120,7 +121,8 @@ def test_the_members_come_a_page_at_a_time_sorted_by_any_column_and_bad_pages_ar
                                 ("sort=flow", "query.sort",
                                  "'flow' is not a column of the study's rows (columns: member, contractility,"),
                                 ("order=up", "query.order", "'asc' or 'desc'"),
-                                ("format=csv&limit=5", "query.limit", "pages are JSON only")):
+                                ("format=csv&limit=5", "query.limit", "pages are JSON only"),
+                                ("format=parquet&order=desc", "query.order", "format=parquet is the whole table")):
         answer = client.get(f"{location}/members?{query}", headers=bearer(tokens["viewer"]))
         assert answer.status_code == 422, (query, answer.text)
         error = answer.json()["errors"][0]

@@ -63,7 +63,7 @@ def test_a_file_being_written_and_an_unknown_column_are_their_errors(tmp_path):
     path = tmp_path / "members.parquet"
     writer = pq.ParquetWriter(path, pa.schema([("member", pa.int64())]))
     writer.write_table(pa.table({"member": [0, 1]}))
-    with pytest.raises(RowsNotReadable, match="once the study ended"):
+    with pytest.raises(RowsNotReadable, match="can be read once it ended"):
         read_page(path, 0, 10)
     writer.close()
     assert _members(read_page(path, 0, 10)) == [0, 1]

@@ -33,8 +33,21 @@ class RowsPage:
 def _open(path: Path) -> pq.ParquetFile:
     try:
         return pq.ParquetFile(path)
-    except pa.ArrowInvalid as error:
-        raise RowsNotReadable(f"the rows of {path.parent.name} can be read once the study ended ({error})") from None
+    except pa.ArrowInvalid:
+        raise RowsNotReadable(f"the rows of study '{path.parent.name}' can be read once it ended (the table is "
+                              "written until then)") from None
+
+
+def check_readable(path: Path) -> None:
+    """RowsNotReadable while the study writes the table at path (its footer, read here, comes last)."""
+    with _open(path):
+        pass
+
+
+def whole_table(path: Path) -> pa.Table:
+    """Every row of the table at path; RowsNotReadable while the study writes it."""
+    with _open(path) as table_file:
+        return table_file.read()
 
 
 def read_page(path: Path, offset: int, limit: int, sort: str | None = None, order: str = "asc") -> RowsPage:

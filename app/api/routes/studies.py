@@ -13,8 +13,6 @@ import math
 from typing import Literal
 
 import pyarrow.csv as pa_csv
-import pyarrow.parquet as pq
-from pyarrow import ArrowInvalid
 from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.responses import FileResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
@@ -28,7 +26,7 @@ from app.api.routes.protocols import YAML_BODY, not_found, off_loop, protocol_pr
 from app.engine.protocols.protocol import ProtocolError
 from app.runtime.studies import StudyBusy
 from app.studies.progress import Progress
-from app.studies.rows import BadSort, RowsNotReadable, read_page
+from app.studies.rows import BadSort, RowsNotReadable, check_readable, read_page, whole_table
 from app.studies.schedulers import SchedulerError
 from app.studies.study import SHIPPED_STUDIES, member_count, parse_study
 
@@ -175,7 +173,8 @@ async def study_members(request: Request, study_id: str, _: Viewer,
                         offset: int | None = Query(None, ge=0, description="first row of the JSON page (default 0)"),
                         sort: str | None = Query(None, description="a column to sort the JSON page by "
                                                  "(default: member order)"),
-                        order: Literal["asc", "desc"] = Query("asc", description="the sort's direction")):
+                        order: Literal["asc", "desc"] | None = Query(None, description="the sort's direction "
+                                                                     "(default asc)")):
     try:
         path = _jobs(request).members_file(study_id)
     except KeyError as error:
@@ -183,30 +182,31 @@ async def study_members(request: Request, study_id: str, _: Viewer,
     if path is None:
         raise ApiProblem(404, "not-found", "Not Found", f"study '{study_id}' has no rows yet")
     if format != "json":
-        given = next((n for n, v in (("limit", limit), ("offset", offset), ("sort", sort)) if v is not None), None)
+        paging = (("limit", limit), ("offset", offset), ("sort", sort), ("order", order))
+        given = next((name for name, value in paging if value is not None), None)
         if given is not None:
             raise _page_problem(given, f"pages are JSON only (format=json); format={format} is the whole table")
-        if format == "parquet":
-            return FileResponse(path, media_type="application/vnd.apache.parquet", filename=f"{study_id}.parquet")
+    limit, offset, order = DEFAULT_PAGE_ROWS if limit is None else limit, offset or 0, order or "asc"
     try:
+        if format == "parquet":
+            await off_loop(request, check_readable, path)  # the study closed it: not a half-written file
+            return FileResponse(path, media_type="application/vnd.apache.parquet", filename=f"{study_id}.parquet")
         if format == "csv":
-            table = await off_loop(request, pq.read_table, path)
             sink = io.BytesIO()
-            pa_csv.write_csv(table, sink)
+            pa_csv.write_csv(await off_loop(request, whole_table, path), sink)
             return Response(sink.getvalue(), media_type="text/csv",
                             headers={"Content-Disposition": f'attachment; filename="{study_id}.csv"'})
-        limit = DEFAULT_PAGE_ROWS if limit is None else limit
-        page = await off_loop(request, read_page, path, offset or 0, limit, sort, order)
-    except (RowsNotReadable, ArrowInvalid) as error:
-        raise ApiProblem(404, "not-found", "Not Found", str(error).splitlines()[0]) from None
+        page = await off_loop(request, read_page, path, offset, limit, sort, order)
+    except RowsNotReadable as error:
+        raise ApiProblem(404, "not-found", "Not Found", str(error)) from None
     except BadSort as error:
         raise _page_problem("sort", str(error)) from None
-    if (offset or 0) > page.total:
+    if offset > page.total:
         raise _page_problem("offset", f"0 to {page.total} (the study has {page.total} rows)")
     rows = [{k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in row.items()}
             for row in page.rows.to_pylist()]  # JSON has no NaN
-    return MembersPage(total=page.total, offset=offset or 0, limit=limit, sort=sort, order=order,
-                       columns=page.columns, rows=rows)
+    return MembersPage(total=page.total, offset=offset, limit=limit, sort=sort, order=order, columns=page.columns,
+                       rows=rows)
 
 
 @router.delete("/studies/{study_id}", status_code=202, summary="Cancel a running study (its finished rows are kept)",
