@@ -178,3 +178,23 @@ def test_progress_reports_done_failed_rate_and_eta_after_each_chunk(tmp_path, ca
     assert main(["study", str(tmp_path / "study.yaml"), "--out", str(tmp_path / "cli"), "--workers", "1"]) == 0
     lines = capsys.readouterr().err.strip().splitlines()  # not a terminal: plain lines, the last at the end
     assert lines[-1].startswith("study: 4/4 members (1 failed), ") and "members/s, eta 0 s" in lines[-1]
+
+
+def test_a_cancel_landing_between_a_chunk_s_end_and_its_count_keeps_the_counts_equal_to_the_rows(tmp_path, monkeypatch):
+    """Ctrl-C (SIGINT) is raised at Python's next check after the kernel returns: here at the entry of the meter's
+    count of the second chunk, whose rows are already kept. The summary counts what the file holds."""
+    monkeypatch.setattr(runner, "CHUNK_MEMBERS", 2)
+    calls, add = [], runner.ProgressMeter.add
+
+    def interrupted_add(meter, rows):
+        calls.append(len(rows))
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        add(meter, rows)
+
+    monkeypatch.setattr(runner.ProgressMeter, "add", interrupted_add)
+    study, _ = load_study(study_file(tmp_path, PATIENT_GRID))
+    summary = run_study(study, None, tmp_path / "out", workers=1)
+    rows = pq.read_table(tmp_path / "out" / "members.parquet").to_pylist()
+    assert summary["cancelled"] and summary["completed"] == len(rows) == 4
+    assert [row["member"] for row in rows] == [0, 1, 2, 3]

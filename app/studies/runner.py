@@ -157,10 +157,12 @@ def _schema(rows: list[dict], names: list[str]) -> pa.Schema:
 
 class _ParquetRows:
     """Rows appended in batches to one Parquet file; the columns are the first batch's (later rows missing one get a
-    null, a column a later row adds is listed in `dropped`)."""
+    null, a column a later row adds is listed in `dropped`). `rows` and `failed` count what the file holds: the
+    summary's counts, so a cancel that lands between a chunk's end and its count cannot make them disagree."""
 
     def __init__(self, path: Path) -> None:
         self.path, self._writer, self._names, self.dropped = path, None, None, set()
+        self.rows = self.failed = 0
 
     def write(self, rows: list[dict]) -> None:
         if self._writer is None:
@@ -170,6 +172,8 @@ class _ParquetRows:
         table = pa.Table.from_pylist([{k: row.get(k) for k in self._names} for row in rows],
                                      schema=self._writer.schema)
         self._writer.write_table(table)
+        self.rows += len(rows)
+        self.failed += sum(row["error"] is not None for row in rows)
 
     def close(self) -> None:
         if self._writer is not None:
@@ -256,7 +260,7 @@ def run_study(study: Study, protocol: Protocol | None, out_dir: str | Path, work
         if batch:
             table.write(batch)
         table.close()
-    summary = _summary(study, total, table.path, meter.done, meter.failed, meter.elapsed_s(), cancelled)
+    summary = _summary(study, total, table.path, table.rows, table.failed, meter.elapsed_s(), cancelled)
     summary["columns_dropped"] = sorted(table.dropped)
     summary["scheduler"] = scheduler or "local"
     if study.design.kind in SENSITIVITY_DESIGNS and not cancelled and table.path.exists():
