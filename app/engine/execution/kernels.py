@@ -53,7 +53,7 @@ def compile_step_kernels() -> None:
     setpoints = (state.kind, state.design_code, state.gains, rig, True, params, 91.0, 70.0,
                  np.full(3, np.nan), 0.0, 0.0, ENGINE_STEP_S)
     row = np.zeros(len(telemetry_signals(PROGRAM_SIGNALS)))
-    program_step(setpoints, sensors, state.arrays, np.zeros(F.N_ACTUATORS), row[len(row) - len(PROGRAM_SIGNALS):])
+    program_step(setpoints, sensors, *state.arrays, np.zeros(F.N_ACTUATORS), row[len(row) - len(PROGRAM_SIGNALS):])
     state.start_patient(patient_set, params, 91.0, 4450.0, settle_beats=1)
     state.prepare_set_points(params, 91.0, 5000.0, True)
 

@@ -61,5 +61,11 @@ def sim_periods(context, setpoints, n_steps, k0, dt_s):
 @njit(cache=True)
 def hardware_period(context, setpoints, t_s, late_s, sensors, validity, have_frame):
     """One period between a driver's read and write (step.engine_step); returns whether the frame was used."""
-    return engine_step(t_s, late_s, sensors, validity, have_frame, context.supervisor, setpoints, context.program,
+    sv_state, sv_table, sv_previous, sv_frozen, sv_low, sv_high, sv_clamp_counts, sv_last_good, sv_snapshot = \
+        context.supervisor
+    patient_state, patient_out, refs, control, history, learning, filter_ad, filter_bd, filter_lv, filter_ao, \
+        counters = context.program
+    return engine_step(t_s, late_s, sensors, validity, have_frame, sv_state, sv_table, sv_previous, sv_frozen, sv_low,
+                       sv_high, sv_clamp_counts, sv_last_good, sv_snapshot, setpoints, patient_state, patient_out,
+                       refs, control, history, learning, filter_ad, filter_bd, filter_lv, filter_ao, counters,
                        context.command, context.row)

@@ -53,16 +53,18 @@ SETPOINT_FIELDS = ("kind", "design", "gains", "rig_nominal", "patient_on", "pati
 
 
 @njit(cache=True, inline="always")
-def program_step(setpoints, sensors, arrays, actuators, row):
-    """The program's part of one step: references, controller (actuators written in place), its telemetry columns."""
+def program_step(setpoints, sensors, patient_state, patient_out, refs, control, history, learning, filter_ad,
+                 filter_bd, filter_lv, filter_ao, counters, actuators, row):
+    """The program's part of one step: references, controller (actuators written in place), its telemetry columns.
+    patient_state .. counters: the ProgramArrays, each array passed (safety.frame_arrays says why)."""
     kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, speed_Hz, explicit_refs, segment_index, \
         in_analysis, dt_s = setpoints
-    row[P_YREF_LV], row[P_YREF_AO] = PS.step_with_references(kind, design, gains, rig_nominal, patient_on,
-                                                             patient_params, hr_bpm, explicit_refs, dt_s, sensors,
-                                                             arrays, actuators)
+    row[P_YREF_LV], row[P_YREF_AO] = PS.step_with_references(
+        kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, explicit_refs, dt_s, sensors,
+        patient_state, patient_out, refs, control, history, learning, filter_ad, filter_bd, filter_lv, filter_ao,
+        counters, actuators)
     actuators[F.A_SPEED] = speed_Hz
     actuators[F.A_SAFETY_OPEN] = 1.0
-    refs, ctl = arrays.refs, arrays.control
     row[P_W_LV] = refs[C.R_W_LV]
     row[P_W_AO] = refs[C.R_W_AO]
     row[P_W_H] = refs[C.R_W_H]
@@ -70,14 +72,14 @@ def program_step(setpoints, sensors, arrays, actuators, row):
     row[P_NEW_BEAT] = refs[C.R_NEW_BEAT]
     row[P_SEGMENT] = segment_index
     row[P_IN_ANALYSIS] = in_analysis
-    row[P_MDOT_LV] = ctl[C.C_MDOT_LV]
-    row[P_MDOT_AO] = ctl[C.C_MDOT_AO]
-    row[P_SAT_LV] = ctl[C.C_SAT_LV]
-    row[P_SAT_AO] = ctl[C.C_SAT_AO]
-    row[P_SAT_BACK] = ctl[C.C_SAT_BACK]
-    row[P_BACK_TARGET] = ctl[C.C_BACK_TARGET]
-    row[P_V_LV] = arrays.patient_out[patient.Y_V_LV_M3] if patient_on else np.nan
-    row[P_SUCTION] = arrays.patient_out[patient.Y_SUCTION_R_PA_S_PER_M3] if patient_on else 0.0
+    row[P_MDOT_LV] = control[C.C_MDOT_LV]
+    row[P_MDOT_AO] = control[C.C_MDOT_AO]
+    row[P_SAT_LV] = control[C.C_SAT_LV]
+    row[P_SAT_AO] = control[C.C_SAT_AO]
+    row[P_SAT_BACK] = control[C.C_SAT_BACK]
+    row[P_BACK_TARGET] = control[C.C_BACK_TARGET]
+    row[P_V_LV] = patient_out[patient.Y_V_LV_M3] if patient_on else np.nan
+    row[P_SUCTION] = patient_out[patient.Y_SUCTION_R_PA_S_PER_M3] if patient_on else 0.0
 
 
 def _steps_to(t_s: float, dt_s: float) -> int:

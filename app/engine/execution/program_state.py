@@ -87,19 +87,19 @@ def loop_step(kind, design, gains, rig_nominal, patient_on, patient_params, hr_b
 
 @njit(cache=True, inline="always")
 def step_with_references(kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, explicit_refs, dt_s,
-                         sensors, arrays, actuators):
-    """loop_step on a ProgramArrays, then the reference filters y_ref = G_c w of the characteristic error (at rest
-    at the measured pressures on the first step); returns (y_ref LV, y_ref AO) in Pa absolute."""
+                         sensors, patient_state, patient_out, refs, control, history, learning, filter_ad, filter_bd,
+                         filter_lv, filter_ao, counters, actuators):
+    """loop_step, then the reference filters y_ref = G_c w of the characteristic error (at rest at the measured
+    pressures on the first step); returns (y_ref LV, y_ref AO) in Pa absolute. patient_state .. counters: the
+    ProgramArrays, each array passed (safety.frame_arrays says why)."""
     loop_step(kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, explicit_refs, dt_s, sensors,
-              arrays.patient, arrays.patient_out, arrays.refs, arrays.control, arrays.history, arrays.learning,
-              actuators)
-    if arrays.counters[0] == 0:  # G_c at rest at the rig's measured pressures, whatever the rig was set to
-        arrays.filter_lv[:] = sensors[F.S_P_LV]
-        arrays.filter_ao[:] = sensors[F.S_P_AO]
-    arrays.counters[0] += 1
-    refs = arrays.refs
-    yref_lv = filter_step(arrays.filter_ad, arrays.filter_bd, arrays.filter_lv, refs[C.R_W_LV])
-    yref_ao = filter_step(arrays.filter_ad, arrays.filter_bd, arrays.filter_ao, refs[C.R_W_AO])
+              patient_state, patient_out, refs, control, history, learning, actuators)
+    if counters[0] == 0:  # G_c at rest at the rig's measured pressures, whatever the rig was set to
+        filter_lv[:] = sensors[F.S_P_LV]
+        filter_ao[:] = sensors[F.S_P_AO]
+    counters[0] += 1
+    yref_lv = filter_step(filter_ad, filter_bd, filter_lv, refs[C.R_W_LV])
+    yref_ao = filter_step(filter_ad, filter_bd, filter_ao, refs[C.R_W_AO])
     return yref_lv, yref_ao
 
 

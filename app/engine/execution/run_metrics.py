@@ -33,6 +33,30 @@ def _accumulate_rows(acc, rows, cols, start, stop, x_hv_used):
                            x_hv, r[cols[8]], r[cols[9]], r[cols[10]] != 0.0, r[cols[11]] != 0.0, r[cols[12]] != 0.0)
 
 
+@njit(cache=True)
+def _pieces(rows, beat_col, window_col, segment_col, suction_col):
+    """Where a block of rows splits into pieces of one beat, one analysis-window flag and one segment: (cut indices
+    from 0 to len(rows), whether the patient sucked (suction resistance > 0) in each piece). One pass over the rows:
+    numpy's column operations on the row-major block read a cache line per row and column (0.09 µs a row)."""
+    n = rows.shape[0]
+    cuts = np.empty(n + 1, dtype=np.int64)
+    sucked = np.zeros(n, dtype=np.bool_)
+    cuts[0] = 0
+    pieces = 0
+    for i in range(n):
+        r = rows[i]
+        if i > 0:
+            p = rows[i - 1]
+            if (r[beat_col] != 0.0 or (r[window_col] != 0.0) != (p[window_col] != 0.0)
+                    or r[segment_col] != p[segment_col]):
+                pieces += 1
+                cuts[pieces] = i
+        if r[suction_col] > 0.0:
+            sucked[pieces] = True
+    cuts[pieces + 1] = n
+    return cuts[:pieces + 2], sucked[:pieces + 1]
+
+
 class RunMetrics:
     """Streaming per-beat and per-window metrics of one run."""
 
@@ -94,20 +118,16 @@ class RunMetrics:
         if len(rows) == 0:
             return
         x_hv_used = self.design == "atraumatic"
-        beat_starts = np.flatnonzero(rows[:, self._beat_col] != 0.0)
-        windows = rows[:, self._window_col] != 0.0
-        segments = rows[:, self._segment_col]
-        cuts = sorted({0, len(rows), *beat_starts.tolist(),
-                       *np.flatnonzero(np.diff(windows.astype(np.int8)) != 0) + 1,
-                       *np.flatnonzero(np.diff(segments) != 0) + 1})
-        for start, stop in zip(cuts[:-1], cuts[1:]):
-            t0 = float(rows[start, self._t_col])
-            if rows[start, self._beat_col] != 0.0:
+        cuts, sucked_pieces = _pieces(rows, self._beat_col, self._window_col, self._segment_col, self._suction_col)
+        cuts = cuts.tolist()
+        for start, stop, sucked in zip(cuts[:-1], cuts[1:], sucked_pieces.tolist()):
+            first = rows[start]
+            t0 = float(first[self._t_col])
+            if first[self._beat_col] != 0.0:
                 self._finish_beat(t0)
-            segment = int(segments[start])
-            sucked = bool(np.any(rows[start:stop, self._suction_col] > 0.0))
+            segment = int(first[self._segment_col])
             self._beat_sucked |= sucked
-            if windows[start]:
+            if first[self._window_col] != 0.0:
                 if self._window_segment != segment:
                     self._finish_window()
                     self._window_segment, self._window_start_s = segment, t0

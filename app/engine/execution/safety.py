@@ -248,75 +248,86 @@ class SupervisorArrays(NamedTuple):
     """The sensor frame of the step a trip latched in (NaN where the trip had none)."""
 
 
+def frame_arrays(sv: "SupervisorArrays") -> tuple:
+    """The arrays supervise_frame takes, in its order. The compiled step passes each array, not the NamedTuple:
+    numba increments and decrements the reference count of every member each time an inlined kernel binds the
+    tuple (0.2 µs a step for the supervisor's and the program's tuples, benchmarks/closed_loop_speed.py)."""
+    return sv.state, sv.table, sv.previous, sv.frozen, sv.snapshot
+
+
+def command_arrays(sv: "SupervisorArrays") -> tuple:
+    """The arrays guard_command takes, in its order (frame_arrays)."""
+    return sv.state, sv.low, sv.high, sv.clamp_counts, sv.last_good, sv.snapshot
+
+
 @njit(cache=True)
-def _latch(sv, code, signal, t_s, value, sensors):
-    """Latch a trip unless one is latched; sensors: the frame it saw, or an empty array.
+def _latch(state, snapshot, code, signal, t_s, value, sensors):
+    """Latch a trip unless one is latched (SupervisorArrays.state and .snapshot); sensors: the frame it saw, or an
+    empty array.
 
     Callers pass code and signal as np.int64: an int constant would make numba compile one specialisation of
     this function per value (Literal[int]), seconds of a cold start each."""
-    state = sv.state
     if state[SV_TRIP] != TRIP_NONE:
         return
     state[SV_TRIP], state[SV_TRIP_SIGNAL], state[SV_TRIP_T], state[SV_TRIP_VALUE] = code, signal, t_s, value
-    if sensors.shape[0] == sv.snapshot.shape[0]:
-        copy_into(sv.snapshot, 0, sensors)
+    if sensors.shape[0] == snapshot.shape[0]:
+        copy_into(snapshot, 0, sensors)
     else:
-        sv.snapshot[:] = np.nan
+        snapshot[:] = np.nan
 
 
 @njit(cache=True, inline="always")
-def supervise_frame(sv, t_s, sensors, validity, have_frame):
+def supervise_frame(state, table, previous, frozen, snapshot, t_s, sensors, validity, have_frame):
     """Check this step's sensor frame (have_frame False: none arrived) and the E-stop request; returns whether the
     frame may reach the controller. A signal invalid for fewer periods than the watchdog allows is not usable
-    (the last command holds); the watchdog trips at SV_WATCHDOG periods."""
-    state = sv.state
+    (the last command holds); the watchdog trips at SV_WATCHDOG periods. state .. snapshot: those
+    SupervisorArrays (frame_arrays)."""
     no_frame = sensors[:0]
     if state[SV_ESTOP] != 0.0:
-        _latch(sv, np.int64(TRIP_ESTOP), np.int64(-1), t_s, np.nan, sensors if have_frame else no_frame)
+        _latch(state, snapshot, np.int64(TRIP_ESTOP), np.int64(-1), t_s, np.nan, sensors if have_frame else no_frame)
     state[SV_USABLE] = 0.0
     if not have_frame:
         state[SV_MISSING] += 1.0
         if state[SV_MISSING] >= state[SV_WATCHDOG]:
-            _latch(sv, np.int64(TRIP_WATCHDOG), np.int64(-1), t_s, state[SV_MISSING], no_frame)
+            _latch(state, snapshot, np.int64(TRIP_WATCHDOG), np.int64(-1), t_s, state[SV_MISSING], no_frame)
         return False
     elapsed = sensors[F.S_T] - state[SV_T_PREVIOUS]  # the target's clock: what the plant lived through
     periods = max(1.0, np.round(elapsed / ENGINE_STEP_S)) if math.isfinite(elapsed) else 1.0
     state[SV_T_PREVIOUS] = sensors[F.S_T]
-    code, culprit, warn_mask = check_sensors(sensors, validity, sv.previous, sv.frozen, sv.table,
-                                             int(state[SV_REQUIRED]), periods)
+    code, culprit, warn_mask = check_sensors(sensors, validity, previous, frozen, table, int(state[SV_REQUIRED]),
+                                             periods)
     state[SV_WARN_MASK] = warn_mask
     state[SV_MISSING] = state[SV_MISSING] + 1.0 if code == INVALID else 0.0
     usable = code == OK
     state[SV_USABLE] = 1.0 if usable else 0.0
     if sensors[F.S_ESTOP] >= 0.5:
-        _latch(sv, np.int64(TRIP_ESTOP_INPUT), np.int64(F.S_ESTOP), t_s, sensors[F.S_ESTOP], sensors)
+        _latch(state, snapshot, np.int64(TRIP_ESTOP_INPUT), np.int64(F.S_ESTOP), t_s, sensors[F.S_ESTOP], sensors)
     if code >= NOT_FINITE:
-        _latch(sv, code, culprit, t_s, sensors[culprit], sensors)
+        _latch(state, snapshot, code, culprit, t_s, sensors[culprit], sensors)
     elif code == INVALID and state[SV_MISSING] >= state[SV_WATCHDOG]:
-        _latch(sv, np.int64(TRIP_WATCHDOG), culprit, t_s, state[SV_MISSING], sensors)
+        _latch(state, snapshot, np.int64(TRIP_WATCHDOG), culprit, t_s, state[SV_MISSING], sensors)
     if math.isfinite(sensors[F.S_X_HV]):
         state[SV_HELD_X_HV] = sensors[F.S_X_HV]
     return usable
 
 
 @njit(cache=True, inline="always")
-def guard_command(sv, t_s, command):
+def guard_command(state, low, high, clamp_counts, last_good, snapshot, t_s, command):
     """Make the actuator frame safe in place: clamp to Table 3.1, or the safe state while a trip is latched.
 
     A non-finite command is a controller fault: it trips, and the same step goes out in the safe state. In the
     safe state the pinch valve holds its measured position (else the last good command) and the blood-pump
-    speed its last good set-point."""
-    state = sv.state
+    speed its last good set-point. state .. snapshot: those SupervisorArrays (command_arrays)."""
     if state[SV_TRIP] == TRIP_NONE:
-        if clamp_commands(command, sv.low, sv.high, sv.clamp_counts):
+        if clamp_commands(command, low, high, clamp_counts):
             command[F.A_SAFE] = 0.0
-            copy_into(sv.last_good, 0, command)
+            copy_into(last_good, 0, command)
             return
         bad = 0
         while math.isfinite(command[bad]):
             bad += 1
-        _latch(sv, np.int64(TRIP_COMMAND), bad, t_s, np.nan, command[:0])
-    copy_into(command, 0, sv.last_good)
+        _latch(state, snapshot, np.int64(TRIP_COMMAND), bad, t_s, np.nan, command[:0])
+    copy_into(command, 0, last_good)
     if math.isfinite(state[SV_HELD_X_HV]):
         command[F.A_X_HV] = state[SV_HELD_X_HV]
     make_safe(command)
@@ -402,8 +413,8 @@ class SafetySupervisor:
     def warm_up(self) -> None:
         """Load the kernels now on scratch copies (a live link's first step must not wait for them)."""
         scratch = SupervisorArrays(*(np.copy(a) for a in self.arrays))
-        supervise_frame(scratch, 0.0, np.zeros(F.N_SENSORS), 0, True)
-        guard_command(scratch, 0.0, np.zeros(F.N_ACTUATORS))
+        supervise_frame(*frame_arrays(scratch), 0.0, np.zeros(F.N_SENSORS), 0, True)
+        guard_command(*command_arrays(scratch), 0.0, np.zeros(F.N_ACTUATORS))
 
     def estop(self, source: str) -> None:
         """Request an E-stop (any thread, any client); it latches at the start of the next step."""
@@ -431,13 +442,14 @@ class SafetySupervisor:
         """Latch a trip found outside the sensor checks (the engine's overrun policy, an engine error)."""
         if not self.tripped:
             self._external = (cause, detail)
-            _latch(self.arrays, TRIP_EXTERNAL, -1, t_s, np.nan, np.empty(0))
+            _latch(self.arrays.state, self.arrays.snapshot, TRIP_EXTERNAL, -1, t_s, np.nan, np.empty(0))
 
     def check(self, t_s: float, sensors, validity: int) -> Trip | None:
         """Check one sensor frame (None: no frame arrived), as the step does. Returns the trip it latched, if any."""
         before = self.tripped
         have = sensors is not None
-        supervise_frame(self.arrays, t_s, sensors if have else np.zeros(F.N_SENSORS), int(validity), have)
+        supervise_frame(*frame_arrays(self.arrays), t_s, sensors if have else np.zeros(F.N_SENSORS), int(validity),
+                        have)
         return self.trip if not before else None
 
     def warnings(self) -> list[str]:
@@ -446,4 +458,4 @@ class SafetySupervisor:
 
     def apply(self, t_s: float, command) -> None:
         """Make the actuator frame safe in place, as the step does (guard_command)."""
-        guard_command(self.arrays, t_s, command)
+        guard_command(*command_arrays(self.arrays), t_s, command)

@@ -49,26 +49,32 @@ def telemetry_signals(program_signals) -> tuple:
 
 
 @njit(cache=True, inline="always")
-def engine_step(t_s, late_s, sensors, validity, have_frame, supervisor, setpoints, program, command, row):
+def engine_step(t_s, late_s, sensors, validity, have_frame, sv_state, sv_table, sv_previous, sv_frozen, sv_low, sv_high,
+                sv_clamp_counts, sv_last_good, sv_snapshot, setpoints, patient_state, patient_out, refs, control,
+                history, learning, filter_ad, filter_bd, filter_lv, filter_ao, counters, command, row):
     """One period (module docstring); returns whether the frame reached the program.
 
-    supervisor: safety.SupervisorArrays; setpoints, program: ProtocolProgram.setpoints and .arrays. The command
+    sv_state .. sv_snapshot: the safety.SupervisorArrays and patient_state .. counters the
+    program_state.ProgramArrays, each array in its NamedTuple's order (`engine_step(..., *supervisor, setpoints,
+    *program, command, row)`; safety.frame_arrays says why); setpoints: ProtocolProgram.setpoints. The command
     is written in place: the program's, clamped, or the safe state when a trip is latched (in this step or
     before). A frame the supervisor does not pass leaves the last command and the program's columns as they were."""
-    usable = supervise_frame(supervisor, t_s, sensors, validity, have_frame)
+    usable = supervise_frame(sv_state, sv_table, sv_previous, sv_frozen, sv_snapshot, t_s, sensors, validity,
+                             have_frame)
     if have_frame:
         copy_into(row, SENSOR_COLUMN0, sensors)
     else:
         for i in range(SENSOR_COLUMN0, ACTUATOR_COLUMN0):
             row[i] = np.nan
     if usable:
-        program_step(setpoints, sensors, program, command, row[PROGRAM_COLUMN0:])
-    guard_command(supervisor, t_s, command)
+        program_step(setpoints, sensors, patient_state, patient_out, refs, control, history, learning, filter_ad,
+                     filter_bd, filter_lv, filter_ao, counters, command, row[PROGRAM_COLUMN0:])
+    guard_command(sv_state, sv_low, sv_high, sv_clamp_counts, sv_last_good, sv_snapshot, t_s, command)
     row[E_T] = t_s
     row[E_EXEC] = 0.0
     row[E_LATE] = late_s
-    row[E_TRIPPED] = 0.0 if supervisor.state[SV_TRIP] == TRIP_NONE else 1.0
-    row[E_WARN] = supervisor.state[SV_WARN_MASK]
+    row[E_TRIPPED] = 0.0 if sv_state[SV_TRIP] == TRIP_NONE else 1.0
+    row[E_WARN] = sv_state[SV_WARN_MASK]
     copy_into(row, ACTUATOR_COLUMN0, command)
     return usable
 
@@ -81,10 +87,14 @@ def sim_chunk(n_steps, k0, dt_s, rig, supervisor, setpoints, program, command, r
 
     rig: plant/simulated.SimulatedRig.kernel_state() (plant, plant params, height, realism, offsets, noise,
     applied frame, fault table, delay ring and its validity, frame buffer, design code), its noise drawn for
-    every step of the chunk. pace: pacing.PACE_* (PACE_T0_NS 0: unpaced, as fast as it computes; otherwise each
+    every step of the chunk; supervisor, program: safety.SupervisorArrays, program_state.ProgramArrays, unpacked
+    here once (engine_step). pace: pacing.PACE_* (PACE_T0_NS 0: unpaced, as fast as it computes; otherwise each
     period waits for its deadline and its row gets its lateness; PACE_TIMED: its execution time too, pacing.py); estop: a flag
     (int8[1], shared memory in the engine process) read before every period: nonzero holds an E-stop."""
     plant, plant_params, height_m, realism, offsets, noise, applied, faults, ring, ring_valid, frame, design = rig
+    sv_state, sv_table, sv_previous, sv_frozen, sv_low, sv_high, sv_clamp_counts, sv_last_good, sv_snapshot = supervisor
+    patient_state, patient_out, refs, control, history, learning, filter_ad, filter_bd, filter_lv, filter_ao, \
+        counters = program
     usable = False
     paced = pace[PACE_T0_NS] != 0
     timed = pace[PACE_TIMED] != 0
@@ -95,18 +105,20 @@ def sim_chunk(n_steps, k0, dt_s, rig, supervisor, setpoints, program, command, r
         elif timed:
             started = monotonic_ns()
         if estop[0] != 0:
-            supervisor.state[SV_ESTOP] = 1.0
+            sv_state[SV_ESTOP] = 1.0
         k = k0 + i
         validity = sim_read(k, plant, height_m, realism, offsets, noise, applied, dt_s, faults, ring, ring_valid,
                             frame)
-        tripped_before = supervisor.state[SV_TRIP] != TRIP_NONE
-        usable = engine_step(k * dt_s, late_ns * 1e-9, frame, validity, True, supervisor, setpoints, program,
-                             command, row)
+        tripped_before = sv_state[SV_TRIP] != TRIP_NONE
+        usable = engine_step(k * dt_s, late_ns * 1e-9, frame, validity, True, sv_state, sv_table, sv_previous,
+                             sv_frozen, sv_low, sv_high, sv_clamp_counts, sv_last_good, sv_snapshot, setpoints,
+                             patient_state, patient_out, refs, control, history, learning, filter_ad, filter_bd,
+                             filter_lv, filter_ao, counters, command, row)
         sim_write(plant, plant_params, design, command, applied, dt_s)
         if timed:
             row[E_EXEC] = (monotonic_ns() - started) * 1e-9
         copy_into(rows[i], 0, row)
-        if not tripped_before and supervisor.state[SV_TRIP] != TRIP_NONE:
+        if not tripped_before and sv_state[SV_TRIP] != TRIP_NONE:
             pace[PACE_RETURN_NS] = monotonic_ns()
             return i + 1, usable
     pace[PACE_RETURN_NS] = monotonic_ns()

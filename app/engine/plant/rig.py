@@ -107,12 +107,13 @@ def reservoir_fluid_volume_m3(state, params):
 
 
 @njit(cache=True)
-def _spool_step(x_spool, x_cmd, params, dt_s):
-    """Exact step of the first-order spool lag towards the command clipped to [−1, 1]."""
+def _spool_step(x_spool, x_cmd, lagging, decay):
+    """Exact step of the first-order spool lag towards the command clipped to [−1, 1]; decay: exp(−dt/τ) of the
+    step (one exp for both spools), unused without a lag (lagging False, τ ≤ 0: the spool is at its target)."""
     target = min(max(x_cmd, -1.0), 1.0)
-    if params.valve_spool_tau_s <= 0.0:
+    if not lagging:
         return target
-    return target + (x_spool - target) * np.exp(-dt_s / params.valve_spool_tau_s)
+    return target + (x_spool - target) * decay
 
 
 @njit(cache=True)
@@ -184,8 +185,10 @@ def rig_step(state, params, design, x_pv_lv, x_pv_ao, safety_valves_open, backfl
         edges |= EDGE_AO_FLOODED
     state[I_Q_P] = q_p
     state[I_Q_BACK] = q_back
-    state[I_X_LV] = _spool_step(state[I_X_LV], x_pv_lv, params, dt_s)
-    state[I_X_AO] = _spool_step(state[I_X_AO], x_pv_ao, params, dt_s)
+    lagging = not params.valve_spool_tau_s <= 0.0
+    decay = np.exp(-dt_s / params.valve_spool_tau_s) if lagging else 0.0
+    state[I_X_LV] = _spool_step(state[I_X_LV], x_pv_lv, lagging, decay)
+    state[I_X_AO] = _spool_step(state[I_X_AO], x_pv_ao, lagging, decay)
     if _air_step(state, params, np.int64(I_P_LV), np.int64(I_X_LV), np.int64(I_MDOT_LV), v_lv, params.v0_m3 - params.area_m2 * state[I_H_LV],
                  safety_valves_open, dt_s):
         edges |= EDGE_LV_RELIEF

@@ -245,7 +245,7 @@ class SimulatedRig:
         """Steps from k whose noise is drawn (drawing the next block first when none is): a compiled chunk runs at
         most this many."""
         while self.k >= self._noise_end:
-            self.noise[:] = self._rng.standard_normal((NOISE_BLOCK_STEPS, R.N_NOISE))
+            self._rng.standard_normal(out=self.noise)  # in place: the same stream, no block allocated and copied
             self._noise_end += NOISE_BLOCK_STEPS
         return self._noise_end - self.k
 
