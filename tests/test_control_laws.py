@@ -142,7 +142,7 @@ def _siso_rig_gain_at(frequency_Hz, gains, chunk_steps=1, cycles=6):
         t_ref = (k - k % chunk_steps) * ENGINE_STEP_S
         w = p0 + mmhg_to_pa(10.0) * math.sin(2 * math.pi * frequency_Hz * t_ref)
         setpoints = (C.SISO, rig.DESIGN_SOTA, gains, RIG, False, params, 60.0, 0.0,
-                     np.array([w, w, RIG.level_target_m]), 0.0, 0.0, ENGINE_STEP_S)
+                     (w, w, RIG.level_target_m), 0.0, 0.0, ENGINE_STEP_S)
         frame, validity = plant.read()
         engine_step(k * ENGINE_STEP_S, 0.0, frame, validity, True, *supervisor.arrays, setpoints, *program.arrays,
                     command, row)

@@ -20,7 +20,7 @@ import multiprocessing
 import numpy as np
 
 from app.engine import frames as F
-from app.engine.execution.program import PROGRAM_SIGNALS, program_step
+from app.engine.execution.program import NO_EXPLICIT_REFERENCES, PROGRAM_SIGNALS, program_step
 from app.engine.execution.program_state import ProgramState, gains_for
 from app.engine.execution.run_metrics import RunMetrics
 from app.engine.execution.safety import SafetySupervisor
@@ -51,7 +51,7 @@ def compile_step_kernels() -> None:
     sensors = np.zeros(F.N_SENSORS)
     sensors[F.S_P_LV] = sensors[F.S_P_AO] = 1.1e5
     setpoints = (state.kind, state.design_code, state.gains, rig, True, params, 91.0, 70.0,
-                 np.full(3, np.nan), 0.0, 0.0, ENGINE_STEP_S)
+                 NO_EXPLICIT_REFERENCES, 0.0, 0.0, ENGINE_STEP_S)
     row = np.zeros(len(telemetry_signals(PROGRAM_SIGNALS)))
     program_step(setpoints, sensors, *state.arrays, np.zeros(F.N_ACTUATORS), row[len(row) - len(PROGRAM_SIGNALS):])
     state.start_patient(patient_set, params, 91.0, 4450.0, settle_beats=1)

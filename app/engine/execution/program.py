@@ -49,7 +49,12 @@ LIVE_CONDITIONS = ("partial", "full")
 
 SETPOINT_FIELDS = ("kind", "design", "gains", "rig_nominal", "patient_on", "patient_params", "hr_bpm", "speed_Hz",
                    "explicit_refs", "segment_index", "in_analysis", "dt_s")
-"""The tuple `ProtocolProgram.setpoints` hands the compiled step, in this order (constant between re-reads)."""
+"""The tuple `ProtocolProgram.setpoints` hands the compiled step, in this order (constant between re-reads).
+explicit_refs is a tuple of three floats, not an array: the step binds the set-points every period, and numba
+counts an array's references at each binding (safety.frame_arrays)."""
+
+NO_EXPLICIT_REFERENCES = (math.nan, math.nan, math.nan)
+"""explicit_refs of a segment with a virtual patient."""
 
 
 @njit(cache=True, inline="always")
@@ -185,8 +190,8 @@ class ProtocolProgram:
         elif patient_on and self._closed:
             patient.infuse(self.arrays.patient, self._volume_target_m3() - self.arrays.patient[patient.X_BOUNDARY])
         self.state.prepare_set_points(params, self.hr_bpm, self.speed_rpm, patient_on, self._last_q_pump)
-        refs = (np.full(3, np.nan) if point.references_abs_Pa_m is None
-                else np.asarray(point.references_abs_Pa_m, dtype=np.float64))
+        refs = NO_EXPLICIT_REFERENCES if point.references_abs_Pa_m is None else tuple(
+            float(v) for v in point.references_abs_Pa_m)
         self.setpoints = (self.state.kind, self.state.design_code, self.state.gains, self.rig_nominal, patient_on,
                           params, self.hr_bpm, rpm_to_hz(self.speed_rpm), refs, float(point.segment_index),
                           1.0 if point.in_analysis else 0.0, self.dt_s)

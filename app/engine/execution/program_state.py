@@ -60,7 +60,7 @@ def loop_step(kind, design, gains, rig_nominal, patient_on, patient_params, hr_b
     """The engine's step: sensor frame in, actuator frame out (written in place); same code paced or not.
 
     patient_on: the virtual patient advances with the measured pump flow and gives w, ẇ and the beat;
-    otherwise explicit_refs (p_LV, p_AO in Pa absolute, h_AO in m) are the references, ẇ = 0
+    otherwise explicit_refs (a tuple: p_LV, p_AO in Pa absolute, h_AO in m) are the references, ẇ = 0
     (reference-step experiments, MODEL.md §10 item 1). The level target is h_dmd (Table 2.4) with a
     patient.
     """
