@@ -22,7 +22,9 @@ from app.engine.plant.backflow import (
     gear_pump_flow_m3_s, gear_pump_voltage_V, pinch_conductance_m3_s_Pa, pinch_slide_for_conductance,
 )
 from app.engine.limits import GEAR_PUMP_VOLTAGE_V, PINCH_VALVE_STEPS, VALVE_AIR_FLOW_M3_S
-from app.engine.plant.pneumatics import port_mass_flow_and_slope, reference_volume_to_mass_flow_kg_s, slide_for_mass_flow
+from app.engine.plant.pneumatics import (
+    port_mass_flow_and_slope, reference_volume_to_mass_flow_kg_s, slide_for_full_slide_fraction,
+)
 
 U_GP_MIN_V, U_GP_MAX_V = GEAR_PUMP_VOLTAGE_V
 X_HV_MIN_STEPS, X_HV_MAX_STEPS = PINCH_VALVE_STEPS
@@ -33,17 +35,28 @@ FLOW_ROUND_OFF_M3_S = 1e-12
 
 
 @njit(cache=True)
+def full_slide_mass_flow_kg_s(rig, p_res_Pa, direction):
+    """Air mass flow in kg/s full slide passes into (direction ≥ 0: from p+) or out of (direction < 0: to p−) a
+    reservoir at p_res (2.10), signed: the whole installed path conductance (the Festo curve reaches 1 at |x| = 1)."""
+    if direction >= 0.0:
+        return port_mass_flow_and_slope(rig, rig.valve_c_supply_m3_s_Pa, rig.p_supply_Pa, p_res_Pa)[0]
+    return port_mass_flow_and_slope(rig, rig.valve_c_exhaust_m3_s_Pa, rig.p_vacuum_Pa, p_res_Pa)[0]
+
+
+@njit(cache=True)
+def _limit_of_full_slide_kg_s(rig, full_kg_s, direction):
+    """Table 3.1 ∩ full slide: the largest mass flow in direction's sense, kg/s, signed; 0 when the supply cannot
+    drive that way."""
+    if direction >= 0.0:
+        return min(reference_volume_to_mass_flow_kg_s(rig, Q_VALVE_MAX_M3_S), max(full_kg_s, 0.0))
+    return max(reference_volume_to_mass_flow_kg_s(rig, Q_VALVE_MIN_M3_S), min(full_kg_s, 0.0))
+
+
+@njit(cache=True)
 def valve_mass_flow_limit_kg_s(rig, p_res_Pa, direction):
     """Largest air mass flow in kg/s a valve delivers into (direction ≥ 0) or out of (direction < 0) a
-    reservoir at p_res: Table 3.1 ∩ full slide (2.10); signed, 0 when the supply cannot drive that way.
-
-    Full slide passes the whole installed path conductance (the Festo curve reaches 1 at |x| = 1).
-    """
-    if direction >= 0.0:
-        full = port_mass_flow_and_slope(rig, rig.valve_c_supply_m3_s_Pa, rig.p_supply_Pa, p_res_Pa)[0]
-        return min(reference_volume_to_mass_flow_kg_s(rig, Q_VALVE_MAX_M3_S), max(full, 0.0))
-    full = port_mass_flow_and_slope(rig, rig.valve_c_exhaust_m3_s_Pa, rig.p_vacuum_Pa, p_res_Pa)[0]
-    return max(reference_volume_to_mass_flow_kg_s(rig, Q_VALVE_MIN_M3_S), min(full, 0.0))
+    reservoir at p_res: Table 3.1 ∩ full slide (2.10); signed, 0 when the supply cannot drive that way."""
+    return _limit_of_full_slide_kg_s(rig, full_slide_mass_flow_kg_s(rig, p_res_Pa, direction), direction)
 
 
 @njit(cache=True)
@@ -51,12 +64,14 @@ def valve_command(rig, mdot_kg_s, p_res_Pa):
     """Slide for a demanded air mass flow into a reservoir at p_res.
 
     Returns (x_pv, ṁ delivered kg/s, saturated 0/1): ṁ clamped to `valve_mass_flow_limit_kg_s` in its
-    direction, then inverted through the nominal ISO 6358 map.
+    direction, then inverted through the nominal ISO 6358 map (`pneumatics.slide_for_mass_flow`; the full-slide
+    flow computed once for both).
     """
-    limit = valve_mass_flow_limit_kg_s(rig, p_res_Pa, mdot_kg_s)
+    full = full_slide_mass_flow_kg_s(rig, p_res_Pa, mdot_kg_s)
+    limit = _limit_of_full_slide_kg_s(rig, full, mdot_kg_s)
     delivered = min(mdot_kg_s, limit) if mdot_kg_s >= 0.0 else max(mdot_kg_s, limit)
     saturated = 1.0 if delivered != mdot_kg_s else 0.0
-    return slide_for_mass_flow(rig, delivered, p_res_Pa), delivered, saturated
+    return slide_for_full_slide_fraction(delivered, full), delivered, saturated
 
 
 @njit(cache=True)

@@ -40,7 +40,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from app.engine import frames as F
-from app.engine.compiled import entry_point
+from app.engine.compiled import any_positive, entry_point
 from app.engine.execution.documents import Acknowledged, EngineWarning, Fault, Parameter, Rejected, State
 from app.engine.execution.run_state import RunState, transition
 from app.engine.execution.safety import SafetySupervisor
@@ -285,7 +285,7 @@ class Engine:
 
     def _watch_suction(self, t_s: np.ndarray, suction_r: np.ndarray) -> None:
         """The suction onsets in a chunk's rows (the per-period path checks its one row without arrays)."""
-        if not self._sucking and max(suction_r.tolist()) <= 0.0:  # the common case, without numpy's small calls
+        if not self._sucking and not any_positive(suction_r):  # the common case, without numpy's small calls
             return
         sucking = suction_r > 0.0
         for onset in np.flatnonzero(sucking & ~np.concatenate(([self._sucking], sucking[:-1]))):

@@ -128,15 +128,20 @@ def slide_for_mass_flow(params, mdot_kg_s, p_res_Pa):
     """
     if mdot_kg_s == 0.0:
         return 0.0
-    if mdot_kg_s > 0.0:
-        sign = 1.0
-        full = valve_mass_flow_kg_s(params, 1.0, p_res_Pa)
-    else:
-        sign = -1.0
-        full = valve_mass_flow_kg_s(params, -1.0, p_res_Pa)
-    if sign * full <= 0.0 or mdot_kg_s / full >= 1.0:
+    return slide_for_full_slide_fraction(mdot_kg_s, valve_mass_flow_kg_s(params, 1.0 if mdot_kg_s > 0.0 else -1.0,
+                                                                         p_res_Pa))
+
+
+@njit(cache=True)
+def slide_for_full_slide_fraction(mdot_kg_s, full_kg_s):
+    """`slide_for_mass_flow` given the mass flow full slide passes in the demand's direction (kg/s, the valve
+    flow at x = ±1: a caller that has it computes it once)."""
+    if mdot_kg_s == 0.0:
+        return 0.0
+    sign = 1.0 if mdot_kg_s > 0.0 else -1.0
+    if sign * full_kg_s <= 0.0 or mdot_kg_s / full_kg_s >= 1.0:
         return sign
-    return sign * interp_scalar(mdot_kg_s / full, FESTO_FLOW_FRACTION, FESTO_SLIDE)
+    return sign * interp_scalar(mdot_kg_s / full_kg_s, FESTO_FLOW_FRACTION, FESTO_SLIDE)
 
 
 @njit(cache=True)
