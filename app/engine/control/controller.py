@@ -154,9 +154,14 @@ def new_controller_state(dt_s: float = ENGINE_STEP_S):
     return state, np.zeros((level_ilc.N_HISTORY_ROWS, n_history)), PL.new_memory(n_history)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _atraumatic_level(kind, gains, rig, dt_s, h_ao, q_p, q_back, head, speed_Hz, refs, state, history):
-    """Pinch-valve slide: SISO level PI every step, or the cycle-mean law once per beat (held in between)."""
+    """Pinch-valve slide: SISO level PI every step, or the cycle-mean law once per beat (held in between).
+
+    Inlined into controller_step (numba's inlining), as is inputs.valve_command: numba passes each field of the
+    gains and the RigParams as an argument of its own, and the ~100 arguments of these per-step calls cost
+    0.2 µs a step (partial-91, atraumatic, mimo: compiled chunk 1.18-1.22 -> 0.97-0.98 µs, bit-identical rows);
+    the controller's own compile, not the step's, takes the inlined bodies."""
     if kind == SISO:
         q, state[C_INT_LEVEL], _ = siso.pi_step(gains.siso_level_kp_m2_s, gains.siso_level_ki_m2_s2,
                                                 state[C_INT_LEVEL], h_ao - refs[R_W_H], dt_s, 0.0,

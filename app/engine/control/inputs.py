@@ -59,7 +59,7 @@ def valve_mass_flow_limit_kg_s(rig, p_res_Pa, direction):
     return _limit_of_full_slide_kg_s(rig, full_slide_mass_flow_kg_s(rig, p_res_Pa, direction), direction)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def valve_command(rig, mdot_kg_s, p_res_Pa):
     """Slide for a demanded air mass flow into a reservoir at p_res.
 
