@@ -18,8 +18,11 @@ supervisor's check and guard, the simulated rig's read and write) are compiled `
 pass each NamedTuple of arrays by value, with a reference-count increment and decrement per array (atomic
 operations), and LLVM did not inline them. Measured with partial-91 on the atraumatic design (best of 9, the
 compiled chunk alone): 2.03 µs per step with the calls, 1.43-1.52 µs inlined; the cold compile stayed at
-42-43 s of a loaded machine either way. The models' kernels (patient, controller, rig) stay calls: inlining
-them too measured no gain (1.49 µs).
+42-43 s of a loaded machine either way. Inlined, a NamedTuple of arrays still costs a count increment and
+decrement of every member wherever a layer binds it, so the layers take the supervisor's and the program's
+arrays one by one, unpacked once before the chunk's loop (0.2 µs a step less, safety.frame_arrays). The
+models' kernels (patient, controller, rig) stay calls, so that the step's own compile stays small; the
+controller inlines its own per-step calls instead (controller._atraumatic_level).
 """
 
 import numpy as np
