@@ -206,7 +206,7 @@ def _atraumatic_level(kind, gains, rig, dt_s, h_ao, q_p, q_back, head, speed_Hz,
     return saturated
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # as _atraumatic_level
 def _feedforward_with_learning(gains, rig, dt_s, refs, sensors, inflow_ao, v_lv, v_ao, state, learning):
     """mimo-ff's feedforward of both channels, ẇ + f (f learnt over the cardiac phase), limited to the valves'
     reach; returns (ff LV, ff AO, cut LV, cut AO) in Pa/s, cut 1.0 where the limit took some of ẇ + f."""
@@ -225,7 +225,7 @@ def _feedforward_with_learning(gains, rig, dt_s, refs, sensors, inflow_ao, v_lv,
     return ff_lv, ff_ao, 1.0 if ff_lv != wanted_lv else 0.0, 1.0 if ff_ao != wanted_ao else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # as _atraumatic_level
 def _learn_channel(gains, state, learning, row, hold_slot, limited, a0, error_Pa):
     """The pressure learning's step on one channel, unless its valve is (or was lately) at a limit."""
     if limited != 0.0:
