@@ -49,20 +49,27 @@ LIVE_CONDITIONS = ("partial", "full")
 
 SETPOINT_FIELDS = ("kind", "design", "gains", "rig_nominal", "patient_on", "patient_params", "hr_bpm", "speed_Hz",
                    "explicit_refs", "segment_index", "in_analysis", "dt_s")
-"""The tuple `ProtocolProgram.setpoints` hands the compiled step, in this order (constant between re-reads)."""
+"""The tuple `ProtocolProgram.setpoints` hands the compiled step, in this order (constant between re-reads).
+explicit_refs is a tuple of three floats, not an array: the step binds the set-points every period, and numba
+counts an array's references at each binding (safety.frame_arrays)."""
+
+NO_EXPLICIT_REFERENCES = (math.nan, math.nan, math.nan)
+"""explicit_refs of a segment with a virtual patient."""
 
 
 @njit(cache=True, inline="always")
-def program_step(setpoints, sensors, arrays, actuators, row):
-    """The program's part of one step: references, controller (actuators written in place), its telemetry columns."""
+def program_step(setpoints, sensors, patient_state, patient_out, refs, control, history, learning, filter_ad,
+                 filter_bd, filter_lv, filter_ao, counters, actuators, row):
+    """The program's part of one step: references, controller (actuators written in place), its telemetry columns.
+    patient_state .. counters: the ProgramArrays, each array passed (safety.frame_arrays says why)."""
     kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, speed_Hz, explicit_refs, segment_index, \
         in_analysis, dt_s = setpoints
-    row[P_YREF_LV], row[P_YREF_AO] = PS.step_with_references(kind, design, gains, rig_nominal, patient_on,
-                                                             patient_params, hr_bpm, explicit_refs, dt_s, sensors,
-                                                             arrays, actuators)
+    row[P_YREF_LV], row[P_YREF_AO] = PS.step_with_references(
+        kind, design, gains, rig_nominal, patient_on, patient_params, hr_bpm, explicit_refs, dt_s, sensors,
+        patient_state, patient_out, refs, control, history, learning, filter_ad, filter_bd, filter_lv, filter_ao,
+        counters, actuators)
     actuators[F.A_SPEED] = speed_Hz
     actuators[F.A_SAFETY_OPEN] = 1.0
-    refs, ctl = arrays.refs, arrays.control
     row[P_W_LV] = refs[C.R_W_LV]
     row[P_W_AO] = refs[C.R_W_AO]
     row[P_W_H] = refs[C.R_W_H]
@@ -70,14 +77,14 @@ def program_step(setpoints, sensors, arrays, actuators, row):
     row[P_NEW_BEAT] = refs[C.R_NEW_BEAT]
     row[P_SEGMENT] = segment_index
     row[P_IN_ANALYSIS] = in_analysis
-    row[P_MDOT_LV] = ctl[C.C_MDOT_LV]
-    row[P_MDOT_AO] = ctl[C.C_MDOT_AO]
-    row[P_SAT_LV] = ctl[C.C_SAT_LV]
-    row[P_SAT_AO] = ctl[C.C_SAT_AO]
-    row[P_SAT_BACK] = ctl[C.C_SAT_BACK]
-    row[P_BACK_TARGET] = ctl[C.C_BACK_TARGET]
-    row[P_V_LV] = arrays.patient_out[patient.Y_V_LV_M3] if patient_on else np.nan
-    row[P_SUCTION] = arrays.patient_out[patient.Y_SUCTION_R_PA_S_PER_M3] if patient_on else 0.0
+    row[P_MDOT_LV] = control[C.C_MDOT_LV]
+    row[P_MDOT_AO] = control[C.C_MDOT_AO]
+    row[P_SAT_LV] = control[C.C_SAT_LV]
+    row[P_SAT_AO] = control[C.C_SAT_AO]
+    row[P_SAT_BACK] = control[C.C_SAT_BACK]
+    row[P_BACK_TARGET] = control[C.C_BACK_TARGET]
+    row[P_V_LV] = patient_out[patient.Y_V_LV_M3] if patient_on else np.nan
+    row[P_SUCTION] = patient_out[patient.Y_SUCTION_R_PA_S_PER_M3] if patient_on else 0.0
 
 
 def _steps_to(t_s: float, dt_s: float) -> int:
@@ -183,8 +190,8 @@ class ProtocolProgram:
         elif patient_on and self._closed:
             patient.infuse(self.arrays.patient, self._volume_target_m3() - self.arrays.patient[patient.X_BOUNDARY])
         self.state.prepare_set_points(params, self.hr_bpm, self.speed_rpm, patient_on, self._last_q_pump)
-        refs = (np.full(3, np.nan) if point.references_abs_Pa_m is None
-                else np.asarray(point.references_abs_Pa_m, dtype=np.float64))
+        refs = NO_EXPLICIT_REFERENCES if point.references_abs_Pa_m is None else tuple(
+            float(v) for v in point.references_abs_Pa_m)
         self.setpoints = (self.state.kind, self.state.design_code, self.state.gains, self.rig_nominal, patient_on,
                           params, self.hr_bpm, rpm_to_hz(self.speed_rpm), refs, float(point.segment_index),
                           1.0 if point.in_analysis else 0.0, self.dt_s)
