@@ -126,7 +126,7 @@ def test_the_system_state_says_when_the_simulation_kernels_are_ready(server):
 
 PREFLIGHT_HOST = """
 import asyncio, os, sys, time
-from app.api.preflight import PreflightWorker
+from app.api.preflight_worker import PreflightWorker
 worker = PreflightWorker()
 worker.start()
 pid = next(iter(worker._pool()._processes))

@@ -251,7 +251,7 @@ function showKernels(kernels) {
   const note = $("kernels");
   note.hidden = kernels.state === "ready";
   note.className = kernels.state === "failed" ? "faulted" : "";
-  note.textContent = kernels.state === "compiling"
+  note.textContent = ["starting", "loading", "compiling"].includes(kernels.state)
     ? `Preparing the simulation (${Math.round(kernels.seconds)} s so far): ${kernels.message}.`
     : kernels.message;
 }

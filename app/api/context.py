@@ -14,7 +14,7 @@ from typing import Any
 from app.api.audit import AuditWriter
 from app.api.auth import LOCAL_HOSTS
 from app.api.library import LoadReport, ProtocolLibrary
-from app.api.preflight import PreflightWorker
+from app.api.preflight_worker import PreflightWorker
 from app.api.problems import MAX_BODY_BYTES
 from app.runtime.manager import RECORDINGS_DIR
 from app.runtime.studies import StudyJobs
@@ -62,10 +62,11 @@ class AppContext:
     def open(cls, data_dir: str | Path, *, driver: str = "sim", protocols_dir: str | Path | None = None,
              run_manager: Any = None, allowed_drivers: tuple[str, ...] = (),
              allowed_hosts: frozenset[str] = LOCAL_HOSTS,
-             allowed_schedulers: tuple[str, ...] = ()) -> "AppContext":
+             allowed_schedulers: tuple[str, ...] = (), preflight: PreflightWorker | None = None) -> "AppContext":
         """Open (creating if needed) the data directory's database and load the protocols directory.
 
-        run_manager, when given, must work on the same data directory (its store is the context's).
+        run_manager, when given, must work on the same data directory (its store is the context's); preflight: a
+        worker already started (hmcl serve starts it first), else a new one.
         """
         data_dir = Path(data_dir)
         (data_dir / RECORDINGS_DIR).mkdir(parents=True, exist_ok=True)
@@ -77,7 +78,7 @@ class AppContext:
         report = library.load_directory(protocols_dir) if protocols_dir is not None else None
         return cls(data_dir=data_dir, runs=runs, api=api, library=library, driver=driver, run_manager=run_manager,
                    library_report=report, allowed_drivers=tuple(allowed_drivers), allowed_hosts=allowed_hosts,
-                   allowed_schedulers=tuple(allowed_schedulers))
+                   allowed_schedulers=tuple(allowed_schedulers), preflight=preflight or PreflightWorker())
 
     @property
     def run_drivers(self) -> tuple[str, ...]:

@@ -274,7 +274,10 @@ class Version(BaseModel):
 class KernelStatus(BaseModel):
     """The simulation kernels: compiled (first start of a version) or loaded by the pre-flight worker at start."""
 
-    state: Literal["not started", "compiling", "ready", "failed"]
+    state: Literal["not started", "starting", "loading", "compiling", "ready", "failed"]
+    """starting: the worker's own start; loading: from a warm compile cache; compiling: a fresh cache."""
+    phase: str | None
+    """What the warm-up is doing (preflight_worker.PHASES: starting, loading, models, step, checks), or None."""
     seconds: float | None
     """Seconds the warm-up has taken (compiling: so far), s."""
     message: str
@@ -285,7 +288,7 @@ class SystemState(BaseModel):
 
     model_config = ConfigDict(json_schema_extra={"examples": [{
         "engine": "no engine", "driver": "sim", "data_dir": "data", "details": {},
-        "kernels": {"state": "ready", "seconds": 1.2, "message": "simulation kernels ready"}}]})
+        "kernels": {"state": "ready", "phase": None, "seconds": 1.2, "message": "simulation kernels ready"}}]})
 
     engine: str
     driver: str

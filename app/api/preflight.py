@@ -9,22 +9,15 @@ min/max-envelope waveforms in clinical units, and a verdict, the supervisor's ow
 - fail when the supervisor tripped (the run faulted: the cause, the signal and the time are the reasons);
 - pass otherwise; warning-band excursions and saturations are listed with the reasons.
 
-`PreflightWorker` runs evaluations in one worker process. The numba kernels hold the GIL for a whole
-chunk (measured: 0.33 s with the 60 s protocol), so a worker *thread* would stall the server's event
-loop; a process keeps it free. The process starts with the server and at once runs a 0.1 s protocol
-(`WARM_UP_PROTOCOL`): on a fresh compile cache that compiles the step kernels (tens of seconds, once per
-software version; the engine process then loads them from numba's disk cache), on a warm one it loads
-them. `kernel_status()` says which (GET /api/v1/system and the dashboard show it); pre-flights queue
-behind it.
+The worker process (preflight_worker.PreflightWorker) runs `evaluate_in_worker`, and at its start `warm_up`:
+a 0.1 s protocol (`WARM_UP_PROTOCOL`) that on a fresh compile cache compiles the kernels of a run on both
+cores (once per software version; the engine process then loads them from numba's disk cache), on a warm one
+loads them.
 """
 
-import asyncio
 import math
-import multiprocessing
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 
@@ -165,10 +158,6 @@ def evaluate(protocol: Protocol, *, revision: int | None, sha256: str, design: s
     return report
 
 
-class WorkerDied(RuntimeError):
-    """The worker process ended (killed, out of memory); the next evaluation starts a new one."""
-
-
 WARM_UP_PROTOCOL = """name: warm-up
 rig: atraumatic
 controller: {kind: mimo}
@@ -178,79 +167,28 @@ segments:
 """What the worker runs at its start: every kernel of a patient protocol's step, metrics and pre-flight report."""
 
 
-def _warm() -> float:
-    """Compile (fresh cache: on both cores, kernels.compile_in_parallel) or load the step kernels, then evaluate
-    WARM_UP_PROTOCOL; returns the seconds it took."""
-    from app.engine.execution.kernels import compile_in_parallel
+def warm_up(phase) -> float:
+    """Compile (fresh cache: on both cores, kernels.compile_in_parallel, with WARM_UP_PROTOCOL as the first run) or
+    load the kernels of a run, under the kernels' compile lock; phase(name) is told each phase as it starts
+    (kernels.PHASES, or "loading" on a warm cache). Returns the seconds it took."""
+    from app.engine.execution.kernels import cache_is_warm, compile_in_parallel, compile_lock
     from app.engine.protocols.protocol import parse_protocol
 
     started = time.perf_counter()
-    compile_in_parallel(exit_with_parent, (os.getpid(),))  # the compiling child ends with this worker
-    evaluate(parse_protocol(WARM_UP_PROTOCOL, "<warm-up>"), revision=None, sha256="", points=10)
+
+    def first_run() -> None:
+        evaluate(parse_protocol(WARM_UP_PROTOCOL, "<warm-up>"), revision=None, sha256="", points=10)
+
+    with compile_lock():
+        if cache_is_warm():
+            phase("loading")
+            first_run()
+        else:  # the compiling child ends with this worker
+            compile_in_parallel(first_run, exit_with_parent, (os.getpid(),), phase)
     return time.perf_counter() - started
 
 
-class PreflightWorker:
-    """One worker process for `evaluate`; requests queue for it."""
-
-    def __init__(self) -> None:
-        self._executor: ProcessPoolExecutor | None = None
-        self._warm_up = None
-        self._warm_up_started = 0.0
-
-    def _pool(self) -> ProcessPoolExecutor:
-        if self._executor is None:
-            self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                                 initializer=exit_with_parent, initargs=(os.getpid(),))
-        return self._executor
-
-    def start(self) -> None:
-        """Start the worker process now; it compiles or loads the step kernels while the server starts."""
-        self._warm_up_started = time.monotonic()
-        self._warm_up = self._pool().submit(_warm)
-
-    def kernel_status(self) -> dict:
-        """{state: not started | compiling | ready | failed, seconds, message} of the start-up warm-up."""
-        future = self._warm_up
-        if future is None:
-            return {"state": "not started", "seconds": None, "message": "the pre-flight worker has not started"}
-        if not future.done():
-            return {"state": "compiling", "seconds": time.monotonic() - self._warm_up_started,
-                    "message": "loading the simulation kernels (compiled once per software version: the first "
-                               "start takes up to a minute); pre-flights and runs wait for them"}
-        error = future.exception()
-        if error is not None:
-            return {"state": "failed", "seconds": None, "message": f"{type(error).__name__}: {error}"}
-        return {"state": "ready", "seconds": future.result(), "message": "simulation kernels ready"}
-
-    async def evaluate(self, protocol: Protocol, **options) -> dict:
-        """`evaluate(protocol, **options)` in the worker (the protocol travels pickled); WorkerDied if the process ended, RuntimeError with the
-        message of anything evaluate raised."""
-        loop = asyncio.get_running_loop()
-        try:
-            return await loop.run_in_executor(self._pool(), _evaluate_in_worker, protocol, options)
-        except BrokenProcessPool:
-            self._executor = None
-            raise WorkerDied("the pre-flight worker process died; it restarts with the next request") from None
-
-    def close(self) -> None:
-        """Stop the worker process now, even in the middle of an evaluation (its request then fails)."""
-        executor, self._executor = self._executor, None
-        if executor is None:
-            return
-        terminate = getattr(executor, "terminate_workers", None)  # Python 3.14+
-        if terminate is not None:
-            terminate()
-            return
-        processes = list(executor._processes.values())  # 3.11-3.13 have no public way to stop a busy worker
-        executor.shutdown(wait=False, cancel_futures=True)
-        for process in processes:
-            process.terminate()
-        for process in processes:
-            process.join(5)
-
-
-def _evaluate_in_worker(protocol: Protocol, options: dict) -> dict:
+def evaluate_in_worker(protocol: Protocol, options: dict) -> dict:
     """evaluate() in the worker process; any failure comes back as a RuntimeError with its message."""
     try:
         return evaluate(protocol, **options)

@@ -103,6 +103,10 @@ def run(args) -> int:
     protocols = Path(args.protocols_dir)
     if not protocols.is_dir():
         raise CliError(f"protocols directory '{protocols}' does not exist (allowed: an existing directory)")
+    from app.api.preflight_worker import PreflightWorker
+
+    preflight = PreflightWorker()  # first: on a fresh compile cache the kernels compile while the server starts
+    preflight.start()
     import pyarrow as pa
     import uvicorn
 
@@ -117,13 +121,15 @@ def run(args) -> int:
     try:
         hosts = allowed_hosts(args.host)
     except ValueError as error:
+        preflight.close()
         raise CliError(str(error)) from None
     try:
         manager = RunManager(args.data_dir, driver=driver)
         context = AppContext.open(args.data_dir, driver=driver, protocols_dir=protocols, run_manager=manager,
                                   allowed_drivers=allowed, allowed_hosts=hosts,
-                                  allowed_schedulers=schedulers)
+                                  allowed_schedulers=schedulers, preflight=preflight)
     except OSError as error:
+        preflight.close()
         raise CliError(f"cannot open data directory '{args.data_dir}': {error.strerror}") from None
     try:
         try:

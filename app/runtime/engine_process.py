@@ -29,6 +29,7 @@ import numpy as np
 from app.engine import frames as F
 from app.engine.execution.documents import EngineError, Report
 from app.engine.limits import ENGINE_STEP_S
+from app.engine.execution.kernels import compile_lock
 from app.engine.execution.loop import Command, Engine
 from app.engine.execution.program import ProtocolProgram
 from app.engine.protocols.protocol import parse_protocol
@@ -151,20 +152,22 @@ def engine_main(spec: RunSpec, commands, events, estop_flag, estop_who, estop_id
     """Entry point of the engine process: build the run, run it, report how it ended (run documents on `events`)."""
     emit = events.put_nowait
 
-    try:
-        protocol = parse_protocol(spec.protocol_text, spec.protocol_source)
-        program = ProtocolProgram(protocol, spec.design, spec.controller, spec.seed, ENGINE_STEP_S)
-        driver = _make_driver(spec, program)
-        telemetry = TelemetryBuffer.attach(spec.telemetry_name)
-    except Exception as error:
-        emit(EngineError(source="engine", message=f"{type(error).__name__}: {error}", phase="setup"))
-        return
-    supervisor = SafetySupervisor(spec.safety, required_signals=(F.S_P_LV, F.S_P_AO, F.S_H_LV, F.S_H_AO,
-                                                                  F.S_Q_PUMP))
-    engine = Engine(driver, program, supervisor, telemetry, ENGINE_STEP_S, spec.policy, emit,
-                    estop_flag=_EstopFlag(estop_flag, estop_who, estop_id), inbox=CommandInbox(commands, parent_pid))
-    engine.warm_up()
-    supervisor.warm_up()
+    with compile_lock():  # the pre-flight worker compiling the kernels on a fresh cache: wait, then load them
+        try:
+            protocol = parse_protocol(spec.protocol_text, spec.protocol_source)
+            program = ProtocolProgram(protocol, spec.design, spec.controller, spec.seed, ENGINE_STEP_S)
+            driver = _make_driver(spec, program)
+            telemetry = TelemetryBuffer.attach(spec.telemetry_name)
+        except Exception as error:
+            emit(EngineError(source="engine", message=f"{type(error).__name__}: {error}", phase="setup"))
+            return
+        supervisor = SafetySupervisor(spec.safety, required_signals=(F.S_P_LV, F.S_P_AO, F.S_H_LV, F.S_H_AO,
+                                                                      F.S_Q_PUMP))
+        engine = Engine(driver, program, supervisor, telemetry, ENGINE_STEP_S, spec.policy, emit,
+                        estop_flag=_EstopFlag(estop_flag, estop_who, estop_id),
+                        inbox=CommandInbox(commands, parent_pid))
+        engine.warm_up()
+        supervisor.warm_up()
     gc.collect()
     gc.freeze()  # everything built so far is permanent: later collections skip it
     scheduling = request_realtime_priority(pin=driver.clocked) if spec.paced else "normal (unpaced)"

@@ -7,7 +7,8 @@ from fastapi import APIRouter, Request
 from app.api.auth import Operator
 from app.api.library import validate
 from app.api.models import FieldProblem, PreflightReport, PreflightRequest
-from app.api.preflight import WorkerDied, check_duration
+from app.api.preflight import check_duration
+from app.api.preflight_worker import WorkerDied
 from app.api.problems import ApiProblem, responses
 from app.api.routes.protocols import not_found, off_loop, protocol_problem
 from app.engine.protocols.protocol import ProtocolError
