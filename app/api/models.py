@@ -277,7 +277,7 @@ class KernelStatus(BaseModel):
     state: Literal["not started", "starting", "loading", "compiling", "ready", "failed"]
     """starting: the worker's own start; loading: from a warm compile cache; compiling: a fresh cache."""
     phase: str | None
-    """What the warm-up is doing (preflight_worker.PHASES: starting, loading, models, step, checks), or None."""
+    """What the warm-up is doing (preflight_worker.PHASES: starting, loading, models, step, metrics), or None."""
     seconds: float | None
     """Seconds the warm-up has taken (compiling: so far), s."""
     message: str

@@ -1,20 +1,25 @@
-"""Compiling the step's kernels on both cores at the first start of a software version, one process at a time.
+"""Compiling the kernels of a run on both cores at the first start of a software version, one process at a time.
 
-On a fresh numba cache the kernels of a run take 35-55 s of CPU to compile (measured with numba's compile events
-on this 2-core machine at load 3-6: 117 compilations, 94 of them small functions at 0.15-0.3 s each, numba's
-per-function pipeline, not LLVM's optimisation level: NUMBA_OPT=1 saved 1 s of 37). Numba caches each function
-on disk and a caller's compilation loads a callee it finds there, so the work splits in two halves that share
-no kernel: a second process compiles the controller (`compile_controller_kernels`: every controller, the kind
-is a run-time argument, and the reference filter) while this one compiles everything else the step calls
-(`compile_model_kernels`: the patient through the set-up that settles it with the HeartMate 3, the simulated
-rig, the supervisor's checks for Python's calls, the metrics, the period context); then the first run compiles
-the step itself (`period.sim_periods`), which finds every callee cached and compiles only the thin layers it
-inlines. The halves were the program (patient and controller, 25 s at load 6) against the plant (12 s) before.
-`benchmarks/cold_start.py` measures the effect from the launch of `hmcl serve`.
+On a fresh numba cache the kernels of a run take 40-45 s of CPU to compile (measured with numba's compile events,
+numba.core.event "numba:compile": 117 compilations, 94 of them small functions at 0.15-0.3 s each: numba's
+per-function pipeline and the machine code of each, not LLVM's optimisation level, NUMBA_OPT=1 saved 1 s of 37;
+the step itself, sim_chunk with the layers it inlines, 8-12 s). Numba caches each function on disk and a
+caller's compilation loads a callee it finds there, so `compile_in_parallel` pipelines the work on two processes:
+
+    this process:   compile_models (patient, rig, period context)       -> first_run() (the step, sim_periods)
+    second process: the supervisor's own kernels -> compile_controller -> compile_metrics
+
+The step waits for the controller (and the supervisor's checks it inlines, whose callees it then loads); the
+metrics, which the step does not call, compile beside it. The supervisor comes first because it shares no
+kernel with the models: by the time the controller needs the backflow and valve kernels it shares with the rig,
+this process has compiled most of them (two processes compiling one function at once both pay for it). Measured in CPU seconds (load-independent; /tmp scripts with resource.getrusage, at
+load 6-8): the previous split (program | plant, then the step) had a critical path of 32.5 CPU s (20.5 for the
+program half with its imports, 12.0 for the step), this one 27.3 (15.8 to the step with the imports, 11.5 for
+the step). `benchmarks/cold_start.py` measures the effect from the launch of `hmcl serve`.
 
 `compile_lock()` makes one process compile and the others load: the pre-flight worker holds it while it warms
 up, the engine process while it builds a run, so a run started during the first warm-up waits for it and then
-loads the kernels in about a second instead of compiling the same ones on the same two cores.
+loads the kernels (about 1.5 s) instead of compiling the same ones on the same two cores.
 
 Each function runs its kernels once on scratch state, with the argument types a run gives them (a different type
 is a second specialisation, compiled again by the step).
@@ -91,10 +96,9 @@ def compile_controller() -> None:
     filter_step(arrays.filter_ad, arrays.filter_bd, arrays.filter_lv, 1.1e5)
 
 
-def compile_checks_and_metrics() -> None:
-    """What the step does not call: the metrics of rows inside an analysis window (the first run feeds them after its
-    first chunk) and the supervisor's own kernels (Python's calls: the step inlines them; the engine process loads
-    them before a run)."""
+def compile_metrics() -> None:
+    """The metrics of rows inside an analysis window (the step does not call them: the first run feeds them after
+    its first chunk)."""
     n_columns = len(telemetry_signals(PROGRAM_SIGNALS))
     rows = np.zeros((4, n_columns))
     rows[:, PROGRAM_COLUMN0 + P_IN_ANALYSIS] = 1.0
@@ -103,7 +107,6 @@ def compile_checks_and_metrics() -> None:
     metrics = RunMetrics(WARM_UP_DESIGN, ENGINE_STEP_S, ["warm-up"], rig.level_target_m)
     metrics.feed(rows)
     metrics.close()
-    SafetySupervisor().warm_up()
 
 
 def compile_models() -> None:
@@ -124,18 +127,19 @@ def compile_models() -> None:
 def _second_process(controller_done, initializer, initargs) -> None:
     if initializer is not None:
         initializer(*initargs)
+    SafetySupervisor().warm_up()
     compile_controller()
     controller_done.set()
-    compile_checks_and_metrics()
+    compile_metrics()
 
 
 def compile_in_parallel(first_run, initializer=None, initargs=(), phase=lambda name: None) -> None:
     """The kernels of a run on both cores: a second process compiles the controller while this one compiles the
     models; once both are cached this one calls first_run() (which compiles the step) while the other goes on to
-    the kernels the step does not call (compile_checks_and_metrics); returns when both are done.
+    the metrics' kernels, which the step does not call; returns when both are done.
 
     initializer(*initargs) runs first in the second process (e.g. one that ends it with its parent); phase(name)
-    is told each phase as it starts: "models", "step", "checks" (the last: waiting for the second process)."""
+    is told each phase as it starts: "models", "step", "metrics" (the last: waiting for the second process)."""
     context = multiprocessing.get_context("spawn")
     controller_done = context.Event()
     other = context.Process(target=_second_process, args=(controller_done, initializer, initargs),
@@ -148,7 +152,7 @@ def compile_in_parallel(first_run, initializer=None, initargs=(), phase=lambda n
             pass
         phase("step")
         first_run()
-        phase("checks")
+        phase("metrics")
     finally:
         other.join()
 
