@@ -109,6 +109,10 @@ def run(args) -> int:
         placement = keep_off_realtime_cpu(hardware_link=any(spec != "sim" for spec in (driver, *allowed)))
     except ValueError as error:
         raise CliError(str(error)) from None
+    from app.api.preflight_worker import PreflightWorker
+
+    preflight = PreflightWorker()  # before the heavy imports: on a fresh compile cache the kernels compile meanwhile
+    preflight.start()
     import pyarrow as pa
     import uvicorn
 
@@ -123,13 +127,15 @@ def run(args) -> int:
     try:
         hosts = allowed_hosts(args.host)
     except ValueError as error:
+        preflight.close()
         raise CliError(str(error)) from None
     try:
         manager = RunManager(args.data_dir, driver=driver)
         context = AppContext.open(args.data_dir, driver=driver, protocols_dir=protocols, run_manager=manager,
                                   allowed_drivers=allowed, allowed_hosts=hosts,
-                                  allowed_schedulers=schedulers)
+                                  allowed_schedulers=schedulers, preflight=preflight)
     except OSError as error:
+        preflight.close()
         raise CliError(f"cannot open data directory '{args.data_dir}': {error.strerror}") from None
     try:
         try:
