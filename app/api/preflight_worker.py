@@ -93,7 +93,7 @@ class PreflightWorker:
             return {"state": phase if phase in ("starting", "loading") else "compiling", "phase": phase,
                     "seconds": time.monotonic() - self._warm_up_started,
                     "message": f"{PHASES[phase]}: pre-flights and runs wait for it (the first start of a software "
-                               "version compiles the kernels, 30-90 s on 2 cores; later starts load them)"}
+                               "version compiles the kernels, README.md says what it costs; later starts load them)"}
         error = future.exception()
         if error is not None:
             return {"state": "failed", "phase": None, "seconds": None, "message": f"{type(error).__name__}: {error}"}

@@ -28,10 +28,10 @@ import numpy as np
 
 from app.engine import frames as F
 from app.engine.execution.documents import EngineError, Report
-from app.engine.limits import ENGINE_STEP_S
 from app.engine.execution.kernels import compile_lock
 from app.engine.execution.loop import Command, Engine
 from app.engine.execution.program import ProtocolProgram
+from app.engine.limits import ENGINE_STEP_S
 from app.engine.protocols.protocol import parse_protocol
 from app.engine.execution.safety import SafetyLimits, SafetySupervisor
 from app.engine.execution.telemetry import TelemetryBuffer

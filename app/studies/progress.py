@@ -20,6 +20,11 @@ class Progress:
     elapsed_s: float
 
 
+def failed_count(rows: list[dict]) -> int:
+    """Members of rows that could not run (their `error` is set)."""
+    return sum(row["error"] is not None for row in rows)
+
+
 class ProgressMeter:
     """Counts the rows of the chunks as they end and calls report(Progress) after each (report may be None)."""
 
@@ -32,7 +37,7 @@ class ProgressMeter:
 
     def add(self, rows: list[dict]) -> None:
         self.done += len(rows)
-        self.failed += sum(row["error"] is not None for row in rows)
+        self.failed += failed_count(rows)
         if self.report is not None:
             self.report(self.now())
 

@@ -12,6 +12,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+
 class RowsNotReadable(RuntimeError):
     """The table has no footer yet: the study is still writing it (a Parquet file is readable once closed)."""
 

@@ -34,7 +34,7 @@ from app.engine.physiology.cohort import CohortMember, simulate_cohort
 from app.engine.physiology.heart_sim import simulate, summarize, summary_clinical
 from app.engine.physiology.patient_params import load_patient_set
 from app.engine.protocols.protocol import Protocol
-from app.studies.progress import ProgressMeter
+from app.studies.progress import ProgressMeter, failed_count
 from app.studies.schedulers import DaskChunks, LocalChunks
 from app.studies.sensitivity import indices
 from app.studies.study import SENSITIVITY_DESIGNS, Study, members
@@ -173,7 +173,7 @@ class _ParquetRows:
                                      schema=self._writer.schema)
         self._writer.write_table(table)
         self.rows += len(rows)
-        self.failed += sum(row["error"] is not None for row in rows)
+        self.failed += failed_count(rows)
 
     def close(self) -> None:
         if self._writer is not None:
